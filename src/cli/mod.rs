@@ -1,0 +1,122 @@
+//! The `dsmc` command line: one clap subcommand per tool. Each subcommand's
+//! arguments and `run` live in their own file; this file only dispatches.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+pub mod bench;
+pub mod controller;
+pub mod demo;
+pub mod design;
+pub mod gateway;
+pub mod plant;
+pub mod reproduce;
+pub mod sim;
+pub mod sweep;
+
+/// Discrete-time sliding mode control for networked control over SocketCAN.
+#[derive(Parser, Debug)]
+#[command(name = "dsmc", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Design a controller: discretise a plant, compute LQR sliding gains, print bands and warnings.
+    Design(design::Args),
+    /// Run the offline closed-loop simulation of one config.
+    Sim(sim::Args),
+    /// Run a parameter sweep (delay x loss x law x seed) in parallel.
+    Sweep(sweep::Args),
+    /// Re-run every thesis experiment and regenerate docs/results.md.
+    Reproduce(reproduce::Args),
+    /// Plant emulator daemon: sensor + actuator + real-time physics on a CAN interface.
+    Plant(plant::Args),
+    /// Controller daemon: reads state frames, measures delays, runs the DSMC law, sends commands.
+    Controller(controller::Args),
+    /// Gateway daemon: forwards frames between two CAN interfaces with modelled delay and loss.
+    Gateway(gateway::Args),
+    /// Closed loop on vcan: plant, gateway and controller together, with summary and plots.
+    Demo(demo::Args),
+    /// Benchmarks that print figures and write docs/performance.md.
+    Bench(bench::Args),
+}
+
+/// Exit codes shared by all subcommands (documented in README).
+pub mod exit {
+    /// Generic failure.
+    pub const FAILURE: u8 = 1;
+    /// Bad command line or configuration.
+    pub const CONFIG: u8 = 2;
+    /// CAN interface missing or kernel without SocketCAN.
+    pub const NO_CAN: u8 = 3;
+    /// Permission denied (e.g. --rt without CAP_SYS_NICE).
+    pub const PERMISSION: u8 = 4;
+}
+
+/// Errors that map to a specific exit code. Wrap them in `anyhow` as usual.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{0}")]
+    Config(String),
+    #[error("{0}")]
+    NoCan(String),
+    #[error("{0}")]
+    Permission(String),
+}
+
+fn exit_code_of(err: &anyhow::Error) -> u8 {
+    for cause in err.chain() {
+        if let Some(e) = cause.downcast_ref::<CliError>() {
+            return match e {
+                CliError::Config(_) => exit::CONFIG,
+                CliError::NoCan(_) => exit::NO_CAN,
+                CliError::Permission(_) => exit::PERMISSION,
+            };
+        }
+    }
+    exit::FAILURE
+}
+
+/// Set up logging: `RUST_LOG` wins, else `-v` count picks the level.
+pub fn init_logging(verbose: u8) {
+    use tracing_subscriber::EnvFilter;
+    let default = match verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Design(a) => design::run(a),
+        Command::Sim(a) => sim::run(a),
+        Command::Sweep(a) => sweep::run(a),
+        Command::Reproduce(a) => reproduce::run(a),
+        Command::Plant(a) => plant::run(a),
+        Command::Controller(a) => controller::run(a),
+        Command::Gateway(a) => gateway::run(a),
+        Command::Demo(a) => demo::run(a),
+        Command::Bench(a) => bench::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dsmc: error: {e:#}");
+            ExitCode::from(exit_code_of(&e))
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! `dsmc plant` (not built yet; see the open issues).
+
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`dsmc plant` is not implemented yet")
+}

@@ -1,0 +1,1 @@
+//! TOML configuration shared by the simulator and the daemons, validated key by key.

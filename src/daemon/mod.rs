@@ -1,0 +1,1 @@
+//! The daemons: thin I/O shells around the control core (plant emulator, controller, gateway).

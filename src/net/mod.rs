@@ -1,0 +1,1 @@
+//! Network models: delay and loss processes, shared by the simulator and the gateway daemon.

@@ -1,0 +1,1 @@
+//! PNG plots drawn with plotters and an embedded font (no system fonts needed).

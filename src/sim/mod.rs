@@ -1,0 +1,1 @@
+//! Offline closed-loop simulation that runs the same law types as the controller daemon.
