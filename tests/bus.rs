@@ -1,0 +1,10 @@
+//! The single test binary for everything that needs a real CAN bus (vcan).
+//! It is run inside one qemu VM when the host kernel has no SocketCAN
+//! (see scripts/vm-run and scripts/test), natively otherwise.
+
+#[path = "bus/common.rs"]
+mod common;
+#[path = "bus/smoke.rs"]
+mod smoke;
+#[path = "bus/wire.rs"]
+mod wire;
