@@ -345,10 +345,10 @@ pub fn parse_trace(text: &str, source_name: &str) -> Result<Vec<f64>, NetError> 
             let k: i64 = fields[0]
                 .parse()
                 .map_err(|_| err(ln, format!("k = {:?} is not an integer", fields[0])))?;
-            if let Some(prev) = last_k {
-                if k != prev + 1 {
-                    return Err(err(ln, format!("k = {k} does not follow k = {prev} (k must increase by 1)")));
-                }
+            if let Some(prev) = last_k
+                && k != prev + 1
+            {
+                return Err(err(ln, format!("k = {k} does not follow k = {prev} (k must increase by 1)")));
             }
             last_k = Some(k);
         }

@@ -65,7 +65,7 @@ impl NetError {
 }
 
 /// One direction of the network (sensor→controller or controller→actuator).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkSpec {
     /// Delay model; default: constant 0.
@@ -74,15 +74,6 @@ pub struct LinkSpec {
     /// Loss model; default: no loss.
     #[serde(default)]
     pub loss: LossSpec,
-}
-
-impl Default for LinkSpec {
-    fn default() -> Self {
-        LinkSpec {
-            delay: DelaySpec::default(),
-            loss: LossSpec::default(),
-        }
-    }
 }
 
 /// The built models of one direction.

@@ -126,12 +126,12 @@ impl<T> ReleaseQueue<T> {
             return None;
         }
         let e = self.heap.pop()?;
-        if self.policy == OrderPolicy::FifoPerId {
-            if let Some(v) = self.last.get_mut(&e.id) {
-                v.1 -= 1;
-                if v.1 == 0 {
-                    self.last.remove(&e.id);
-                }
+        if self.policy == OrderPolicy::FifoPerId
+            && let Some(v) = self.last.get_mut(&e.id)
+        {
+            v.1 -= 1;
+            if v.1 == 0 {
+                self.last.remove(&e.id);
             }
         }
         Some(Released { id: e.id, arrival: e.arrival, wanted: e.wanted, release: e.release, item: e.item })
@@ -159,7 +159,7 @@ impl<T> ReleaseQueue<T> {
 /// Convert a model delay in seconds to whole nanoseconds (rounded); `None` if negative or
 /// not finite.
 pub fn delay_to_ns(seconds: f64) -> Option<u64> {
-    if seconds.is_finite() && seconds >= 0.0 && seconds < 1.8e10 {
+    if (0.0..1.8e10).contains(&seconds) {
         Some((seconds * 1e9).round() as u64)
     } else {
         None
