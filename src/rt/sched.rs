@@ -39,7 +39,7 @@ pub struct RtWarning {
 
 impl fmt::Display for RtWarning {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} ({})", self.message, self.errno.desc())
+        f.write_str(&self.message)
     }
 }
 
