@@ -518,3 +518,67 @@ mod queue_props {
         }
     }
 }
+
+// ---------- no allocation per frame ----------
+
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        pub static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    /// Counts allocations made by the current thread.
+    pub struct Counting;
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.alloc(l) }
+        }
+        unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+            unsafe { System.dealloc(p, l) }
+        }
+        unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            unsafe { System.realloc(p, l, n) }
+        }
+    }
+
+    #[global_allocator]
+    static A: Counting = Counting;
+
+    pub fn count() -> u64 {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[test]
+fn release_queue_steady_state_does_not_allocate() {
+    let mut q = ReleaseQueue::new(64, OrderPolicy::FifoPerId);
+    let mut delay = DelaySpec::Uniform { min: 0.0, max: 0.02 }.build(1).unwrap();
+    let mut loss = LossSpec::Bernoulli { p: 0.2 }.build(1).unwrap();
+    let mut run = |q: &mut ReleaseQueue<[u8; 8]>, from: u64, n: u64| {
+        let mut forwarded = 0;
+        for i in from..from + n {
+            let now = i * 1_000_000; // one frame per ms, 8 IDs
+            if !loss.next_lost() {
+                let d = delay_to_ns(delay.next_delay().unwrap()).unwrap();
+                q.push((i % 8) as u32, now, d, [0; 8]).unwrap();
+            }
+            while let Some(f) = q.pop_due(now) {
+                forwarded += f.item.len();
+            }
+        }
+        forwarded
+    };
+    run(&mut q, 0, 1000); // warm-up
+    // The counter sees this thread's allocations.
+    let b = alloc_count::count();
+    drop(std::hint::black_box(vec![1u8; 3]));
+    assert_eq!(alloc_count::count(), b + 1);
+    let before = alloc_count::count();
+    let fwd = run(&mut q, 1000, 20_000);
+    assert_eq!(alloc_count::count() - before, 0, "allocations in steady state");
+    assert!(fwd > 0);
+}
