@@ -316,6 +316,9 @@ fn errors_name_key_value_and_range() {
         ("delay = { kind = \"thesis_poisson\", h = 0.03, max = 0.02 }", &["network.sc.delay.max", "0.02", "> h = 0.03"]),
         ("delay = { kind = \"thesis_poisson\", h = 0.03, p_below = 1.0 }", &["network.sc.delay.p_below", "0 < p_below < 1"]),
         ("delay = { kind = \"trace\" }", &["network.sc.delay.path/values", "exactly one"]),
+        ("delay = { kind = \"thesis_poisson\", h = 0.03, lambda = 1.0, p_below = 0.6 }", &["network.sc.delay.lambda", "absent when p_below"]),
+        ("delay = { kind = \"thesis_poisson\", h = 0.03, lambda = -1.0 }", &["network.sc.delay.lambda", "-1", "> 0"]),
+        ("delay = { kind = \"thesis_poisson\", h = 0.03, min = 0.04 }", &["network.sc.delay.min", "0.04", "< h = 0.03"]),
     ];
     for (src, needles) in cases {
         let e = err_text(src);
@@ -485,6 +488,14 @@ mod queue_props {
     use proptest::prelude::*;
 
     proptest! {
+        /// Arbitrary text never panics the trace parser; accepted values are valid delays.
+        #[test]
+        fn parse_trace_total(text in "[0-9a-zA-Z.,#eE+\\- \n]{0,200}") {
+            if let Ok(v) = parse_trace(&text, "p.csv") {
+                prop_assert!(!v.is_empty() && v.iter().all(|d| d.is_finite() && *d >= 0.0));
+            }
+        }
+
         /// Random arrivals (non-decreasing), delays and IDs; drain in time order.
         #[test]
         fn fifo_invariants(frames in proptest::collection::vec((0u32..4, 0u64..50, 0u64..200), 1..60)) {

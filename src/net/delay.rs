@@ -49,9 +49,6 @@ impl TraceUnit {
     }
 }
 
-fn default_lambda() -> f64 {
-    1.0
-}
 fn default_thesis_min() -> f64 {
     0.003
 }
@@ -98,8 +95,9 @@ pub enum DelaySpec {
     /// swaps the sides' probabilities (the thesis's p = 0.37 case).
     ThesisPoisson {
         h: f64,
-        #[serde(default = "default_lambda")]
-        lambda: f64,
+        /// Mean events per sampling interval (default 1); exclusive with `p_below`.
+        #[serde(default)]
+        lambda: Option<f64>,
         #[serde(default)]
         p_below: Option<f64>,
         #[serde(default)]
@@ -193,10 +191,19 @@ impl DelaySpec {
                 if !(h.is_finite() && *h > 0.0) {
                     return Err(NetError::invalid(&format!("{key}.h"), h, "a finite number > 0 (seconds)"));
                 }
-                if !(lambda.is_finite() && *lambda > 0.0) {
-                    return Err(NetError::invalid(&format!("{key}.lambda"), lambda, "a finite number > 0"));
+                if let Some(l) = lambda
+                    && !(l.is_finite() && *l > 0.0)
+                {
+                    return Err(NetError::invalid(&format!("{key}.lambda"), l, "a finite number > 0"));
                 }
                 if let Some(p) = p_below {
+                    if let Some(l) = lambda {
+                        return Err(NetError::invalid(
+                            &format!("{key}.lambda"),
+                            l,
+                            "absent when p_below is given (p_below fixes λ = −ln(1 − p_below))",
+                        ));
+                    }
                     if !(*p > 0.0 && *p < 1.0) {
                         return Err(NetError::invalid(&format!("{key}.p_below"), p, "0 < p_below < 1"));
                     }
@@ -264,6 +271,7 @@ impl DelaySpec {
                 hi: max.unwrap_or(f64::INFINITY),
             }),
             DelaySpec::ThesisPoisson { h, lambda, p_below, reversed, min, max } => {
+                let lambda = lambda.unwrap_or(1.0);
                 let p = match p_below {
                     Some(p) => *p,
                     None if *reversed => (-lambda).exp(),
