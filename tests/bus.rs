@@ -4,6 +4,10 @@
 
 #[path = "bus/common.rs"]
 mod common;
+#[path = "bus/daemons.rs"]
+mod daemons;
+#[path = "bus/gateway.rs"]
+mod gateway;
 #[path = "bus/smoke.rs"]
 mod smoke;
 #[path = "bus/wire.rs"]

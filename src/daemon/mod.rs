@@ -1,1 +1,13 @@
-//! The daemons: thin I/O shells around the control core (plant emulator, controller, gateway).
+//! The daemons: thin I/O shells around the control core.
+//!
+//! * [`plant`]: plant emulator (sensor + actuator + exact real-time physics).
+//! * [`controller`]: reads sensor frames, measures delays, runs the DSMC law, sends commands.
+//! * [`gateway`]: forwards frames between two interfaces with modelled delay and loss.
+//! * [`demo`]: runs all three on vcan and compares with the offline simulation.
+//! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
+
+pub mod common;
+pub mod controller;
+pub mod demo;
+pub mod gateway;
+pub mod plant;
