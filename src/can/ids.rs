@@ -135,7 +135,7 @@ impl IdMap {
 
     fn build(base: u32, extended: bool) -> Result<Self, WireError> {
         let max = if extended { 0x1FFF_FFFF } else { 0x7FF };
-        if base % BLOCK != 0 {
+        if !base.is_multiple_of(BLOCK) {
             return Err(WireError::BadIdMap { base, reason: "base must be a multiple of 0x20" });
         }
         if base + BLOCK - 1 > max {
