@@ -1,6 +1,7 @@
 //! Control laws, surfaces, actuator compensators, multirate estimator and
 //! predictor against hand-derived values and scipy / python-control
 //! references (tests/data/laws_reference.json, scripts/gen-law-references.py).
+#![allow(clippy::needless_range_loop)]
 use dsmc_can::control::actuator::{ActuatorCompensator, ActuatorSpec, RandomLoss632, Thiran333};
 use dsmc_can::control::band;
 use dsmc_can::control::estimator::MultirateEstimator;

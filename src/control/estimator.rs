@@ -17,6 +17,7 @@
 //!   measure; we omit it (its effect is bounded like any matched disturbance).
 //! - Section 5.5 uses ζ = 2 ms, φ = 6 ms (Λ = 3) but also "h = 30 ms" and the
 //!   30 ms F, G: inconsistent; we take φ = h, the control period.
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
 use nalgebra::{DMatrix, DVector, RowDVector};
 
 use crate::control::law::LawError;

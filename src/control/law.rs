@@ -50,6 +50,7 @@
 //! - **(3.19)/(3.24) with delay**: the law is derived for x(k+1) = F x + G u,
 //!   i.e. it treats the received sample as the current state. It is exact only
 //!   at zero delay; that is why the closed-loop tests use zero delay.
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
 use nalgebra::{DMatrix, DVector, RowDVector};
 use thiserror::Error;
 
@@ -329,10 +330,10 @@ impl Law for SmcLaw {
     fn step(&mut self, obs: &Observation<'_>) -> Result<LawOutput, LawError> {
         check_delay("tau_sc", obs.tau_sc)?;
         check_delay("tau_ca", obs.tau_ca)?;
-        if let Some(u) = obs.u_prev {
-            if !u.is_finite() {
-                return Err(LawError::NotFinite { field: "u_prev", index: 0, value: u });
-            }
+        if let Some(u) = obs.u_prev
+            && !u.is_finite()
+        {
+            return Err(LawError::NotFinite { field: "u_prev", index: 0, value: u });
         }
         let n = self.n;
         let u_prev = obs.u_prev.unwrap_or(self.u_last);
@@ -520,10 +521,10 @@ impl LawSpec {
             }
             LawSpec::RandomDelay { psi, u_max, d_mean, .. } => (check_psi(psi)?, u_max, d_mean, Compensator::ThesisThiran, 1),
         };
-        if let Some(um) = u_max {
-            if !(um.is_finite() && um > 0.0) {
-                return Err(LawError::config("u_max", um, "finite and > 0"));
-            }
+        if let Some(um) = u_max
+            && !(um.is_finite() && um > 0.0)
+        {
+            return Err(LawError::config("u_max", um, "finite and > 0"));
         }
         if !d_mean.is_finite() {
             return Err(LawError::config("d_mean", d_mean, "finite"));
@@ -589,7 +590,7 @@ impl LawSpec {
         };
         let csf_v = &ctx.cs * &ctx.f;
         let csg = (&ctx.cs * &ctx.g)[0];
-        if !(csg.abs() > 1e-12 * (ctx.cs.norm() * ctx.g.norm()).max(f64::MIN_POSITIVE)) {
+        if csg.is_nan() || csg.abs() <= 1e-12 * (ctx.cs.norm() * ctx.g.norm()).max(f64::MIN_POSITIVE) {
             return Err(LawError::Design(format!("Cs G = {csg} is (numerically) zero: the equivalent control does not exist")));
         }
         let mut cs = [0.0; MAX_N];

@@ -14,6 +14,8 @@
 //! on stack arrays (n ≤ [`MAX_N`]). It duplicates `discretize::c2d` on
 //! purpose, because that one works on heap matrices.
 
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
+
 /// Largest state dimension supported by the fixed-size buffers.
 pub const MAX_N: usize = 8;
 const M: usize = MAX_N + 1;
@@ -140,7 +142,7 @@ impl Predictor {
     pub fn advance(&self, x: &[f64], sample_k: u64, horizon: f64, out: &mut [f64]) {
         let n = self.n;
         out[..n].copy_from_slice(&x[..n]);
-        if !(horizon > 0.0) {
+        if horizon.is_nan() || horizon <= 0.0 {
             return;
         }
         // (arrival time relative to the sample, value), sorted by arrival

@@ -32,6 +32,8 @@
 //!   error. T_N is stable only for D > N − 1, so with τ' < 1 only N = 1 is
 //!   usable; higher orders are for delays longer than N − 1 periods.
 
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
+
 /// Largest Thiran order accepted.
 pub const MAX_THIRAN_ORDER: usize = 4;
 
@@ -151,7 +153,8 @@ impl Surface {
             }
             SurfaceKind::ThiranAllpass { order: n } => {
                 let d = tau_frac;
-                if !(d > n as f64 - 1.0) && !(n == 1 && d == 0.0) {
+                let stable = d > n as f64 - 1.0 || (n == 1 && d == 0.0);
+                if !stable {
                     return Err(SurfaceError::ThiranUnstable { d, order: n });
                 }
                 let mut a = [0.0; MAX_THIRAN_ORDER + 1];
