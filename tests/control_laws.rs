@@ -576,3 +576,54 @@ fn actuator_spec_parse_and_validate() {
     assert!(ActuatorSpec::None.build(0.0).is_err());
     assert!(toml::from_str::<ActuatorSpec>("kind = \"thesis-3.33\"\nalpha = 1\n").is_err());
 }
+
+// ---------------------------------------------------------------- no allocation per step
+
+/// Counts heap allocations made by the current thread (tests run in parallel threads).
+struct Counting;
+thread_local! {
+    static ALLOCS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+unsafe impl std::alloc::GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        unsafe { std::alloc::System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn step_does_not_allocate() {
+    let r = reference();
+    let ctx = plant_ctx(&r, "wu-chen");
+    let specs = [
+        gao_spec(30.0, 2000.0),
+        bart_spec(100.0, 0.0),
+        LawSpec::Bartoszewicz { psi: 100.0, u_max: Some(5.0), d_mean: 0.0, compensator: Compensator::Predictor, thiran_order: 1 },
+        LawSpec::Bartoszewicz { psi: 100.0, u_max: None, d_mean: 0.0, compensator: Compensator::ThiranAllpass, thiran_order: 1 },
+        LawSpec::RandomDelay { psi: 10.0, alpha_bar: 0.3, u_max: None, d_mean: 0.0 },
+        LawSpec::MultiPacket { psi: 10.0, packets: vec![1, 1], u_max: None, d_mean: 0.0, compensator: Compensator::ThesisThiran, thiran_order: 1 },
+        LawSpec::Multirate { psi: 10.0, lambda: 3, u_max: None, d_mean: 0.0, compensator: Compensator::ThesisThiran, thiran_order: 1 },
+    ];
+    for spec in specs {
+        let mut law = spec.build(&ctx).unwrap();
+        let x3 = [0.5, 0.4, 0.3];
+        let lost2 = [false, true];
+        let (x, lost): (&[f64], &[bool]) = match spec {
+            LawSpec::Multirate { .. } => (&x3, &NOLOSS),
+            LawSpec::MultiPacket { .. } => (&x3[..2], &lost2),
+            _ => (&x3[..2], &NOLOSS),
+        };
+        let before = ALLOCS.with(|c| c.get());
+        for k in 0..50 {
+            let o = Observation { k, x, u_prev: None, tau_sc: 0.006, tau_ca: 0.004, lost };
+            std::hint::black_box(law.step(&o).unwrap());
+        }
+        let after = ALLOCS.with(|c| c.get());
+        assert_eq!(after - before, 0, "{} allocated {} times in 50 steps", law.name(), after - before);
+    }
+}
