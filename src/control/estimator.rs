@@ -132,7 +132,8 @@ impl MultirateEstimator {
         DVector::from_row_slice(&self.hu)
     }
 
-    /// x̂(k) = H_y y_k + H_u u(k−1) into `out` (len ≥ n). `y.len()` must be Λ.
+    /// x̂(k) = H_y y_k + H_u u(k−1) into `out` (len ≥ n); `y` holds Λ samples
+    /// (extra entries ignored, missing ones treated as absent terms).
     pub fn estimate(&self, y: &[f64], u_prev: f64, out: &mut [f64]) {
         for (r, o) in out.iter_mut().enumerate().take(self.n) {
             let mut acc = self.hu[r] * u_prev;

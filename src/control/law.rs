@@ -64,12 +64,14 @@ use crate::control::surface::{MAX_THIRAN_ORDER, Surface, SurfaceError, SurfaceKi
 pub struct Observation<'a> {
     /// Period index.
     pub k: u64,
-    /// Latest received state x(k) (the error state when tracking: the caller
-    /// forms it), length n. Multirate: the Λ stacked outputs of period k−1,
+    /// Latest received state x(k), sampled at k h (the error state when
+    /// tracking: the caller forms it), length n. Multirate: the Λ stacked outputs of period k−1,
     /// oldest first. Entries of lost packets are ignored (may be NaN).
     pub x: &'a [f64],
-    /// Input the plant actually received over the last period, if known
-    /// (multirate estimator, predictor). `None`: the law's own last u.
+    /// Input the plant actually received over the last period, if known; used
+    /// by the multirate estimator (5.6). `None`: the law's own last u. (The
+    /// predictor always uses the inputs this law sent, so pair it with
+    /// `ActuatorSpec::None`.)
     pub u_prev: Option<f64>,
     /// Measured sensor→controller delay of the sample in `x`, seconds.
     pub tau_sc: f64,

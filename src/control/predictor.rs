@@ -25,6 +25,7 @@ const HIST: usize = 16;
 /// ZOH over `dt` of ẋ = A x + B u with A (n×n, row-major in `a`) and B (`b`):
 /// writes Φ = e^{A dt} (row-major n×n into `phi`) and Γ = ∫_0^dt e^{A s} B ds
 /// into `gam`, from the exponential of [[A, B], [0, 0]] dt.
+/// Panics if the slices are shorter than n·n / n (programming error).
 pub fn zoh_fixed(a: &[f64], b: &[f64], n: usize, dt: f64, phi: &mut [f64], gam: &mut [f64]) {
     debug_assert!(n <= MAX_N && a.len() >= n * n && b.len() >= n);
     let m = n + 1;
@@ -139,6 +140,7 @@ impl Predictor {
     /// `sample_k` h, from the sampled state `x`, writing it into `out`.
     /// The input in effect at each instant is the one that arrived last
     /// (0 before the first); arrival = j h + offset(j).
+    /// Panics if `x` or `out` is shorter than n.
     pub fn advance(&self, x: &[f64], sample_k: u64, horizon: f64, out: &mut [f64]) {
         let n = self.n;
         out[..n].copy_from_slice(&x[..n]);
