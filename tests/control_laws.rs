@@ -454,6 +454,9 @@ fn bad_observations_are_errors_and_leave_state_alone() {
     assert!(matches!(law.step(&obs(0, &[1.0, 0.0], 0.0, &[])), Err(LawError::Length { field: "lost", .. })));
     assert!(matches!(law.step(&obs(0, &[1.0, 0.0], -0.001, &NOLOSS)), Err(LawError::Observation { field: "tau_sc", .. })));
     assert!(matches!(law.step(&obs(0, &[1.0, 0.0], f64::INFINITY, &NOLOSS)), Err(LawError::Observation { .. })));
+    assert!(matches!(law.step(&obs(0, &[1.0, 0.0], 1.6, &NOLOSS)), Err(LawError::Observation { field: "tau_sc", .. })));
+    assert!(matches!(law.step(&obs(0, &[1e308, 1e308], 0.0, &NOLOSS)), Err(LawError::NonFiniteOutput { .. })));
+    law.reset();
     let bad_ca = Observation { k: 0, x: &[1.0, 0.0], u_prev: None, tau_sc: 0.0, tau_ca: f64::NAN, lost: &NOLOSS };
     assert!(law.step(&bad_ca).is_err());
     let bad_u = Observation { k: 0, x: &[1.0, 0.0], u_prev: Some(f64::NAN), tau_sc: 0.0, tau_ca: 0.0, lost: &NOLOSS };
@@ -625,5 +628,38 @@ fn step_does_not_allocate() {
         }
         let after = ALLOCS.with(|c| c.get());
         assert_eq!(after - before, 0, "{} allocated {} times in 50 steps", law.name(), after - before);
+    }
+}
+
+proptest::proptest! {
+    /// Arbitrary observations (NaN, infinities, wrong lengths, odd delays, any k)
+    /// give Ok or Err, never a panic, and Ok outputs are finite.
+    #[test]
+    fn step_never_panics(
+        xs in proptest::collection::vec(proptest::prop_oneof![proptest::num::f64::ANY, -10.0..10.0f64], 0..5),
+        lost in proptest::collection::vec(proptest::bool::ANY, 0..3),
+        tau_sc in proptest::prop_oneof![proptest::num::f64::ANY, 0.0..0.1f64],
+        tau_ca in proptest::prop_oneof![proptest::num::f64::ANY, 0.0..0.1f64],
+        k in proptest::num::u64::ANY,
+        which in 0usize..7,
+    ) {
+        let r = reference();
+        let ctx = plant_ctx(&r, "wu-chen");
+        let spec = match which {
+            0 => gao_spec(30.0, 2000.0),
+            1 => bart_spec(100.0, 0.0),
+            2 => LawSpec::Bartoszewicz { psi: 100.0, u_max: None, d_mean: 0.0, compensator: Compensator::Predictor, thiran_order: 1 },
+            3 => LawSpec::Bartoszewicz { psi: 100.0, u_max: None, d_mean: 0.0, compensator: Compensator::ThiranAllpass, thiran_order: 2 },
+            4 => LawSpec::RandomDelay { psi: 10.0, alpha_bar: 0.3, u_max: None, d_mean: 0.0 },
+            5 => LawSpec::MultiPacket { psi: 10.0, packets: vec![1, 1], u_max: None, d_mean: 0.0, compensator: Compensator::ThesisThiran, thiran_order: 1 },
+            _ => LawSpec::Multirate { psi: 10.0, lambda: 3, u_max: Some(10.0), d_mean: 0.0, compensator: Compensator::ThesisThiran, thiran_order: 1 },
+        };
+        let mut law = spec.build(&ctx).unwrap();
+        for _ in 0..3 {
+            let o = Observation { k, x: &xs, u_prev: None, tau_sc, tau_ca, lost: &lost };
+            if let Ok(out) = law.step(&o) {
+                proptest::prop_assert!(out.u.is_finite() && out.u_unsat.is_finite() && out.s.is_finite(), "{out:?}");
+            }
+        }
     }
 }

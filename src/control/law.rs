@@ -112,6 +112,10 @@ pub enum LawError {
     NotFinite { field: &'static str, index: usize, value: f64 },
     #[error("observation: {field} = {value} is out of range: must be {allowed}")]
     Observation { field: &'static str, value: f64, allowed: &'static str },
+    /// u(k) overflowed (inputs of absurd magnitude). The surface history has
+    /// advanced with the bad sample: call [`Law::reset`].
+    #[error("law output is not finite (s = {s}, u = {u}): inputs of absurd magnitude; reset the law")]
+    NonFiniteOutput { s: f64, u: f64 },
     #[error("config: {key} = {value} is out of range: must be {allowed}")]
     Config { key: String, value: String, allowed: String },
     #[error("design: {0}")]
@@ -127,7 +131,8 @@ impl LawError {
 /// A control law.
 pub trait Law: Send + std::fmt::Debug {
     fn name(&self) -> &'static str;
-    /// One period. NaN / wrong lengths / negative delays → error; state unchanged.
+    /// One period. NaN / wrong lengths / negative or ≥ 16 h delays → error,
+    /// state unchanged (except [`LawError::NonFiniteOutput`]).
     fn step(&mut self, obs: &Observation<'_>) -> Result<LawOutput, LawError>;
     /// Forget all history (as at k = 0).
     fn reset(&mut self);
@@ -316,11 +321,14 @@ fn check_finite(field: &'static str, v: &[f64]) -> Result<(), LawError> {
     Ok(())
 }
 
-fn check_delay(field: &'static str, v: f64) -> Result<(), LawError> {
-    if v.is_finite() && v >= 0.0 {
+/// Longest delay accepted, in periods (a sample older than this is a loss).
+pub const MAX_DELAY_PERIODS: f64 = 16.0;
+
+fn check_delay(field: &'static str, v: f64, h: f64) -> Result<(), LawError> {
+    if v.is_finite() && v >= 0.0 && v < MAX_DELAY_PERIODS * h {
         Ok(())
     } else {
-        Err(LawError::Observation { field, value: v, allowed: "finite and >= 0 (seconds)" })
+        Err(LawError::Observation { field, value: v, allowed: ">= 0 and < 16 h (seconds)" })
     }
 }
 
@@ -330,8 +338,8 @@ impl Law for SmcLaw {
     }
 
     fn step(&mut self, obs: &Observation<'_>) -> Result<LawOutput, LawError> {
-        check_delay("tau_sc", obs.tau_sc)?;
-        check_delay("tau_ca", obs.tau_ca)?;
+        check_delay("tau_sc", obs.tau_sc, self.h)?;
+        check_delay("tau_ca", obs.tau_ca, self.h)?;
         if let Some(u) = obs.u_prev
             && !u.is_finite()
         {
@@ -415,6 +423,10 @@ impl Law for SmcLaw {
         };
         let (target, gain) = self.reaching.target(ev.s);
         let u_unsat = (target - ev.r_next - ev.c_next * m) / (ev.c_next * self.csg) - self.d_mean;
+        if !u_unsat.is_finite() {
+            // overflow from absurd magnitudes: refuse rather than send it
+            return Err(LawError::NonFiniteOutput { s: ev.s, u: u_unsat });
+        }
         let (u, saturated) = match self.u_max {
             Some(um) if u_unsat.abs() > um => (um.copysign(u_unsat), true),
             _ => (u_unsat, false),
