@@ -12,11 +12,13 @@
 //! | [`plot`]    | PNG plots (plotters, embedded font)                                   | files|
 //! | [`config`]  | TOML configuration with validation                                    | files|
 //! | [`can`]     | CAN wire format (DBC-described frames), SocketCAN sockets, candump log | CAN  |
+//! | [`canopen`] | CANopen NMT/SDO/SYNC/PDO subset and the CiA 402 drive profile           | CAN  |
 //! | [`rt`]      | real-time helpers: absolute-time periodic timer, SCHED_FIFO, mlockall  | OS   |
 //! | [`daemon`]  | the plant emulator, controller and gateway daemons, and the demo      | CAN  |
 //! | [`cli`]     | the `dsmc` command line                                               | all  |
 
 pub mod can;
+pub mod canopen;
 pub mod cli;
 pub mod config;
 pub mod control;

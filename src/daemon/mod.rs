@@ -6,6 +6,7 @@
 //! * [`demo`]: runs all three on vcan and compares with the offline simulation.
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 
+pub mod canopen;
 pub mod common;
 pub mod controller;
 pub mod demo;
