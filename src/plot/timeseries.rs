@@ -1,0 +1,716 @@
+//! Stacked time-series panels sharing one time axis.
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{
+    DEFAULT_SIZE, FONT, PALETTE, PlotError, check_range, draw_err, figure_io, finite_range,
+    fmt_tick, pad_range,
+};
+
+/// How a series is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Style {
+    /// Straight lines between samples.
+    #[default]
+    Line,
+    /// Stairs: each value held until the next sample (zero-order hold, e.g. u(k)).
+    Step,
+    /// One dot per sample, no line (e.g. per-period delays).
+    Points,
+}
+
+/// One named signal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    pub name: String,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub style: Style,
+    /// `None`: next colour of [`PALETTE`](super::PALETTE).
+    pub color: Option<RGBColor>,
+    pub dashed: bool,
+}
+
+impl Series {
+    /// A line series.
+    pub fn line(name: impl Into<String>, x: Vec<f64>, y: Vec<f64>) -> Self {
+        Self {
+            name: name.into(),
+            x,
+            y,
+            style: Style::Line,
+            color: None,
+            dashed: false,
+        }
+    }
+    /// A stairs series (held values).
+    pub fn step(name: impl Into<String>, x: Vec<f64>, y: Vec<f64>) -> Self {
+        Self {
+            style: Style::Step,
+            ..Self::line(name, x, y)
+        }
+    }
+    /// A point series.
+    pub fn points(name: impl Into<String>, x: Vec<f64>, y: Vec<f64>) -> Self {
+        Self {
+            style: Style::Points,
+            ..Self::line(name, x, y)
+        }
+    }
+    /// Sets the colour.
+    pub fn color(mut self, c: RGBColor) -> Self {
+        self.color = Some(c);
+        self
+    }
+    /// Draws the line dashed (e.g. a reference).
+    pub fn dashed(mut self) -> Self {
+        self.dashed = true;
+        self
+    }
+
+    pub(crate) fn validate(&self, ctx: &str) -> Result<(), PlotError> {
+        let what = format!("{ctx}series '{}'", self.name);
+        if self.x.is_empty() {
+            return Err(PlotError::Empty { what });
+        }
+        if self.x.len() != self.y.len() {
+            return Err(PlotError::LengthMismatch {
+                what: format!("{what} y"),
+                expected: self.x.len(),
+                got: self.y.len(),
+            });
+        }
+        if !self.finite_points().any(|_| true) {
+            return Err(PlotError::NoFiniteData { what });
+        }
+        Ok(())
+    }
+
+    pub(crate) fn finite_points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.x
+            .iter()
+            .zip(&self.y)
+            .map(|(&x, &y)| (x, y))
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+    }
+
+    /// Runs of consecutive finite points, as polyline vertices for the style (stairs
+    /// get the extra corner vertices).
+    fn runs(&self) -> Vec<Vec<(f64, f64)>> {
+        let mut out = Vec::new();
+        let mut cur: Vec<(f64, f64)> = Vec::new();
+        for (&x, &y) in self.x.iter().zip(&self.y) {
+            if !(x.is_finite() && y.is_finite()) {
+                if !cur.is_empty() {
+                    out.push(std::mem::take(&mut cur));
+                }
+                continue;
+            }
+            if let (Style::Step, Some(&(_, py))) = (self.style, cur.last()) {
+                cur.push((x, py));
+            }
+            cur.push((x, y));
+        }
+        if !cur.is_empty() {
+            out.push(cur);
+        }
+        out
+    }
+
+    /// What is visible inside `rect` = (x0, x1, y0, y1): polylines clipped exactly to
+    /// the rectangle (plotters would clamp out-of-range vertices onto the border), or
+    /// for [`Style::Points`] the points inside, one per run.
+    pub(crate) fn clipped(&self, rect: (f64, f64, f64, f64)) -> Vec<Vec<(f64, f64)>> {
+        let (x0, x1, y0, y1) = rect;
+        if self.style == Style::Points {
+            let pts: Vec<(f64, f64)> = self
+                .finite_points()
+                .filter(|&(x, y)| x >= x0 && x <= x1 && y >= y0 && y <= y1)
+                .collect();
+            return if pts.is_empty() {
+                Vec::new()
+            } else {
+                vec![pts]
+            };
+        }
+        self.runs()
+            .iter()
+            .flat_map(|r| clip_polyline(r, rect))
+            .collect()
+    }
+}
+
+type Pt = (f64, f64);
+
+/// Liang–Barsky clip of segment a→b to the rectangle; returns the visible part and
+/// whether it starts at a / ends at b.
+fn clip_segment(
+    a: Pt,
+    b: Pt,
+    (xmin, xmax, ymin, ymax): (f64, f64, f64, f64),
+) -> Option<(Pt, Pt, bool, bool)> {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
+    for (p, q) in [
+        (-dx, a.0 - xmin),
+        (dx, xmax - a.0),
+        (-dy, a.1 - ymin),
+        (dy, ymax - a.1),
+    ] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return None;
+            }
+        } else {
+            let r = q / p;
+            if p < 0.0 {
+                if r > t1 {
+                    return None;
+                }
+                t0 = t0.max(r);
+            } else {
+                if r < t0 {
+                    return None;
+                }
+                t1 = t1.min(r);
+            }
+        }
+    }
+    let at = |t: f64| {
+        if t == 0.0 {
+            a
+        } else if t == 1.0 {
+            b
+        } else {
+            (a.0 + t * dx, a.1 + t * dy)
+        }
+    };
+    Some((at(t0), at(t1), t0 == 0.0, t1 == 1.0))
+}
+
+/// Clips a polyline to a rectangle, splitting it where it leaves and re-enters.
+pub(crate) fn clip_polyline(
+    pts: &[(f64, f64)],
+    rect: (f64, f64, f64, f64),
+) -> Vec<Vec<(f64, f64)>> {
+    let (x0, x1, y0, y1) = rect;
+    if pts.len() == 1 {
+        let (x, y) = pts[0];
+        return if x >= x0 && x <= x1 && y >= y0 && y <= y1 {
+            vec![pts.to_vec()]
+        } else {
+            Vec::new()
+        };
+    }
+    let mut out = Vec::new();
+    let mut cur: Vec<(f64, f64)> = Vec::new();
+    let mut open = false; // the previous visible piece ended at its segment's end
+    for w in pts.windows(2) {
+        match clip_segment(w[0], w[1], rect) {
+            Some((p, q, from_a, to_b)) => {
+                if !(open && from_a) {
+                    if !cur.is_empty() {
+                        out.push(std::mem::take(&mut cur));
+                    }
+                    cur.push(p);
+                }
+                cur.push(q);
+                open = to_b;
+            }
+            None => open = false,
+        }
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    out
+}
+
+/// A shaded horizontal band lo ≤ y ≤ hi across the panel (e.g. |s| ≤ δ).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub lo: f64,
+    pub hi: f64,
+    pub label: String,
+    pub color: RGBColor,
+}
+
+impl Band {
+    /// −half ≤ y ≤ half.
+    pub fn symmetric(half: f64, label: impl Into<String>) -> Self {
+        Self {
+            lo: -half.abs(),
+            hi: half.abs(),
+            label: label.into(),
+            color: RGBColor(44, 160, 44),
+        }
+    }
+    /// lo ≤ y ≤ hi.
+    pub fn new(lo: f64, hi: f64, label: impl Into<String>) -> Self {
+        Self {
+            lo,
+            hi,
+            label: label.into(),
+            color: RGBColor(44, 160, 44),
+        }
+    }
+}
+
+/// Event marks: crosses at (x, y), or, without y, triangles along the panel's bottom
+/// edge (e.g. the periods whose frame was lost).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Markers {
+    pub name: String,
+    pub x: Vec<f64>,
+    pub y: Option<Vec<f64>>,
+    pub color: RGBColor,
+}
+
+impl Markers {
+    /// Marks at times `x` along the bottom edge.
+    pub fn at_times(name: impl Into<String>, x: Vec<f64>) -> Self {
+        Self {
+            name: name.into(),
+            x,
+            y: None,
+            color: RGBColor(214, 39, 40),
+        }
+    }
+    /// Crosses at points (x, y).
+    pub fn at_points(name: impl Into<String>, x: Vec<f64>, y: Vec<f64>) -> Self {
+        Self {
+            name: name.into(),
+            x,
+            y: Some(y),
+            color: RGBColor(214, 39, 40),
+        }
+    }
+    /// Sets the colour.
+    pub fn color(mut self, c: RGBColor) -> Self {
+        self.color = c;
+        self
+    }
+}
+
+/// Where a panel puts its legend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Legend {
+    #[default]
+    UpperRight,
+    LowerRight,
+    UpperLeft,
+    LowerLeft,
+    /// No legend.
+    Hidden,
+}
+
+/// One panel of a [`TimeSeriesFigure`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Panel {
+    pub title: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub band: Option<Band>,
+    pub markers: Vec<Markers>,
+    /// Fixed y range; `None`: fitted to the data, the band and the markers.
+    pub y_range: Option<(f64, f64)>,
+    /// If set, a magnified view of this x range is drawn to the right of the panel.
+    pub zoom: Option<(f64, f64)>,
+    pub legend: Legend,
+}
+
+impl Panel {
+    pub fn new(title: impl Into<String>, y_label: impl Into<String>) -> Self {
+        Self {
+            title: title.into(),
+            y_label: y_label.into(),
+            ..Default::default()
+        }
+    }
+    /// Adds a series.
+    pub fn with(mut self, s: Series) -> Self {
+        self.series.push(s);
+        self
+    }
+    /// Sets the shaded band.
+    pub fn band(mut self, b: Band) -> Self {
+        self.band = Some(b);
+        self
+    }
+    /// Adds markers.
+    pub fn markers(mut self, m: Markers) -> Self {
+        self.markers.push(m);
+        self
+    }
+    /// Fixes the y range.
+    pub fn y_range(mut self, lo: f64, hi: f64) -> Self {
+        self.y_range = Some((lo, hi));
+        self
+    }
+    /// Moves or hides the legend.
+    pub fn legend(mut self, l: Legend) -> Self {
+        self.legend = l;
+        self
+    }
+    /// Adds a magnified view of x0 ≤ t ≤ x1 (e.g. the first samples).
+    pub fn zoom(mut self, x0: f64, x1: f64) -> Self {
+        self.zoom = Some((x0, x1));
+        self
+    }
+
+    fn validate(&self, i: usize) -> Result<(), PlotError> {
+        let ctx = format!("panel {i} '{}': ", self.title);
+        if self.series.is_empty() {
+            return Err(PlotError::Empty {
+                what: format!("{ctx}series list"),
+            });
+        }
+        for s in &self.series {
+            s.validate(&ctx)?;
+        }
+        for m in &self.markers {
+            if let Some(y) = m.y.as_ref().filter(|y| y.len() != m.x.len()) {
+                return Err(PlotError::LengthMismatch {
+                    what: format!("{ctx}markers '{}' y", m.name),
+                    expected: m.x.len(),
+                    got: y.len(),
+                });
+            }
+        }
+        if let Some(b) = &self.band {
+            check_range(&format!("{ctx}band"), (b.lo, b.hi))?;
+        }
+        if let Some(r) = self.y_range {
+            check_range(&format!("{ctx}y_range"), r)?;
+        }
+        if let Some(r) = self.zoom {
+            check_range(&format!("{ctx}zoom"), r)?;
+        }
+        Ok(())
+    }
+
+    /// y range over data with x inside `xr`, the band and point markers.
+    fn fit_y(&self, xr: (f64, f64)) -> (f64, f64) {
+        if let Some(r) = self.y_range {
+            return r;
+        }
+        let inside = |x: f64| x >= xr.0 && x <= xr.1;
+        let rect = (xr.0, xr.1, f64::NEG_INFINITY, f64::INFINITY);
+        let data = self
+            .series
+            .iter()
+            .flat_map(|s| s.clipped(rect))
+            .flatten()
+            .map(|p| p.1);
+        let marks = self
+            .markers
+            .iter()
+            .filter_map(|m| m.y.as_ref().map(|y| m.x.iter().zip(y)))
+            .flatten()
+            .filter(|(x, _)| inside(**x))
+            .map(|(_, y)| *y);
+        let band = self.band.iter().flat_map(|b| [b.lo, b.hi]);
+        let r = finite_range(data.chain(marks).chain(band))
+            // Nothing inside the window (e.g. a zoom before the first sample): all data.
+            .or_else(|| {
+                finite_range(
+                    self.series
+                        .iter()
+                        .flat_map(|s| s.finite_points())
+                        .map(|p| p.1),
+                )
+            })
+            .unwrap_or((-1.0, 1.0));
+        pad_range(r, 0.06)
+    }
+}
+
+/// Stacked panels sharing the time axis, with a figure title.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimeSeriesFigure {
+    pub title: String,
+    pub x_label: String,
+    pub panels: Vec<Panel>,
+    pub size: (u32, u32),
+    /// Shared x range; `None`: all finite x of all series.
+    pub x_range: Option<(f64, f64)>,
+}
+
+impl TimeSeriesFigure {
+    /// Empty figure with x label "t [s]" and [`DEFAULT_SIZE`].
+    pub fn new(title: impl Into<String>) -> Self {
+        Self {
+            title: title.into(),
+            x_label: "t [s]".into(),
+            panels: Vec::new(),
+            size: DEFAULT_SIZE,
+            x_range: None,
+        }
+    }
+    /// Adds a panel (drawn below the previous ones).
+    pub fn panel(mut self, p: Panel) -> Self {
+        self.panels.push(p);
+        self
+    }
+    pub fn x_label(mut self, l: impl Into<String>) -> Self {
+        self.x_label = l.into();
+        self
+    }
+    pub fn x_range(mut self, lo: f64, hi: f64) -> Self {
+        self.x_range = Some((lo, hi));
+        self
+    }
+    pub fn size(mut self, w: u32, h: u32) -> Self {
+        self.size = (w, h);
+        self
+    }
+
+    fn draw(&self, root: &DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError> {
+        if self.panels.is_empty() {
+            return Err(PlotError::Empty {
+                what: format!("figure '{}' panels", self.title),
+            });
+        }
+        for (i, p) in self.panels.iter().enumerate() {
+            p.validate(i)?;
+        }
+        let xr = match self.x_range {
+            Some(r) => {
+                check_range("x_range", r)?;
+                r
+            }
+            None => {
+                let r = finite_range(
+                    self.panels
+                        .iter()
+                        .flat_map(|p| &p.series)
+                        .flat_map(|s| s.finite_points())
+                        .map(|p| p.0),
+                )
+                .ok_or_else(|| PlotError::NoFiniteData {
+                    what: "x values".into(),
+                })?;
+                if r.0 < r.1 { r } else { pad_range(r, 0.0) }
+            }
+        };
+        let area = if self.title.is_empty() {
+            root.clone()
+        } else {
+            root.titled(&self.title, (FONT, 26)).map_err(draw_err)?
+        };
+        let n = self.panels.len();
+        let rows = area.split_evenly((n, 1));
+        let mut color_idx = 0;
+        for (i, (p, row)) in self.panels.iter().zip(rows).enumerate() {
+            let bottom = i + 1 == n;
+            let colors: Vec<RGBColor> = p
+                .series
+                .iter()
+                .map(|s| {
+                    s.color.unwrap_or_else(|| {
+                        let c = PALETTE[color_idx % PALETTE.len()];
+                        color_idx += 1;
+                        c
+                    })
+                })
+                .collect();
+            match p.zoom {
+                None => draw_panel(
+                    &row,
+                    p,
+                    &colors,
+                    xr,
+                    (&p.title, 19),
+                    &self.x_label,
+                    bottom,
+                    true,
+                )?,
+                Some(z) => {
+                    let w = row.dim_in_pixel().0;
+                    let (main, side) = row.split_horizontally((w as f64 * 0.68) as u32);
+                    draw_panel(
+                        &main,
+                        p,
+                        &colors,
+                        xr,
+                        (&p.title, 19),
+                        &self.x_label,
+                        bottom,
+                        true,
+                    )?;
+                    let t = format!("{} (magnified)", p.title);
+                    draw_panel(&side, p, &colors, z, (&t, 19), &self.x_label, bottom, false)?;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+figure_io!(TimeSeriesFigure);
+
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    p: &Panel,
+    colors: &[RGBColor],
+    xr: (f64, f64),
+    (title, title_size): (&str, u32),
+    x_label: &str,
+    bottom: bool,
+    legend: bool,
+) -> Result<(), PlotError> {
+    let yr = p.fit_y(xr);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, title_size))
+        .margin(8)
+        .margin_right(16)
+        .x_label_area_size(if bottom { 48 } else { 28 })
+        .y_label_area_size(84)
+        .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
+        .map_err(draw_err)?;
+    let (xspan, yspan) = (xr.1 - xr.0, yr.1 - yr.0);
+    let xf = move |v: &f64| fmt_tick(*v, xspan);
+    let yf = move |v: &f64| fmt_tick(*v, yspan);
+    let mut mesh = chart.configure_mesh();
+    mesh.x_labels(10)
+        .y_labels(6)
+        .x_label_formatter(&xf)
+        .y_label_formatter(&yf)
+        .y_desc(p.y_label.as_str())
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205));
+    if bottom {
+        mesh.x_desc(x_label);
+    }
+    mesh.draw().map_err(draw_err)?;
+
+    if let Some(b) = &p.band {
+        let c = b.color;
+        let (lo, hi) = (b.lo.max(yr.0), b.hi.min(yr.1));
+        if lo < hi {
+            let ann = chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(xr.0, lo), (xr.1, hi)],
+                    c.mix(0.18).filled(),
+                )))
+                .map_err(draw_err)?;
+            if !b.label.is_empty() {
+                ann.label(b.label.as_str()).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + 20, y + 6)], c.mix(0.3).filled())
+                });
+            }
+            for v in [b.lo, b.hi] {
+                if v >= yr.0 && v <= yr.1 {
+                    chart
+                        .draw_series(DashedLineSeries::new(
+                            [(xr.0, v), (xr.1, v)],
+                            6,
+                            4,
+                            c.mix(0.8).stroke_width(1),
+                        ))
+                        .map_err(draw_err)?;
+                }
+            }
+        }
+    }
+
+    for (s, &c) in p.series.iter().zip(colors) {
+        let style = c.stroke_width(2);
+        let mut labelled = false;
+        for seg in s.clipped((xr.0, xr.1, yr.0, yr.1)) {
+            let ann = match (s.style, s.dashed) {
+                (Style::Points, _) => chart
+                    .draw_series(seg.into_iter().map(|pt| Circle::new(pt, 3, c.filled())))
+                    .map_err(draw_err)?,
+                (_, true) => chart
+                    .draw_series(DashedLineSeries::new(seg, 8, 5, style))
+                    .map_err(draw_err)?,
+                (_, false) => chart
+                    .draw_series(LineSeries::new(seg, style))
+                    .map_err(draw_err)?,
+            };
+            if !labelled && !s.name.is_empty() {
+                labelled = true;
+                if s.style == Style::Points {
+                    ann.label(s.name.as_str())
+                        .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+                } else {
+                    ann.label(s.name.as_str()).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                    });
+                }
+            }
+        }
+    }
+
+    for m in &p.markers {
+        let c = m.color;
+        let inside = |x: f64| x.is_finite() && x >= xr.0 && x <= xr.1;
+        let ann = match &m.y {
+            Some(y) => {
+                let pts: Vec<(f64, f64)> =
+                    m.x.iter()
+                        .zip(y)
+                        .map(|(&x, &y)| (x, y))
+                        .filter(|&(x, y)| inside(x) && y >= yr.0 && y <= yr.1)
+                        .collect();
+                chart
+                    .draw_series(
+                        pts.into_iter()
+                            .map(|pt| Cross::new(pt, 5, c.stroke_width(2))),
+                    )
+                    .map_err(draw_err)?
+            }
+            None => {
+                let y0 = yr.0 + 0.04 * (yr.1 - yr.0);
+                let pts: Vec<(f64, f64)> =
+                    m.x.iter()
+                        .copied()
+                        .filter(|&x| inside(x))
+                        .map(|x| (x, y0))
+                        .collect();
+                chart
+                    .draw_series(
+                        pts.into_iter()
+                            .map(|pt| TriangleMarker::new(pt, 6, c.filled())),
+                    )
+                    .map_err(draw_err)?
+            }
+        };
+        if !m.name.is_empty() {
+            if m.y.is_some() {
+                ann.label(m.name.as_str())
+                    .legend(move |(x, y)| Cross::new((x + 10, y), 5, c.stroke_width(2)));
+            } else {
+                ann.label(m.name.as_str())
+                    .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, c.filled()));
+            }
+        }
+    }
+
+    let has_labels = p.series.iter().any(|s| !s.name.is_empty())
+        || p.band.as_ref().is_some_and(|b| !b.label.is_empty())
+        || p.markers.iter().any(|m| !m.name.is_empty());
+    let pos = match p.legend {
+        Legend::UpperRight => Some(SeriesLabelPosition::UpperRight),
+        Legend::LowerRight => Some(SeriesLabelPosition::LowerRight),
+        Legend::UpperLeft => Some(SeriesLabelPosition::UpperLeft),
+        Legend::LowerLeft => Some(SeriesLabelPosition::LowerLeft),
+        Legend::Hidden => None,
+    };
+    if let (true, true, Some(pos)) = (legend, has_labels, pos) {
+        chart
+            .configure_series_labels()
+            .position(pos)
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(160, 160, 160))
+            .label_font((FONT, 15))
+            .draw()
+            .map_err(draw_err)?;
+    }
+    Ok(())
+}
