@@ -226,8 +226,8 @@ fn decaying(a: f64, tend: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
 #[test]
 fn metrics_gathers_and_judges_a_decaying_run() {
     let (t, e, u, s) = decaying(4.0, 5.0);
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &e,
             u: &u,
@@ -268,8 +268,8 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
     let opts = MetricsOptions::default();
     // Growing exponential: fails (b) or (c).
     let grow: Vec<f64> = t.iter().map(|&t| (0.5 * t).exp()).collect();
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &grow,
             u: &zeros,
@@ -283,8 +283,8 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
     close(m.steady_start, 2.5, 1e-12); // fallback: half the run
     // Sustained oscillation of the initial amplitude: bounded but not converging (c).
     let osc: Vec<f64> = t.iter().map(|&t| (7.0 * t).cos()).collect();
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &osc,
             u: &zeros,
@@ -303,8 +303,8 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
         .iter()
         .map(|&t| if t < 1.0 { 1.0 - t } else { 0.01 * (t - 1.0) })
         .collect();
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &creep,
             u: &zeros,
@@ -329,8 +329,8 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
             }
         })
         .collect();
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &spike,
             u: &zeros,
@@ -347,8 +347,8 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
     // Divergence to inf in u: a result (unstable), not an error.
     let (t2, e2, mut u2, s2) = decaying(4.0, 1.0);
     u2[500] = f64::INFINITY;
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t2,
             e: &e2,
             u: &u2,
@@ -369,7 +369,7 @@ fn verdict_rejects_growth_oscillation_and_divergence() {
 #[test]
 fn metrics_options_and_structure_errors() {
     let (t, e, u, s) = decaying(4.0, 1.0);
-    let tr = Trace {
+    let tr = Signals {
         t: &t,
         e: &e,
         u: &u,
@@ -379,10 +379,10 @@ fn metrics_options_and_structure_errors() {
         band_fraction: 1.5,
         ..Default::default()
     };
-    let err = Metrics::from_trace(&tr, &bad).unwrap_err();
+    let err = Metrics::from_signals(&tr, &bad).unwrap_err();
     assert!(err.to_string().contains("band_fraction"), "{err}");
     assert!(
-        Metrics::from_trace(
+        Metrics::from_signals(
             &tr,
             &MetricsOptions {
                 tail_fraction: f64::NAN,
@@ -392,7 +392,7 @@ fn metrics_options_and_structure_errors() {
         .is_err()
     );
     assert!(
-        Metrics::from_trace(
+        Metrics::from_signals(
             &tr,
             &MetricsOptions {
                 scale: BandScale::Given(0.0),
@@ -401,31 +401,31 @@ fn metrics_options_and_structure_errors() {
         )
         .is_err()
     );
-    let short = Trace {
+    let short = Signals {
         t: &t,
         e: &e[1..],
         u: &u,
         s: &s,
     };
     assert!(matches!(
-        Metrics::from_trace(&short, &MetricsOptions::default()),
+        Metrics::from_signals(&short, &MetricsOptions::default()),
         Err(MetricsError::LengthMismatch { what: "e", .. })
     ));
-    let empty = Trace {
+    let empty = Signals {
         t: &[],
         e: &[],
         u: &[],
         s: &[],
     };
     assert!(matches!(
-        Metrics::from_trace(&empty, &MetricsOptions::default()),
+        Metrics::from_signals(&empty, &MetricsOptions::default()),
         Err(MetricsError::TooShort { .. })
     ));
     let mut tn = t.clone();
     tn[3] = f64::NAN;
     assert!(
-        Metrics::from_trace(
-            &Trace {
+        Metrics::from_signals(
+            &Signals {
                 t: &tn,
                 e: &e,
                 u: &u,
@@ -438,8 +438,8 @@ fn metrics_options_and_structure_errors() {
     // Regulating from e0 = 0 needs an explicit scale.
     let z = vec![0.0; t.len()];
     assert!(
-        Metrics::from_trace(
-            &Trace {
+        Metrics::from_signals(
+            &Signals {
                 t: &t,
                 e: &z,
                 u: &z,
@@ -449,8 +449,8 @@ fn metrics_options_and_structure_errors() {
         )
         .is_err()
     );
-    let m = Metrics::from_trace(
-        &Trace {
+    let m = Metrics::from_signals(
+        &Signals {
             t: &t,
             e: &z,
             u: &z,

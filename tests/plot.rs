@@ -481,3 +481,31 @@ fn zoom_and_fixed_ranges_clip_instead_of_clamping() {
         );
     }
 }
+
+#[test]
+fn tiny_figures_do_not_panic() {
+    let x: Vec<f64> = (0..50).map(|k| k as f64 * 0.01).collect();
+    let y: Vec<f64> = x.iter().map(|v| v.sin()).collect();
+    let mut fig =
+        TimeSeriesFigure::new("a title that is far too long for two hundred pixels").size(200, 150);
+    for i in 0..6 {
+        fig = fig.panel(
+            Panel::new(format!("p{i}"), "y")
+                .with(Series::step("s", x.clone(), y.clone()))
+                .zoom(0.0, 0.1)
+                .band(Band::symmetric(0.1, "b")),
+        );
+    }
+    let _ = fig.render_rgb();
+    let hm = Heatmap::new("h", x[..10].to_vec(), x[..5].to_vec(), vec![0.5; 50]).size(200, 150);
+    let _ = hm.render_rgb();
+    let hist = Histogram::new("h", "x")
+        .with(HistSeries::new("a", y.clone()))
+        .size(200, 150);
+    let _ = hist.render_rgb();
+    let sc = Scatter::new("s", "x", "y")
+        .with(Series::points("p", x, y))
+        .diagonal(true)
+        .size(200, 150);
+    let _ = sc.render_rgb();
+}

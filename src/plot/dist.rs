@@ -188,7 +188,7 @@ impl Histogram {
             .y_label_formatter(&yf)
             .label_style((FONT, 14))
             .axis_desc_style((FONT, 17))
-            .light_line_style(RGBColor(235, 235, 235))
+            .light_line_style(RGBColor(244, 244, 244))
             .bold_line_style(RGBColor(205, 205, 205))
             .draw()
             .map_err(draw_err)?;

@@ -14,7 +14,7 @@ pub const NO_DATA_FILL: RGBColor = RGBColor(224, 224, 224);
 const HATCH: RGBColor = RGBColor(140, 140, 140);
 
 /// Values on a rectilinear grid: `values[iy * x.len() + ix]` is the cell centred at
-/// (x[ix], y[iy]). Cell edges lie halfway between neighbouring grid values.
+/// (`x[ix]`, `y[iy]`). Cell edges lie halfway between neighbouring grid values.
 /// Non-finite values are drawn hatched grey and listed as "no data".
 #[derive(Debug, Clone, PartialEq)]
 pub struct Heatmap {

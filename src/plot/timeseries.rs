@@ -438,7 +438,7 @@ pub struct TimeSeriesFigure {
 }
 
 impl TimeSeriesFigure {
-    /// Empty figure with x label "t [s]" and [`DEFAULT_SIZE`].
+    /// Empty figure with x label `"t [s]"` and [`DEFAULT_SIZE`].
     pub fn new(title: impl Into<String>) -> Self {
         Self {
             title: title.into(),
@@ -581,7 +581,7 @@ pub(crate) fn draw_panel(
         .y_desc(p.y_label.as_str())
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(RGBColor(244, 244, 244))
         .bold_line_style(RGBColor(205, 205, 205));
     if bottom {
         mesh.x_desc(x_label);

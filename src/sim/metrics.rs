@@ -316,7 +316,7 @@ pub enum SteadyState {
     Fraction(f64),
 }
 
-/// Options for [`Metrics::from_trace`]; `Default` gives the values documented per field.
+/// Options for [`Metrics::from_signals`]; `Default` gives the values documented per field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MetricsOptions {
     /// Settling band as a fraction of the scale (default 0.02).
@@ -421,9 +421,9 @@ pub struct Verdict {
     pub reason: String,
 }
 
-/// Borrowed signals of one run, all sampled at `t`.
+/// Borrowed signals of one run, all sampled at `t` (e: error, u: control, s: sliding variable).
 #[derive(Debug, Clone, Copy)]
-pub struct Trace<'a> {
+pub struct Signals<'a> {
     pub t: &'a [f64],
     pub e: &'a [f64],
     pub u: &'a [f64],
@@ -469,7 +469,7 @@ impl Metrics {
     /// invalid options, zero scale). Non-finite e/u/s samples are *not* an error: a
     /// diverged run is a result, so it gets `stable = false`, a reason naming the
     /// first bad sample, and `None` metrics.
-    pub fn from_trace(tr: &Trace<'_>, opts: &MetricsOptions) -> Result<Metrics> {
+    pub fn from_signals(tr: &Signals<'_>, opts: &MetricsOptions) -> Result<Metrics> {
         opts.validate()?;
         let t = tr.t;
         check_time(t, 2)?;
