@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use dsmc_can::plot::*;
-use plotters::style::RGBColor;
+
 
 const W: u32 = 1200;
 const H: u32 = 900;

@@ -28,6 +28,8 @@ mod heatmap;
 mod timeseries;
 
 pub use dist::{HistSeries, Histogram, Scatter};
+/// Colour type of series, bands and markers (re-exported from plotters).
+pub use plotters::style::RGBColor;
 pub use heatmap::{Heatmap, NO_DATA_FILL, viridis};
 pub use timeseries::{Band, Legend, Markers, Panel, Series, Style, TimeSeriesFigure};
 
