@@ -75,7 +75,7 @@ const PADE13: [f64; 14] = [
 // Largest 1-norm for which degree m needs no scaling (Higham 2005, Table 2.3).
 const THETA: [(usize, f64); 4] = [
     (3, 1.495585217958292e-2),
-    (5, 2.539398330063230e-1),
+    (5, 2.539_398_330_063_23e-1),
     (7, 9.504178996162932e-1),
     (9, 2.097847961257068e0),
 ];
@@ -183,11 +183,11 @@ fn augmented(sys: &StateSpace) -> DMatrix<f64> {
     m
 }
 
+/// (e^{At}, Γ_B(t), Γ_D(t)).
+type PhiGamma = (DMatrix<f64>, DVector<f64>, DVector<f64>);
+
 /// (e^{At}, Γ_B(t), Γ_D(t)) for t ≥ 0 from one exponential.
-fn phi_gamma(
-    sys: &StateSpace,
-    t: f64,
-) -> Result<(DMatrix<f64>, DVector<f64>, DVector<f64>), DiscretizeError> {
+fn phi_gamma(sys: &StateSpace, t: f64) -> Result<PhiGamma, DiscretizeError> {
     let n = sys.n();
     let e = expm(&(augmented(sys) * t))?;
     Ok((

@@ -422,7 +422,7 @@ pub fn equivalent_control_eigs(
     let n = f.nrows();
     shape("F", f, n, n)?;
     shape("G", &col(g), n, 1)?;
-    let csm = DMatrix::from_row_slice(1, cs.len(), cs.as_slice().as_ref());
+    let csm = DMatrix::from_row_slice(1, cs.len(), cs.as_slice());
     shape("Cs", &csm, 1, n)?;
     if !alpha.is_finite() {
         return Err(LqrError::Alpha(alpha));
