@@ -21,11 +21,19 @@ fn refs() -> Value {
 }
 
 fn vec_of(v: &Value) -> Vec<f64> {
-    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect()
 }
 
 fn rows_of(v: &Value) -> Vec<Vec<f64>> {
-    v.as_array().expect("array of rows").iter().map(vec_of).collect()
+    v.as_array()
+        .expect("array of rows")
+        .iter()
+        .map(vec_of)
+        .collect()
 }
 
 fn mat_of(v: &Value) -> DMatrix<f64> {
@@ -40,7 +48,10 @@ fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
 fn assert_close(what: &str, got: &[f64], want: &[f64]) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    let err = got.iter().zip(want).fold(0.0f64, |m, (g, w)| m.max((g - w).abs()));
+    let err = got
+        .iter()
+        .zip(want)
+        .fold(0.0f64, |m, (g, w)| m.max((g - w).abs()));
     assert!(
         err <= REL * scale.max(f64::MIN_POSITIVE),
         "{what}: max error {err:e} vs scale {scale:e}\n got  {got:?}\n want {want:?}"
@@ -48,8 +59,13 @@ fn assert_close(what: &str, got: &[f64], want: &[f64]) {
 }
 
 fn plant(p: &Value) -> StateSpace {
-    StateSpace::from_rows(&rows_of(&p["a"]), &vec_of(&p["b"]), &vec_of(&p["c"]), &vec_of(&p["d"]))
-        .expect("reference plant is valid")
+    StateSpace::from_rows(
+        &rows_of(&p["a"]),
+        &vec_of(&p["b"]),
+        &vec_of(&p["c"]),
+        &vec_of(&p["d"]),
+    )
+    .expect("reference plant is valid")
 }
 
 fn check_eigs(what: &str, got: &[nalgebra::Complex<f64>], want: &Value) {
@@ -78,9 +94,21 @@ fn c2d_matches_python_control() {
     for p in refs()["plants"].as_array().unwrap() {
         let name = p["name"].as_str().unwrap();
         let d = c2d(&plant(p), p["h"].as_f64().unwrap()).unwrap();
-        assert_close(&format!("{name} F"), &row_major(&d.f), &row_major(&mat_of(&p["c2d"]["f"])));
-        assert_close(&format!("{name} G"), d.g.as_slice(), &vec_of(&p["c2d"]["g"]));
-        assert_close(&format!("{name} Gd"), d.gd.as_slice(), &vec_of(&p["c2d"]["gd"]));
+        assert_close(
+            &format!("{name} F"),
+            &row_major(&d.f),
+            &row_major(&mat_of(&p["c2d"]["f"])),
+        );
+        assert_close(
+            &format!("{name} G"),
+            d.g.as_slice(),
+            &vec_of(&p["c2d"]["g"]),
+        );
+        assert_close(
+            &format!("{name} Gd"),
+            d.gd.as_slice(),
+            &vec_of(&p["c2d"]["gd"]),
+        );
     }
 }
 
@@ -90,8 +118,16 @@ fn split_matches_quadrature() {
         let name = p["name"].as_str().unwrap();
         let tau = p["split"]["tau"].as_f64().unwrap();
         let s = split_input(&plant(p), p["h"].as_f64().unwrap(), tau).unwrap();
-        assert_close(&format!("{name} G0"), s.g0.as_slice(), &vec_of(&p["split"]["g0"]));
-        assert_close(&format!("{name} G1"), s.g1.as_slice(), &vec_of(&p["split"]["g1"]));
+        assert_close(
+            &format!("{name} G0"),
+            s.g0.as_slice(),
+            &vec_of(&p["split"]["g0"]),
+        );
+        assert_close(
+            &format!("{name} G1"),
+            s.g1.as_slice(),
+            &vec_of(&p["split"]["g1"]),
+        );
     }
 }
 
@@ -113,7 +149,11 @@ fn dlqr_lqr_lqrd_match_python_control() {
             ];
             for (kind, sol) in sols {
                 let want = &case[kind];
-                assert_close(&format!("{tag} {kind} K"), sol.k.as_slice(), &vec_of(&want["k"]));
+                assert_close(
+                    &format!("{tag} {kind} K"),
+                    sol.k.as_slice(),
+                    &vec_of(&want["k"]),
+                );
                 assert_close(
                     &format!("{tag} {kind} S"),
                     &row_major(&sol.s),
@@ -122,10 +162,15 @@ fn dlqr_lqr_lqrd_match_python_control() {
                 check_eigs(&format!("{tag} {kind} eig"), &sol.eig, want);
             }
             let cs = sliding_gain(&sys, h, &q, r, GainMethod::Dlqr).unwrap();
-            assert_close(&format!("{tag} Cs"), cs.as_slice(), &vec_of(&case["dlqr"]["k"]));
+            assert_close(
+                &format!("{tag} Cs"),
+                cs.as_slice(),
+                &vec_of(&case["dlqr"]["k"]),
+            );
             let eq = &case["equivalent"];
             let cs = RowDVector::from_row_slice(&vec_of(&eq["cs"]));
-            let e = equivalent_control_eigs(&d.f, &d.g, &cs, eq["alpha"].as_f64().unwrap()).unwrap();
+            let e =
+                equivalent_control_eigs(&d.f, &d.g, &cs, eq["alpha"].as_f64().unwrap()).unwrap();
             check_eigs(&format!("{tag} equivalent-control eig"), &e, eq);
         }
     }
@@ -135,7 +180,11 @@ fn dlqr_lqr_lqrd_match_python_control() {
 fn expm_matches_scipy() {
     for (i, c) in refs()["expm"].as_array().unwrap().iter().enumerate() {
         let e = expm(&mat_of(&c["a"])).unwrap();
-        assert_close(&format!("expm case {i}"), &row_major(&e), &row_major(&mat_of(&c["e"])));
+        assert_close(
+            &format!("expm case {i}"),
+            &row_major(&e),
+            &row_major(&mat_of(&c["e"])),
+        );
     }
 }
 
@@ -151,7 +200,11 @@ fn propagator_matches_ode_solver() {
             let x1 = prop
                 .propagate(&x0, s["u"].as_f64().unwrap(), s["d"].as_f64().unwrap(), dt)
                 .unwrap();
-            assert_close(&format!("{name} propagate dt={dt}"), x1.as_slice(), &vec_of(&s["x1"]));
+            assert_close(
+                &format!("{name} propagate dt={dt}"),
+                x1.as_slice(),
+                &vec_of(&s["x1"]),
+            );
         }
     }
 }
@@ -160,12 +213,18 @@ fn propagator_matches_ode_solver() {
 fn thiran_matches_exact_rationals_and_group_delay() {
     let r = refs();
     for c in r["thiran"].as_array().unwrap() {
-        let (d, n) = (c["d"].as_f64().unwrap(), c["order"].as_u64().unwrap() as usize);
+        let (d, n) = (
+            c["d"].as_f64().unwrap(),
+            c["order"].as_u64().unwrap() as usize,
+        );
         let den = thiran(d, n).unwrap();
         assert_close(&format!("thiran({d}, {n})"), &den, &vec_of(&c["den"]));
         // Defining property, measured by scipy near DC, and by our closed form.
         let gd_scipy = c["group_delay_near_dc"].as_f64().unwrap();
-        assert!((gd_scipy - d).abs() < 1e-8, "scipy group delay {gd_scipy} vs D {d}");
+        assert!(
+            (gd_scipy - d).abs() < 1e-8,
+            "scipy group delay {gd_scipy} vs D {d}"
+        );
         assert!((allpass_group_delay_dc(&den) - d).abs() < 1e-12);
     }
     // MATLAB's documented thiran(2.4, 1) (τ = 2.4 s, Ts = 1 s) is order 3, to its 4 digits.
@@ -173,6 +232,9 @@ fn thiran_matches_exact_rationals_and_group_delay() {
     let den = thiran(2.4, 3).unwrap();
     for (i, (g, w)) in den.iter().zip(&m).enumerate() {
         let digits = 4 - w.abs().log10().floor() as i32 - 1;
-        assert!((g - w).abs() <= 0.5 * 10f64.powi(-digits), "coef {i}: {g} vs {w}");
+        assert!(
+            (g - w).abs() <= 0.5 * 10f64.powi(-digits),
+            "coef {i}: {g} vs {w}"
+        );
     }
 }

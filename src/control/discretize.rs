@@ -29,7 +29,11 @@ pub enum DiscretizeError {
     #[error("interval dt must be finite and >= 0; got {0}")]
     Interval(f64),
     #[error("matrix must be square and finite (got {rows} x {cols}, finite = {finite})")]
-    BadMatrix { rows: usize, cols: usize, finite: bool },
+    BadMatrix {
+        rows: usize,
+        cols: usize,
+        finite: bool,
+    },
     #[error("state vector has {got} entries; the model has {expected}")]
     StateLen { expected: usize, got: usize },
     #[error("input u = {u} or disturbance d = {d} is not finite")]
@@ -43,7 +47,9 @@ pub enum DiscretizeError {
 // Padé coefficients b_0..b_m of the [m/m] approximant of e^x (Higham 2005, Table 2.3).
 const PADE3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
 const PADE5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
-const PADE7: [f64; 8] = [17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0];
+const PADE7: [f64; 8] = [
+    17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0,
+];
 const PADE9: [f64; 10] = [
     17643225600.0,
     8821612800.0,
@@ -82,7 +88,9 @@ const THETA: [(usize, f64); 4] = [
 const THETA13: f64 = 5.371920351148152e0;
 
 fn norm1(a: &DMatrix<f64>) -> f64 {
-    a.column_iter().map(|c| c.iter().map(|x| x.abs()).sum::<f64>()).fold(0.0, f64::max)
+    a.column_iter()
+        .map(|c| c.iter().map(|x| x.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
 }
 
 /// Matrix exponential e^A of a square finite matrix.
@@ -111,7 +119,11 @@ pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, DiscretizeError> {
         }
     }
     // Degree 13 with scaling A / 2^s.
-    let s = if nrm > THETA13 { (nrm / THETA13).log2().ceil().max(0.0) as i32 } else { 0 };
+    let s = if nrm > THETA13 {
+        (nrm / THETA13).log2().ceil().max(0.0) as i32
+    } else {
+        0
+    };
     let a = a * 2f64.powi(-s);
     let b = &PADE13;
     let a2 = &a * &a;
@@ -128,7 +140,11 @@ pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, DiscretizeError> {
     Ok(r)
 }
 
-fn pade_low(a: &DMatrix<f64>, b: &[f64], id: &DMatrix<f64>) -> Result<DMatrix<f64>, DiscretizeError> {
+fn pade_low(
+    a: &DMatrix<f64>,
+    b: &[f64],
+    id: &DMatrix<f64>,
+) -> Result<DMatrix<f64>, DiscretizeError> {
     let a2 = a * a;
     let mut pow = id.clone();
     let mut u_even = id * b[1];
@@ -198,7 +214,11 @@ fn phi_gamma(sys: &StateSpace, t: f64) -> Result<PhiGamma, DiscretizeError> {
 }
 
 fn check_period(h: f64) -> Result<(), DiscretizeError> {
-    if h.is_finite() && h > 0.0 { Ok(()) } else { Err(DiscretizeError::Period(h)) }
+    if h.is_finite() && h > 0.0 {
+        Ok(())
+    } else {
+        Err(DiscretizeError::Period(h))
+    }
 }
 
 /// ZOH discretisation at period `h` (python-control `c2d(sys, h, 'zoh')`).
@@ -207,7 +227,13 @@ fn check_period(h: f64) -> Result<(), DiscretizeError> {
 pub fn c2d(sys: &StateSpace, h: f64) -> Result<Discrete, DiscretizeError> {
     check_period(h)?;
     let (f, g, gd) = phi_gamma(sys, h)?;
-    Ok(Discrete { f, g, gd, c: sys.c.clone(), h })
+    Ok(Discrete {
+        f,
+        g,
+        gd,
+        c: sys.c.clone(),
+        h,
+    })
 }
 
 /// Input matrices for an actuation instant τ inside the period.
@@ -246,7 +272,11 @@ pub fn split_input(sys: &StateSpace, h: f64, tau: f64) -> Result<InputSplit, Dis
     }
     let (phi_rest, g0, _) = phi_gamma(sys, h - tau)?;
     let (_, gamma_tau, _) = phi_gamma(sys, tau)?;
-    Ok(InputSplit { tau, g0, g1: phi_rest * gamma_tau })
+    Ok(InputSplit {
+        tau,
+        g0,
+        g1: phi_rest * gamma_tau,
+    })
 }
 
 /// Largest augmented size (n + 2) handled on the stack.
@@ -316,7 +346,11 @@ impl Propagator {
         for k in 0..=k_count {
             if k > 0 {
                 // Direct exponential every 16 steps keeps the products from drifting.
-                e = if k % 16 == 0 { expm(&(&aug * (delta * k as f64)))? } else { &e * &e_delta };
+                e = if k % 16 == 0 {
+                    expm(&(&aug * (delta * k as f64)))?
+                } else {
+                    &e * &e_delta
+                };
             }
             for i in 0..n {
                 for j in 0..m {
@@ -324,7 +358,15 @@ impl Propagator {
                 }
             }
         }
-        Ok(Self { n, m, delta, max_dt, generator, table, terms })
+        Ok(Self {
+            n,
+            m,
+            delta,
+            max_dt,
+            generator,
+            table,
+            terms,
+        })
     }
 
     /// Number of states.
@@ -342,7 +384,10 @@ impl Propagator {
     /// Errors (state unchanged): wrong length, dt negative or not finite, u or d not finite.
     pub fn advance(&self, x: &mut [f64], u: f64, d: f64, dt: f64) -> Result<(), DiscretizeError> {
         if x.len() != self.n {
-            return Err(DiscretizeError::StateLen { expected: self.n, got: x.len() });
+            return Err(DiscretizeError::StateLen {
+                expected: self.n,
+                got: x.len(),
+            });
         }
         if !dt.is_finite() || dt < 0.0 {
             return Err(DiscretizeError::Interval(dt));
@@ -430,9 +475,15 @@ mod tests {
 
     #[test]
     fn expm_rejects_bad_input() {
-        assert!(matches!(expm(&DMatrix::zeros(2, 3)), Err(DiscretizeError::BadMatrix { .. })));
+        assert!(matches!(
+            expm(&DMatrix::zeros(2, 3)),
+            Err(DiscretizeError::BadMatrix { .. })
+        ));
         let nan = DMatrix::from_element(2, 2, f64::NAN);
-        assert!(matches!(expm(&nan), Err(DiscretizeError::BadMatrix { finite: false, .. })));
+        assert!(matches!(
+            expm(&nan),
+            Err(DiscretizeError::BadMatrix { finite: false, .. })
+        ));
         assert!(expm(&DMatrix::zeros(0, 0)).is_err());
     }
 
@@ -440,7 +491,10 @@ mod tests {
     fn c2d_rejects_bad_period() {
         let m = Preset::WuChen.state_space();
         for h in [0.0, -0.03, f64::NAN, f64::INFINITY] {
-            assert!(matches!(c2d(&m, h), Err(DiscretizeError::Period(_))), "h={h}");
+            assert!(
+                matches!(c2d(&m, h), Err(DiscretizeError::Period(_))),
+                "h={h}"
+            );
         }
     }
 
@@ -456,8 +510,14 @@ mod tests {
             split_input(&m, 0.03, 0.03),
             Err(DiscretizeError::DelayNotBelowPeriod { .. })
         ));
-        assert!(matches!(split_input(&m, 0.03, -1e-3), Err(DiscretizeError::Delay(_))));
-        assert!(matches!(split_input(&m, 0.03, f64::NAN), Err(DiscretizeError::Delay(_))));
+        assert!(matches!(
+            split_input(&m, 0.03, -1e-3),
+            Err(DiscretizeError::Delay(_))
+        ));
+        assert!(matches!(
+            split_input(&m, 0.03, f64::NAN),
+            Err(DiscretizeError::Delay(_))
+        ));
     }
 
     #[test]
@@ -468,7 +528,11 @@ mod tests {
             let prop = Propagator::new(&m, h).unwrap();
             let x0 = DVector::from_column_slice(&[0.7, -1.3]);
             for dt in [0.0, 1e-7, 0.0064, 0.0123456, h, 0.071] {
-                let dd = if dt > 0.0 { c2d(&m, dt).unwrap() } else { c2d(&m, 1e-300).unwrap() };
+                let dd = if dt > 0.0 {
+                    c2d(&m, dt).unwrap()
+                } else {
+                    c2d(&m, 1e-300).unwrap()
+                };
                 let want = dd.step(&x0, 2.5, -0.4);
                 let got = prop.propagate(&x0, 2.5, -0.4, dt).unwrap();
                 let tol = 1e-13 * want.norm().max(1.0);
@@ -480,12 +544,24 @@ mod tests {
     #[test]
     fn propagator_rejects_bad_input() {
         let m = Preset::WuChen.state_space();
-        assert!(matches!(Propagator::new(&m, 0.0), Err(DiscretizeError::Horizon(_))));
+        assert!(matches!(
+            Propagator::new(&m, 0.0),
+            Err(DiscretizeError::Horizon(_))
+        ));
         let p = Propagator::new(&m, 0.03).unwrap();
         let mut x = [1.0, 2.0];
-        assert!(matches!(p.advance(&mut x, 0.0, 0.0, -1.0), Err(DiscretizeError::Interval(_))));
-        assert!(matches!(p.advance(&mut x, f64::NAN, 0.0, 0.01), Err(DiscretizeError::Input { .. })));
-        assert!(matches!(p.advance(&mut [1.0], 0.0, 0.0, 0.01), Err(DiscretizeError::StateLen { .. })));
+        assert!(matches!(
+            p.advance(&mut x, 0.0, 0.0, -1.0),
+            Err(DiscretizeError::Interval(_))
+        ));
+        assert!(matches!(
+            p.advance(&mut x, f64::NAN, 0.0, 0.01),
+            Err(DiscretizeError::Input { .. })
+        ));
+        assert!(matches!(
+            p.advance(&mut [1.0], 0.0, 0.0, 0.01),
+            Err(DiscretizeError::StateLen { .. })
+        ));
         assert_eq!(x, [1.0, 2.0]);
     }
 }

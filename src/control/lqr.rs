@@ -27,7 +27,12 @@ use nalgebra::{Complex, DMatrix, DVector, RowDVector};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LqrError {
     #[error("{what}: expected {expected}, got {rows} x {cols}")]
-    Shape { what: &'static str, expected: String, rows: usize, cols: usize },
+    Shape {
+        what: &'static str,
+        expected: String,
+        rows: usize,
+        cols: usize,
+    },
     #[error("{0} contains NaN or infinity")]
     NonFinite(&'static str),
     #[error("Q must be symmetric positive semi-definite")]
@@ -92,7 +97,12 @@ fn check_problem(
 ) -> Result<(), LqrError> {
     let n = a.nrows();
     if n == 0 {
-        return Err(LqrError::Shape { what: "A", expected: "n x n, n >= 1".into(), rows: 0, cols: 0 });
+        return Err(LqrError::Shape {
+            what: "A",
+            expected: "n x n, n >= 1".into(),
+            rows: 0,
+            cols: 0,
+        });
     }
     shape("A", a, n, n)?;
     let m = b.ncols();
@@ -103,7 +113,12 @@ fn check_problem(
     if (q - q.transpose()).norm() > 1e-12 * qn {
         return Err(LqrError::QNotPsd);
     }
-    if q.clone().symmetric_eigen().eigenvalues.iter().any(|&l| l < -1e-10 * qn) {
+    if q.clone()
+        .symmetric_eigen()
+        .eigenvalues
+        .iter()
+        .any(|&l| l < -1e-10 * qn)
+    {
         return Err(LqrError::QNotPsd);
     }
     if (r - r.transpose()).norm() > 1e-12 * r.norm().max(1.0) || r.clone().cholesky().is_none() {
@@ -170,7 +185,9 @@ pub fn dare(
         }
     }
     if !converged {
-        return Err(LqrError::NoSolution("doubling iteration did not converge".into()));
+        return Err(LqrError::NoSolution(
+            "doubling iteration did not converge".into(),
+        ));
     }
     // Hewer–Newton polish: X = Acl' X Acl + Q + K' R K.
     let mut x = hk;
@@ -185,11 +202,19 @@ pub fn dare(
     let res = a.transpose() * &x * a - &x - a.transpose() * &x * b * &k + q;
     let scale = q.norm() + (a.transpose() * &x * a).norm() + x.norm();
     if res.norm() > 1e-9 * scale.max(1e-300) {
-        return Err(LqrError::NoSolution(format!("relative residual {:e}", res.norm() / scale)));
+        return Err(LqrError::NoSolution(format!(
+            "relative residual {:e}",
+            res.norm() / scale
+        )));
     }
-    let rho = sorted_eigs(&(a - b * &k)).iter().map(|z| z.norm()).fold(0.0, f64::max);
+    let rho = sorted_eigs(&(a - b * &k))
+        .iter()
+        .map(|z| z.norm())
+        .fold(0.0, f64::max);
     if rho >= 1.0 {
-        return Err(LqrError::NoSolution(format!("closed-loop spectral radius {rho}")));
+        return Err(LqrError::NoSolution(format!(
+            "closed-loop spectral radius {rho}"
+        )));
     }
     Ok(x)
 }
@@ -218,7 +243,9 @@ pub fn care(
         let lu = z.clone().lu();
         let logdet: f64 = lu.u().diagonal().iter().map(|d| d.abs().ln()).sum();
         if !logdet.is_finite() {
-            return Err(LqrError::NoSolution("Hamiltonian has imaginary-axis eigenvalues".into()));
+            return Err(LqrError::NoSolution(
+                "Hamiltonian has imaginary-axis eigenvalues".into(),
+            ));
         }
         let c = (-logdet / (2 * n) as f64).exp();
         let zi = lu
@@ -236,21 +263,26 @@ pub fn care(
         }
     }
     if !converged {
-        return Err(LqrError::NoSolution("sign iteration did not converge".into()));
+        return Err(LqrError::NoSolution(
+            "sign iteration did not converge".into(),
+        ));
     }
     // [W12; W22 + I] X = −[W11 + I; W21]  (stable subspace spanned by [I; X]).
     let idn = DMatrix::<f64>::identity(n, n);
     let mut lhs = DMatrix::<f64>::zeros(2 * n, n);
-    lhs.view_mut((0, 0), (n, n)).copy_from(&z.view((0, n), (n, n)));
-    lhs.view_mut((n, 0), (n, n)).copy_from(&(z.view((n, n), (n, n)) + &idn));
+    lhs.view_mut((0, 0), (n, n))
+        .copy_from(&z.view((0, n), (n, n)));
+    lhs.view_mut((n, 0), (n, n))
+        .copy_from(&(z.view((n, n), (n, n)) + &idn));
     let mut rhs = DMatrix::<f64>::zeros(2 * n, n);
-    rhs.view_mut((0, 0), (n, n)).copy_from(&(-(z.view((0, 0), (n, n)) + &idn)));
-    rhs.view_mut((n, 0), (n, n)).copy_from(&(-z.view((n, 0), (n, n))));
-    let mut x = sym(
-        lhs.svd(true, true)
-            .solve(&rhs, 1e-14)
-            .map_err(|e| LqrError::NoSolution(format!("least squares: {e}")))?,
-    );
+    rhs.view_mut((0, 0), (n, n))
+        .copy_from(&(-(z.view((0, 0), (n, n)) + &idn)));
+    rhs.view_mut((n, 0), (n, n))
+        .copy_from(&(-z.view((n, 0), (n, n))));
+    let mut x = sym(lhs
+        .svd(true, true)
+        .solve(&rhs, 1e-14)
+        .map_err(|e| LqrError::NoSolution(format!("least squares: {e}")))?);
     // Kleinman–Newton polish: Acl' X + X Acl = −(Q + K' R K).
     for _ in 0..2 {
         let k = &rinv * b.transpose() * &x;
@@ -263,7 +295,10 @@ pub fn care(
     let res = a.transpose() * &x + &x * a - &x * &g * &x + q;
     let scale = q.norm() + 2.0 * (a.transpose() * &x).norm() + (&x * &g * &x).norm();
     if res.norm() > 1e-9 * scale.max(1e-300) {
-        return Err(LqrError::NoSolution(format!("relative residual {:e}", res.norm() / scale)));
+        return Err(LqrError::NoSolution(format!(
+            "relative residual {:e}",
+            res.norm() / scale
+        )));
     }
     let k = &rinv * b.transpose() * &x;
     if sorted_eigs(&(a - b * &k)).iter().any(|z| z.re >= 0.0) {
@@ -297,7 +332,11 @@ pub fn dlqr(
     let s = dare(f, &b, q, &rm)?;
     let k = inv(&(&rm + b.transpose() * &s * &b), "R + G'SG")? * b.transpose() * &s * f;
     let eig = sorted_eigs(&(f - &b * &k));
-    Ok(LqrSolution { k: RowDVector::from_row_slice(k.as_slice()), s, eig })
+    Ok(LqrSolution {
+        k: RowDVector::from_row_slice(k.as_slice()),
+        s,
+        eig,
+    })
 }
 
 /// Continuous LQR for dx/dt = A x + B u, cost ∫ xᵀQx + r u²: K = r⁻¹ BᵀS
@@ -313,7 +352,11 @@ pub fn lqr(
     let s = care(a, &bm, q, &rm)?;
     let k = bm.transpose() * &s / r;
     let eig = sorted_eigs(&(a - &bm * &k));
-    Ok(LqrSolution { k: RowDVector::from_row_slice(k.as_slice()), s, eig })
+    Ok(LqrSolution {
+        k: RowDVector::from_row_slice(k.as_slice()),
+        s,
+        eig,
+    })
 }
 
 /// MATLAB `lqrd(A, B, Q, R, h)`: the discrete gain that minimises the *continuous*
@@ -357,7 +400,11 @@ pub fn lqrd(sys: &StateSpace, h: f64, q: &DMatrix<f64>, r: f64) -> Result<LqrSol
         * (g.transpose() * &s * &f + nd.transpose());
     let eig = sorted_eigs(&(&f - &g * &k));
     let _ = rm;
-    Ok(LqrSolution { k: RowDVector::from_row_slice(k.as_slice()), s, eig })
+    Ok(LqrSolution {
+        k: RowDVector::from_row_slice(k.as_slice()),
+        s,
+        eig,
+    })
 }
 
 /// How the sliding gain C_s is obtained from LQR.
@@ -469,20 +516,41 @@ mod tests {
         let m = Preset::WuChen.state_space();
         let d = c2d(&m, 0.03).unwrap();
         let q = q_diag(&[1.0, 1.0]);
-        assert!(matches!(dlqr(&d.f, &d.g, &q, 0.0), Err(LqrError::RNotPd(_))));
-        assert!(matches!(dlqr(&d.f, &d.g, &q, f64::NAN), Err(LqrError::RNotPd(_))));
-        assert!(matches!(dlqr(&d.f, &d.g, &q_diag(&[1.0, -1.0]), 1.0), Err(LqrError::QNotPsd)));
-        assert!(matches!(dlqr(&d.f, &d.g, &q_diag(&[1.0]), 1.0), Err(LqrError::Shape { .. })));
+        assert!(matches!(
+            dlqr(&d.f, &d.g, &q, 0.0),
+            Err(LqrError::RNotPd(_))
+        ));
+        assert!(matches!(
+            dlqr(&d.f, &d.g, &q, f64::NAN),
+            Err(LqrError::RNotPd(_))
+        ));
+        assert!(matches!(
+            dlqr(&d.f, &d.g, &q_diag(&[1.0, -1.0]), 1.0),
+            Err(LqrError::QNotPsd)
+        ));
+        assert!(matches!(
+            dlqr(&d.f, &d.g, &q_diag(&[1.0]), 1.0),
+            Err(LqrError::Shape { .. })
+        ));
         let nonsq = DMatrix::zeros(2, 3);
-        assert!(matches!(dlqr(&nonsq, &d.g, &q, 1.0), Err(LqrError::Shape { .. })));
+        assert!(matches!(
+            dlqr(&nonsq, &d.g, &q, 1.0),
+            Err(LqrError::Shape { .. })
+        ));
         let mut fnan = d.f.clone();
         fnan[(0, 1)] = f64::NAN;
-        assert!(matches!(dlqr(&fnan, &d.g, &q, 1.0), Err(LqrError::NonFinite("A"))));
+        assert!(matches!(
+            dlqr(&fnan, &d.g, &q, 1.0),
+            Err(LqrError::NonFinite("A"))
+        ));
         // Unstabilisable: unstable mode not reachable.
         let a = DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 2.0]);
         let b = DVector::from_column_slice(&[1.0, 0.0]);
         assert!(matches!(lqr(&a, &b, &q, 1.0), Err(LqrError::NoSolution(_))));
-        assert!(matches!(dlqr(&(a * 1.5), &b, &q, 1.0), Err(LqrError::NoSolution(_))));
+        assert!(matches!(
+            dlqr(&(a * 1.5), &b, &q, 1.0),
+            Err(LqrError::NoSolution(_))
+        ));
         assert!(matches!(
             sliding_gain(&m, -1.0, &q, 1.0, GainMethod::Dlqr),
             Err(LqrError::Discretize(DiscretizeError::Period(_)))
@@ -496,7 +564,11 @@ mod tests {
         let cs = dlqr(&d.f, &d.g, &q_diag(&[10.0, 10.0]), 1.0).unwrap().k;
         for alpha in [0.0, 0.3] {
             let e = equivalent_control_eigs(&d.f, &d.g, &cs, alpha).unwrap();
-            assert!(e.iter().any(|z| (z.re - alpha).abs() < 1e-12 && z.im.abs() < 1e-12), "{e:?}");
+            assert!(
+                e.iter()
+                    .any(|z| (z.re - alpha).abs() < 1e-12 && z.im.abs() < 1e-12),
+                "{e:?}"
+            );
         }
         assert!(matches!(
             equivalent_control_eigs(&d.f, &d.g, &cs, f64::NAN),

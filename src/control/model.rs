@@ -24,11 +24,23 @@ pub enum ModelError {
     #[error("matrix `a` must be square n x n; got {rows} x {cols}")]
     NotSquare { rows: usize, cols: usize },
     #[error("`{key}` must have {expected} entries (one per state); got {got}")]
-    Length { key: &'static str, expected: usize, got: usize },
+    Length {
+        key: &'static str,
+        expected: usize,
+        got: usize,
+    },
     #[error("`a` row {row} has {got} entries; every row needs {expected}")]
-    RaggedRow { row: usize, expected: usize, got: usize },
+    RaggedRow {
+        row: usize,
+        expected: usize,
+        got: usize,
+    },
     #[error("`{key}` contains a non-finite value ({value}) at index {index}")]
-    NonFinite { key: &'static str, index: usize, value: f64 },
+    NonFinite {
+        key: &'static str,
+        index: usize,
+        value: f64,
+    },
     #[error("unknown plant preset `{0}`; allowed: dc-motor, wu-chen")]
     UnknownPreset(String),
     #[error(
@@ -85,7 +97,11 @@ impl StateSpace {
         }
         for (key, len) in [("b", b.len()), ("c", c.len()), ("d", d.len())] {
             if len != n {
-                return Err(ModelError::Length { key, expected: n, got: len });
+                return Err(ModelError::Length {
+                    key,
+                    expected: n,
+                    got: len,
+                });
             }
         }
         // Row-major index in the error is what a user reading their TOML expects.
@@ -98,12 +114,7 @@ impl StateSpace {
     }
 
     /// Build from row-major nested vectors (the TOML shape).
-    pub fn from_rows(
-        a: &[Vec<f64>],
-        b: &[f64],
-        c: &[f64],
-        d: &[f64],
-    ) -> Result<Self, ModelError> {
+    pub fn from_rows(a: &[Vec<f64>], b: &[f64], c: &[f64], d: &[f64]) -> Result<Self, ModelError> {
         let n = a.len();
         if n == 0 || n > MAX_STATES {
             return Err(ModelError::StateCount(n));
@@ -111,9 +122,16 @@ impl StateSpace {
         for (row, r) in a.iter().enumerate() {
             if r.len() != n {
                 if row == 0 {
-                    return Err(ModelError::NotSquare { rows: n, cols: r.len() });
+                    return Err(ModelError::NotSquare {
+                        rows: n,
+                        cols: r.len(),
+                    });
                 }
-                return Err(ModelError::RaggedRow { row, expected: n, got: r.len() });
+                return Err(ModelError::RaggedRow {
+                    row,
+                    expected: n,
+                    got: r.len(),
+                });
             }
         }
         let am = DMatrix::from_fn(n, n, |i, j| a[i][j]);
@@ -155,7 +173,11 @@ pub struct DcMotorConstants {
 }
 
 /// The thesis's printed motor constants.
-pub const DC_MOTOR_CONSTANTS: DcMotorConstants = DcMotorConstants { j: 4e-6, r: 8.4, k: 0.042 };
+pub const DC_MOTOR_CONSTANTS: DcMotorConstants = DcMotorConstants {
+    j: 4e-6,
+    r: 8.4,
+    k: 0.042,
+};
 
 impl DcMotorConstants {
     /// The model these constants imply, x = [ω, θ], y = θ:
@@ -164,9 +186,12 @@ impl DcMotorConstants {
         let jr = self.j * self.r;
         let a11 = -self.k * self.k / jr;
         let b1 = self.k / jr;
-        StateSpace::from_rows(&[vec![a11, 0.0], vec![1.0, 0.0]], &[b1, 0.0], &[0.0, 1.0], &[
-            b1, 0.0,
-        ])
+        StateSpace::from_rows(
+            &[vec![a11, 0.0], vec![1.0, 0.0]],
+            &[b1, 0.0],
+            &[0.0, 1.0],
+            &[b1, 0.0],
+        )
     }
 }
 
@@ -258,14 +283,17 @@ pub struct PlantSpec {
 impl PlantSpec {
     /// Spec for a preset.
     pub fn preset(p: Preset) -> Self {
-        Self { preset: Some(p), ..Self::default() }
+        Self {
+            preset: Some(p),
+            ..Self::default()
+        }
     }
 
     /// Parse a standalone plant TOML document (top-level keys or a `[plant]` table).
     pub fn parse(text: &str) -> Result<Self, ModelError> {
-        let value: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            ModelError::Toml(e.message().to_string())
-        })?;
+        let value: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ModelError::Toml(e.message().to_string()))?;
         let inner = match (value.len(), value.get("plant")) {
             (1, Some(toml::Value::Table(t))) => t.clone(),
             _ => value,
@@ -296,7 +324,9 @@ impl PlantSpec {
         ];
         if self.preset.is_some() {
             if let Some((k, _)) = explicit.iter().find(|(_, present)| *present) {
-                return Err(ModelError::Spec(format!("`preset` cannot be combined with `{k}`")));
+                return Err(ModelError::Spec(format!(
+                    "`preset` cannot be combined with `{k}`"
+                )));
             }
             return Ok(());
         }
@@ -354,14 +384,24 @@ mod tests {
             DVector::zeros(2),
         );
         assert_eq!(e, Err(ModelError::NotSquare { rows: 2, cols: 3 }));
-        let e = StateSpace::from_rows(&[vec![0.0, 1.0], vec![0.0]], &[0.0, 1.0], &[1.0, 0.0], &[
-            0.0, 1.0,
-        ]);
+        let e = StateSpace::from_rows(
+            &[vec![0.0, 1.0], vec![0.0]],
+            &[0.0, 1.0],
+            &[1.0, 0.0],
+            &[0.0, 1.0],
+        );
         assert!(matches!(e, Err(ModelError::RaggedRow { row: 1, .. })));
         let e = StateSpace::from_rows(&[vec![f64::NAN]], &[1.0], &[1.0], &[1.0]);
         assert!(matches!(e, Err(ModelError::NonFinite { key: "a", .. })));
         let e = StateSpace::from_rows(&[vec![0.0]], &[1.0, 2.0], &[1.0], &[1.0]);
-        assert!(matches!(e, Err(ModelError::Length { key: "b", expected: 1, got: 2 })));
+        assert!(matches!(
+            e,
+            Err(ModelError::Length {
+                key: "b",
+                expected: 1,
+                got: 2
+            })
+        ));
         let e = StateSpace::from_rows(&[], &[], &[], &[]);
         assert_eq!(e, Err(ModelError::StateCount(0)));
         let big = vec![vec![0.0; 9]; 9];
@@ -370,7 +410,14 @@ mod tests {
             Err(ModelError::StateCount(9))
         );
         let e = StateSpace::from_rows(&[vec![0.0]], &[1.0], &[f64::INFINITY], &[1.0]);
-        assert!(matches!(e, Err(ModelError::NonFinite { key: "c", index: 0, .. })));
+        assert!(matches!(
+            e,
+            Err(ModelError::NonFinite {
+                key: "c",
+                index: 0,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -385,13 +432,21 @@ mod tests {
         assert_eq!(m.a[(1, 0)], -2.0);
         assert!(m.is_matched());
         // Errors name the key.
-        let e = PlantSpec::parse("preset = \"pendulum\"").unwrap_err().to_string();
+        let e = PlantSpec::parse("preset = \"pendulum\"")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("pendulum") && e.contains("dc-motor"), "{e}");
-        let e = PlantSpec::parse("preset = \"dc-motor\"\nx = 1").unwrap_err().to_string();
+        let e = PlantSpec::parse("preset = \"dc-motor\"\nx = 1")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("unknown field `x`"), "{e}");
-        let e = PlantSpec::parse("a = [[1.0]]\nb = [1.0]").unwrap_err().to_string();
+        let e = PlantSpec::parse("a = [[1.0]]\nb = [1.0]")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing `c`"), "{e}");
-        let e = PlantSpec::parse("preset = \"dc-motor\"\na = [[1.0]]").unwrap_err().to_string();
+        let e = PlantSpec::parse("preset = \"dc-motor\"\na = [[1.0]]")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("`a`"), "{e}");
         let e = PlantSpec::parse("a = [[1.0, 2.0]]\nb = [1.0]\nc=[1.0]").unwrap();
         assert!(matches!(e.build(), Err(ModelError::NotSquare { .. })));

@@ -59,8 +59,9 @@ pub fn thiran(d: f64, order: usize) -> Result<Vec<f64>, ThiranError> {
     Ok((0..=order)
         .map(|k| {
             let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
-            let prod: f64 =
-                (0..=order).map(|i| (d - n + i as f64) / (d - n + (k + i) as f64)).product();
+            let prod: f64 = (0..=order)
+                .map(|i| (d - n + i as f64) / (d - n + (k + i) as f64))
+                .product();
             sign * binom(order, k) * prod
         })
         .collect())
@@ -68,7 +69,11 @@ pub fn thiran(d: f64, order: usize) -> Result<Vec<f64>, ThiranError> {
 
 /// MATLAB's order rule N = ceil(D) for a delay of D samples (thesis 3.9), at least 1.
 pub fn default_order(d: f64) -> usize {
-    if d.is_finite() && d > 1.0 { d.ceil() as usize } else { 1 }
+    if d.is_finite() && d > 1.0 {
+        d.ceil() as usize
+    } else {
+        1
+    }
 }
 
 /// Group delay at ω = 0 of the allpass z^{−N} A(z⁻¹)/A(z) with denominator `den`:
@@ -128,7 +133,10 @@ mod tests {
     fn dc_group_delay_is_d() {
         for (d, n) in [(0.3, 1), (2.4, 3), (1.7, 2), (5.5, 6), (3.01, 4)] {
             let a = thiran(d, n).unwrap();
-            assert!((allpass_group_delay_dc(&a) - d).abs() < 1e-12, "D={d} N={n}");
+            assert!(
+                (allpass_group_delay_dc(&a) - d).abs() < 1e-12,
+                "D={d} N={n}"
+            );
         }
     }
 
@@ -148,11 +156,20 @@ mod tests {
     fn domain_checks() {
         assert_eq!(thiran(0.5, 0), Err(ThiranError::Order(0)));
         assert!(matches!(thiran(1.5, 3), Err(ThiranError::Delay { .. })));
-        assert!(matches!(thiran(f64::NAN, 1), Err(ThiranError::Delay { .. })));
+        assert!(matches!(
+            thiran(f64::NAN, 1),
+            Err(ThiranError::Delay { .. })
+        ));
         assert!(matches!(thiran(0.0, 1), Err(ThiranError::Delay { .. })));
         assert!(matches!(alpha(-0.1), Err(ThiranError::TauPrime(_))));
-        assert!(matches!(alpha(f64::INFINITY), Err(ThiranError::TauPrime(_))));
-        assert!(matches!(alpha_from_delay(0.01, 0.0), Err(ThiranError::DelayPeriod { .. })));
+        assert!(matches!(
+            alpha(f64::INFINITY),
+            Err(ThiranError::TauPrime(_))
+        ));
+        assert!(matches!(
+            alpha_from_delay(0.01, 0.0),
+            Err(ThiranError::DelayPeriod { .. })
+        ));
         assert!((alpha_from_delay(0.0064, 0.03).unwrap() - 0.0064 / 0.0364).abs() < 1e-15);
         assert_eq!(default_order(2.4), 3);
         assert_eq!(default_order(0.2), 1);
