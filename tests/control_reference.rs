@@ -238,3 +238,44 @@ fn thiran_matches_exact_rationals_and_group_delay() {
         );
     }
 }
+
+/// The thesis's printed numbers (ch. 3–4) against our designs: which design produced
+/// them. See docs/thesis-notes.md for the full table.
+#[test]
+fn printed_thesis_gains_are_explained() {
+    let h = 0.03;
+    let q1000 = q_diag(&[1000.0, 1000.0]);
+    let a210 = StateSpace::from_rows(
+        &[vec![-210.0, 0.0], vec![1.0, 0.0]],
+        &[1.0, 0.0],
+        &[0.0, 1.0],
+        &[1.0, 0.0],
+    )
+    .unwrap();
+    // Printed F (§3.6.1): F11 = 0.001836 = e^{-210 h}, not e^{-201 h}.
+    let f210 = c2d(&a210, h).unwrap().f;
+    let f201 = c2d(&Preset::DcMotor.state_space(), h).unwrap().f;
+    assert!((f210[(0, 0)] - 0.001836).abs() < 5e-7);
+    assert!((f201[(0, 0)] - 0.001836).abs() > 5e-4);
+    // Printed Cs = [2.5156 31.6288] (§3.6.2): continuous LQR with A11 = -210 gives
+    // [2.5165 31.6228] (digit transpositions), dlqr with the preset gives [0.1667 31.17].
+    let printed = [2.5156, 31.6288];
+    let k = lqr(&a210.a, &a210.b, &q1000, 1.0).unwrap().k;
+    for (g, p) in k.iter().zip(printed) {
+        assert!((g - p).abs() / p < 4e-4, "lqr(-210) {k} vs printed {printed:?}");
+    }
+    let sys = Preset::DcMotor.state_space();
+    let kd = sliding_gain(&sys, h, &q1000, 1.0, GainMethod::Dlqr).unwrap();
+    assert!((kd[0] - printed[0]).abs() / printed[0] > 0.9);
+    // Printed Wu–Chen Cs = [-1.77 -2.766] with "Q = diag(1000, 1000)" (§4.4.1): lqrd with
+    // Q = diag(10, 10) gives [-1.7768 -2.7667] (both truncate to the print); dlqr with
+    // Q = diag(10, 10) gives [-1.7754 -2.7643]; the printed Q gives [-13.96 -19.53].
+    let wc = Preset::WuChen.state_space();
+    let q10 = q_diag(&[10.0, 10.0]);
+    let kl = sliding_gain(&wc, h, &q10, 1.0, GainMethod::Lqrd).unwrap();
+    assert!(kl[0] <= -1.77 && kl[0] > -1.78 && kl[1] <= -2.766 && kl[1] > -2.767, "{kl}");
+    let kd = sliding_gain(&wc, h, &q10, 1.0, GainMethod::Dlqr).unwrap();
+    assert!((kd[0] + 1.77).abs() < 0.01 && (kd[1] + 2.766).abs() > 1e-3, "{kd}");
+    let kp = sliding_gain(&wc, h, &q1000, 1.0, GainMethod::Dlqr).unwrap();
+    assert!(kp[0] < -13.0 && kp[1] < -19.0, "{kp}");
+}
