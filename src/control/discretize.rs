@@ -42,6 +42,10 @@ pub enum DiscretizeError {
     Singular,
     #[error("propagator horizon max_dt must be finite and > 0; got {0}")]
     Horizon(f64),
+    #[error("plant too stiff for the propagator table: ||M|| max_dt = {0:e}; use a smaller max_dt")]
+    TooStiff(f64),
+    #[error("interval dt = {dt} s is more than {MAX_CHUNKS} x max_dt = {max_dt} s")]
+    IntervalTooLong { dt: f64, max_dt: f64 },
 }
 
 // Padé coefficients b_0..b_m of the [m/m] approximant of e^x (Higham 2005, Table 2.3).
@@ -178,7 +182,7 @@ pub struct Discrete {
     pub gd: DVector<f64>,
     /// C, copied from the continuous model.
     pub c: nalgebra::RowDVector<f64>,
-    /// Sampling period h [s].
+    /// Sampling period h (s).
     pub h: f64,
 }
 
@@ -249,7 +253,7 @@ pub fn c2d(sys: &StateSpace, h: f64) -> Result<Discrete, DiscretizeError> {
 /// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputSplit {
-    /// Actuation instant τ within the period [s].
+    /// Actuation instant τ within the period (s).
     pub tau: f64,
     /// Multiplies the new input u(k) (applied from τ to h).
     pub g0: DVector<f64>,
@@ -287,6 +291,8 @@ const TAYLOR_TOL: f64 = 1e-17;
 const STEP_NORM: f64 = 0.05;
 /// Cap on table entries (memory ≤ 4097 · 100 · 8 B ≈ 3.3 MB at n = 8).
 const MAX_TABLE: usize = 4096;
+/// Longest interval accepted by [`Propagator::advance`], in units of max_dt.
+pub const MAX_CHUNKS: f64 = 1e6;
 
 /// Exact propagation x(t+Δt) = e^{AΔt} x + Γ_B(Δt) u + Γ_D(Δt) d for constant u, d.
 ///
@@ -296,8 +302,9 @@ const MAX_TABLE: usize = 4096;
 /// vector [x; u; d] (Horner, p terms, p chosen so the truncation error is ≤ 1e-17) and
 /// then E_k. Δt > max_dt is done in chunks of max_dt.
 ///
-/// Cost per call (Δt ≤ max_dt): (p + 1)·n·(n+2) multiply-adds, p ≈ 9; 80 for n = 2 —
-/// tens of nanoseconds, no heap allocation. Setup: about K + 1 small exponentials;
+/// Cost per call (Δt ≤ max_dt): (p + 1)·n·(n+2) multiply-adds, p ≈ 9; 80 for n = 2,
+/// about 0.1 µs optimised (≈ 4 M periods/s at two calls per period on the dev machine),
+/// no heap allocation. Setup: about K + 1 small exponentials;
 /// memory (K+1)·n·(n+2) doubles (DC motor, max_dt = 30 ms: ‖M‖₁ = 202, K = 61, 4 KB).
 /// Accuracy: that of [`expm`] plus ~1e-16 per call.
 #[derive(Debug, Clone)]
@@ -328,6 +335,9 @@ impl Propagator {
         let delta = max_dt / k_count as f64;
         // Smallest p with x^{p+1}/(p+1)! · e^x ≤ tol, x = ‖M‖δ/2.
         let x = nrm * delta / 2.0;
+        if x > 1.0 {
+            return Err(DiscretizeError::TooStiff(nrm * max_dt));
+        }
         let mut terms = 1;
         let mut term = x;
         while term * x.exp() > TAYLOR_TOL && terms < 30 {
@@ -391,6 +401,12 @@ impl Propagator {
         }
         if !dt.is_finite() || dt < 0.0 {
             return Err(DiscretizeError::Interval(dt));
+        }
+        if dt > MAX_CHUNKS * self.max_dt {
+            return Err(DiscretizeError::IntervalTooLong {
+                dt,
+                max_dt: self.max_dt,
+            });
         }
         if !u.is_finite() || !d.is_finite() {
             return Err(DiscretizeError::Input { u, d });
@@ -561,6 +577,10 @@ mod tests {
         assert!(matches!(
             p.advance(&mut [1.0], 0.0, 0.0, 0.01),
             Err(DiscretizeError::StateLen { .. })
+        ));
+        assert!(matches!(
+            p.advance(&mut x, 0.0, 0.0, 1e5),
+            Err(DiscretizeError::IntervalTooLong { .. })
         ));
         assert_eq!(x, [1.0, 2.0]);
     }

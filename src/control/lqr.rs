@@ -365,7 +365,7 @@ pub fn lqr(
 /// computed by one exponential (Van Loan 1978); then a DARE with cross term.
 /// `eig` are those of F − G K.
 pub fn lqrd(sys: &StateSpace, h: f64, q: &DMatrix<f64>, r: f64) -> Result<LqrSolution, LqrError> {
-    let rm = check_r(r)?;
+    check_r(r)?;
     let n = sys.n();
     shape("Q", q, n, n)?;
     if !h.is_finite() || h <= 0.0 {
@@ -399,7 +399,6 @@ pub fn lqrd(sys: &StateSpace, h: f64, q: &DMatrix<f64>, r: f64) -> Result<LqrSol
     let k = inv(&(&rd + g.transpose() * &s * &g), "R_d + G'SG")?
         * (g.transpose() * &s * &f + nd.transpose());
     let eig = sorted_eigs(&(&f - &g * &k));
-    let _ = rm;
     Ok(LqrSolution {
         k: RowDVector::from_row_slice(k.as_slice()),
         s,

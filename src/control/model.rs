@@ -164,11 +164,11 @@ impl StateSpace {
 /// (e^{−210·0.03} = 0.001836); see docs/thesis-notes.md.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DcMotorConstants {
-    /// Rotor inertia J_m [kg m²].
+    /// Rotor inertia J_m (kg m²).
     pub j: f64,
-    /// Terminal resistance R_m [Ω].
+    /// Terminal resistance R_m (Ω).
     pub r: f64,
-    /// Back-emf / torque constant K_m [V/(rad/s)].
+    /// Back-emf / torque constant K_m (V/(rad/s)).
     pub k: f64,
 }
 
