@@ -584,4 +584,34 @@ mod tests {
         ));
         assert_eq!(x, [1.0, 2.0]);
     }
+
+    proptest::proptest! {
+        /// Random 3-state plants: propagating dt1 then dt2 equals propagating dt1 + dt2,
+        /// and e^{A t} e^{-A t} = I.
+        #[test]
+        fn propagation_composes(
+            a in proptest::collection::vec(-5.0f64..5.0, 9),
+            x in proptest::collection::vec(-1.0f64..1.0, 3),
+            dt1 in 0.0f64..0.05,
+            dt2 in 0.0f64..0.05,
+            u in -2.0f64..2.0,
+        ) {
+            let sys = StateSpace::from_rows(
+                &[a[0..3].to_vec(), a[3..6].to_vec(), a[6..9].to_vec()],
+                &[0.0, 0.5, 1.0],
+                &[1.0, 0.0, 0.0],
+                &[1.0, 0.0, 0.0],
+            ).unwrap();
+            let p = Propagator::new(&sys, 0.03).unwrap();
+            let x0 = DVector::from_vec(x);
+            let two = p.propagate(&p.propagate(&x0, u, 0.3, dt1).unwrap(), u, 0.3, dt2).unwrap();
+            let one = p.propagate(&x0, u, 0.3, dt1 + dt2).unwrap();
+            proptest::prop_assert!((&two - &one).norm() <= 1e-12 * (1.0 + one.norm()));
+            let at = &sys.a * (dt1 + dt2) * 10.0;
+            let (ep, em) = (expm(&at).unwrap(), expm(&(-at)).unwrap());
+            let err = (&ep * &em - DMatrix::<f64>::identity(3, 3)).norm();
+            // Relative to the conditioning of the product.
+            proptest::prop_assert!(err <= 1e-13 * ep.norm() * em.norm(), "err {}", err);
+        }
+    }
 }
