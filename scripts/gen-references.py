@@ -13,6 +13,7 @@ Sources (none of them is our Rust code):
   * dlqr / lqr:        python-control `dlqr` / `lqr` (scipy Riccati solvers, no slycot)
   * lqrd:              Van Loan integrals by scipy expm + python-control dlqr with N
   * expm samples:      scipy.linalg.expm
+  * Riccati cases:     scipy.linalg.solve_discrete_are / solve_continuous_are
   * propagation:       scipy.integrate.solve_ivp (DOP853, rtol 1e-13) of dx/dt = Ax+Bu+Dd
   * Thiran:            exact rational arithmetic (fractions.Fraction) of the defining
                        product formula, plus scipy.signal.group_delay near w = 0
@@ -85,6 +86,18 @@ EXPM_CASES = [
     [[1.0, 2.0, 3.0], [0.0, 1.0, 4.0], [0.0, 0.0, 1.0]],  # defective
     [[-50.0, 49.0, 0.5], [0.3, -1.0, 2.0], [-7.0, 0.1, -0.2]],
     [[1e-8, 0.0], [2e-9, -3e-8]],
+]
+
+# Riccati edge cases for the general solvers (B may have several columns).
+RICCATI_CASES = [
+    # kind, A, B, Q, R
+    ("dare", [[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [[1.0, 0.0], [0.0, 1.0]], [[1.0]]),  # singular A
+    ("dare", [[0.0, 1.0], [-1.0, 0.0]], [[0.0], [1.0]], [[1.0, 0.0], [0.0, 0.0]], [[0.1]]),  # poles on |z| = 1
+    ("dare", [[1.2, 0.5, 0.0], [0.0, 0.9, 0.3], [0.1, 0.0, 1.05]], [[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]],
+     [[2.0, 0.1, 0.0], [0.1, 1.0, 0.0], [0.0, 0.0, 0.5]], [[1.0, 0.2], [0.2, 3.0]]),  # 2 inputs
+    ("care", [[0.0, 1.0], [-4.0, 0.0]], [[0.0], [1.0]], [[1.0, 0.0], [0.0, 0.0]], [[0.01]]),  # poles on jw
+    ("care", [[1.0, 2.0, 0.0], [0.0, -3.0, 1.0], [0.5, 0.0, 0.2]], [[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]],
+     [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]], [[2.0, 0.5], [0.5, 1.0]]),  # 2 inputs
 ]
 
 THIRAN_CASES = [(2.4, 3), (2.4, 1), (0.5, 1), (1.7, 2), (3.3, 4), (5.5, 6)]
@@ -219,6 +232,14 @@ def main():
         },
         "plants": [plant_refs(*p) for p in PLANTS],
         "expm": [{"a": a, "e": expm(mat(a)).tolist()} for a in EXPM_CASES],
+        "riccati": [
+            {
+                "kind": kind, "a": a, "b": b, "q": q, "r": r,
+                "x": (scipy.linalg.solve_discrete_are if kind == "dare" else scipy.linalg.solve_continuous_are)(
+                    mat(a), mat(b), mat(q), mat(r)).tolist(),
+            }
+            for kind, a, b, q, r in RICCATI_CASES
+        ],
         "thiran": thiran_refs(),
         "matlab_thiran_2_4": {
             "source": "MathWorks documentation, thiran(2.4, 1): tau = 2.4 s, Ts = 1 s, order ceil(2.4) = 3",

@@ -7,7 +7,7 @@
 
 use dsmc_can::control::discretize::{Propagator, c2d, expm, split_input};
 use dsmc_can::control::lqr::{
-    GainMethod, dlqr, equivalent_control_eigs, lqr, lqrd, q_diag, sliding_gain,
+    GainMethod, care, dare, dlqr, equivalent_control_eigs, lqr, lqrd, q_diag, sliding_gain,
 };
 use dsmc_can::control::model::{Preset, StateSpace};
 use dsmc_can::control::thiran::{allpass_group_delay_dc, thiran};
@@ -177,6 +177,30 @@ fn dlqr_lqr_lqrd_match_python_control() {
 }
 
 #[test]
+fn riccati_edge_cases_match_scipy() {
+    for (i, c) in refs()["riccati"].as_array().unwrap().iter().enumerate() {
+        let (a, b, q, r) = (
+            mat_of(&c["a"]),
+            mat_of(&c["b"]),
+            mat_of(&c["q"]),
+            mat_of(&c["r"]),
+        );
+        let kind = c["kind"].as_str().unwrap();
+        let x = if kind == "dare" {
+            dare(&a, &b, &q, &r)
+        } else {
+            care(&a, &b, &q, &r)
+        }
+        .unwrap_or_else(|e| panic!("riccati case {i} ({kind}): {e}"));
+        assert_close(
+            &format!("riccati case {i} ({kind})"),
+            &row_major(&x),
+            &row_major(&mat_of(&c["x"])),
+        );
+    }
+}
+
+#[test]
 fn expm_matches_scipy() {
     for (i, c) in refs()["expm"].as_array().unwrap().iter().enumerate() {
         let e = expm(&mat_of(&c["a"])).unwrap();
@@ -262,7 +286,10 @@ fn printed_thesis_gains_are_explained() {
     let printed = [2.5156, 31.6288];
     let k = lqr(&a210.a, &a210.b, &q1000, 1.0).unwrap().k;
     for (g, p) in k.iter().zip(printed) {
-        assert!((g - p).abs() / p < 4e-4, "lqr(-210) {k} vs printed {printed:?}");
+        assert!(
+            (g - p).abs() / p < 4e-4,
+            "lqr(-210) {k} vs printed {printed:?}"
+        );
     }
     let sys = Preset::DcMotor.state_space();
     let kd = sliding_gain(&sys, h, &q1000, 1.0, GainMethod::Dlqr).unwrap();
@@ -273,9 +300,15 @@ fn printed_thesis_gains_are_explained() {
     let wc = Preset::WuChen.state_space();
     let q10 = q_diag(&[10.0, 10.0]);
     let kl = sliding_gain(&wc, h, &q10, 1.0, GainMethod::Lqrd).unwrap();
-    assert!(kl[0] <= -1.77 && kl[0] > -1.78 && kl[1] <= -2.766 && kl[1] > -2.767, "{kl}");
+    assert!(
+        kl[0] <= -1.77 && kl[0] > -1.78 && kl[1] <= -2.766 && kl[1] > -2.767,
+        "{kl}"
+    );
     let kd = sliding_gain(&wc, h, &q10, 1.0, GainMethod::Dlqr).unwrap();
-    assert!((kd[0] + 1.77).abs() < 0.01 && (kd[1] + 2.766).abs() > 1e-3, "{kd}");
+    assert!(
+        (kd[0] + 1.77).abs() < 0.01 && (kd[1] + 2.766).abs() > 1e-3,
+        "{kd}"
+    );
     let kp = sliding_gain(&wc, h, &q1000, 1.0, GainMethod::Dlqr).unwrap();
     assert!(kp[0] < -13.0 && kp[1] < -19.0, "{kp}");
 }
