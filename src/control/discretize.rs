@@ -188,8 +188,15 @@ pub struct Discrete {
 
 impl Discrete {
     /// One period with constant u and d: F x + G u + G_d d.
-    pub fn step(&self, x: &DVector<f64>, u: f64, d: f64) -> DVector<f64> {
-        &self.f * x + &self.g * u + &self.gd * d
+    /// Errors if `x` has the wrong length.
+    pub fn step(&self, x: &DVector<f64>, u: f64, d: f64) -> Result<DVector<f64>, DiscretizeError> {
+        if x.len() != self.f.nrows() {
+            return Err(DiscretizeError::StateLen {
+                expected: self.f.nrows(),
+                got: x.len(),
+            });
+        }
+        Ok(&self.f * x + &self.g * u + &self.gd * d)
     }
 }
 
@@ -549,7 +556,7 @@ mod tests {
                 } else {
                     c2d(&m, 1e-300).unwrap()
                 };
-                let want = dd.step(&x0, 2.5, -0.4);
+                let want = dd.step(&x0, 2.5, -0.4).unwrap();
                 let got = prop.propagate(&x0, 2.5, -0.4, dt).unwrap();
                 let tol = 1e-13 * want.norm().max(1.0);
                 assert!((&got - &want).norm() < tol, "{p} dt={dt}: {got} vs {want}");

@@ -68,10 +68,18 @@ pub fn q_diag(d: &[f64]) -> DMatrix<f64> {
     DMatrix::from_diagonal(&DVector::from_column_slice(d))
 }
 
-fn sorted_eigs(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
-    let mut e: Vec<Complex<f64>> = m.clone().complex_eigenvalues().iter().copied().collect();
+/// Eigenvalues sorted by (re, im); a bounded Schur iteration, so never hangs.
+fn sorted_eigs(m: &DMatrix<f64>) -> Result<Vec<Complex<f64>>, LqrError> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(LqrError::NoSolution(
+            "closed-loop matrix is not finite".into(),
+        ));
+    }
+    let schur = nalgebra::linalg::Schur::try_new(m.clone(), f64::EPSILON, 100_000)
+        .ok_or_else(|| LqrError::NoSolution("eigenvalue iteration did not converge".into()))?;
+    let mut e: Vec<Complex<f64>> = schur.complex_eigenvalues().iter().copied().collect();
     e.sort_by(|a, b| a.re.total_cmp(&b.re).then(a.im.total_cmp(&b.im)));
-    e
+    Ok(e)
 }
 
 fn shape(what: &'static str, m: &DMatrix<f64>, r: usize, c: usize) -> Result<(), LqrError> {
@@ -207,7 +215,7 @@ pub fn dare(
             res.norm() / scale
         )));
     }
-    let rho = sorted_eigs(&(a - b * &k))
+    let rho = sorted_eigs(&(a - b * &k))?
         .iter()
         .map(|z| z.norm())
         .fold(0.0, f64::max);
@@ -301,7 +309,7 @@ pub fn care(
         )));
     }
     let k = &rinv * b.transpose() * &x;
-    if sorted_eigs(&(a - b * &k)).iter().any(|z| z.re >= 0.0) {
+    if sorted_eigs(&(a - b * &k))?.iter().any(|z| z.re >= 0.0) {
         return Err(LqrError::NoSolution("closed loop not Hurwitz".into()));
     }
     Ok(x)
@@ -331,7 +339,7 @@ pub fn dlqr(
     let b = col(g);
     let s = dare(f, &b, q, &rm)?;
     let k = inv(&(&rm + b.transpose() * &s * &b), "R + G'SG")? * b.transpose() * &s * f;
-    let eig = sorted_eigs(&(f - &b * &k));
+    let eig = sorted_eigs(&(f - &b * &k))?;
     Ok(LqrSolution {
         k: RowDVector::from_row_slice(k.as_slice()),
         s,
@@ -351,7 +359,7 @@ pub fn lqr(
     let bm = col(b);
     let s = care(a, &bm, q, &rm)?;
     let k = bm.transpose() * &s / r;
-    let eig = sorted_eigs(&(a - &bm * &k));
+    let eig = sorted_eigs(&(a - &bm * &k))?;
     Ok(LqrSolution {
         k: RowDVector::from_row_slice(k.as_slice()),
         s,
@@ -398,7 +406,7 @@ pub fn lqrd(sys: &StateSpace, h: f64, q: &DMatrix<f64>, r: f64) -> Result<LqrSol
     let s = dare(&at, &g, &qt, &rd)?;
     let k = inv(&(&rd + g.transpose() * &s * &g), "R_d + G'SG")?
         * (g.transpose() * &s * &f + nd.transpose());
-    let eig = sorted_eigs(&(&f - &g * &k));
+    let eig = sorted_eigs(&(&f - &g * &k))?;
     Ok(LqrSolution {
         k: RowDVector::from_row_slice(k.as_slice()),
         s,
@@ -479,7 +487,11 @@ pub fn equivalent_control_eigs(
     }
     let row = (cs * f - cs * alpha) / csg;
     let m = f - g * row;
-    Ok(sorted_eigs(&m))
+    // Schur iteration on non-finite data would not terminate.
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(LqrError::SingularCsG(csg));
+    }
+    sorted_eigs(&m)
 }
 
 #[cfg(test)]
