@@ -537,7 +537,7 @@ fn candump_log_round_trip() {
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines[0], "(1699999999.123456) vcan0 104#07E703300000A0BF");
     assert_eq!(lines[1], "(1699999999.123457) vcan0 100#03DEBC0A");
-    assert_eq!(lines[2], "(1699999999.123458) vcan0 110##0010100100000803F000000C0");
+    assert_eq!(lines[2], "(1699999999.123458) vcan0 110##4010100100000803F000000C0");
     assert!(lines[3].starts_with("(1699999999.123459) vcan0 12345664#"), "{}", lines[3]);
     assert_eq!(lines[4], "(5.000001) vcan1 20000004#0010000000000000");
     let recs = read_log(text.as_bytes()).unwrap();

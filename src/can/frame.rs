@@ -5,7 +5,10 @@
 //! never allocate and never panic: every malformed input is a [`WireError`].
 
 use super::ids::{FrameKind, IdMap, MAX_INPUTS, MAX_STATES, NodeKind, split_id};
+use socketcan::id::FdFlags;
 use socketcan::{CanAnyFrame, CanDataFrame, CanFdFrame, CanRemoteFrame, EmbeddedFrame, Id};
+
+const FDF: u8 = 0x04;
 
 /// Width of the µs timestamps carried in control frames.
 pub const STAMP_BITS: u32 = 20;
@@ -206,6 +209,9 @@ pub struct WireFrame {
     pub fd: bool,
     /// Remote request (only ever produced when receiving).
     pub rtr: bool,
+    /// CAN FD flags (BRS 0x1, ESI 0x2, FDF 0x4); FD frames are built with FDF,
+    /// as Linux (>= 5.14) marks every FD frame. Not part of the protocol.
+    pub fd_flags: u8,
     pub len: u8,
     pub data: [u8; 64],
 }
@@ -215,7 +221,8 @@ impl WireFrame {
         let mut data = [0u8; 64];
         let n = payload.len().min(64);
         data[..n].copy_from_slice(&payload[..n]);
-        Self { id, fd, rtr: false, len: n as u8, data }
+        let fd_flags = if fd { FDF } else { 0 };
+        Self { id, fd, rtr: false, fd_flags, len: n as u8, data }
     }
 
     pub fn data(&self) -> &[u8] {
@@ -236,7 +243,8 @@ impl WireFrame {
             return CanRemoteFrame::new_remote(self.id, usize::from(self.len)).map(CanAnyFrame::Remote);
         }
         if self.fd {
-            CanFdFrame::new(self.id, self.data()).map(CanAnyFrame::Fd)
+            CanFdFrame::with_flags(self.id, self.data(), FdFlags::from_bits_truncate(self.fd_flags))
+                .map(CanAnyFrame::Fd)
         } else {
             CanDataFrame::new(self.id, self.data()).map(CanAnyFrame::Normal)
         }
@@ -246,7 +254,11 @@ impl WireFrame {
     pub fn from_can(frame: &CanAnyFrame) -> Result<Self, WireError> {
         match frame {
             CanAnyFrame::Normal(f) => Ok(Self::new(f.id(), false, f.data())),
-            CanAnyFrame::Fd(f) => Ok(Self::new(f.id(), true, f.data())),
+            CanAnyFrame::Fd(f) => {
+                let mut w = Self::new(f.id(), true, f.data());
+                w.fd_flags = f.flags().bits();
+                Ok(w)
+            }
             CanAnyFrame::Remote(f) => {
                 let mut w = Self::new(f.id(), false, &[]);
                 w.rtr = true;
@@ -266,7 +278,11 @@ impl WireFrame {
             s.push_str("#R");
             return s;
         }
-        s.push_str(if self.fd { "##0" } else { "#" });
+        if self.fd {
+            let _ = write!(s, "##{:X}", self.fd_flags & 0x0F);
+        } else {
+            s.push('#');
+        }
         for b in self.data() {
             let _ = write!(s, "{b:02X}");
         }

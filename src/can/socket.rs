@@ -7,7 +7,7 @@
 
 use super::frame::WireFrame;
 use socketcan::{
-    CanAddr, CanAnyFrame, CanDataFrame, CanFdSocket, CanFrame, CanRemoteFrame, CanSocket,
+    CanAddr, CanAnyFrame, CanFdSocket, CanFrame, CanSocket,
     EmbeddedFrame, Socket, SocketOptions,
 };
 use std::io;
@@ -409,17 +409,10 @@ impl CanBus {
     /// `tx_attempts` times with a short growing wait, counting each hit.
     pub fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
         let bad = |reason| SocketError::BadFrame { ifname: self.ifname.clone(), reason };
-        let any = if frame.rtr {
-            CanRemoteFrame::new_remote(frame.id, usize::from(frame.len)).map(CanAnyFrame::Remote)
-        } else if frame.fd {
-            if !self.opts.fd {
-                return Err(bad("CAN FD frame on a classic socket (open with BusOptions { fd: true })"));
-            }
-            socketcan::CanFdFrame::new(frame.id, frame.data()).map(CanAnyFrame::Fd)
-        } else {
-            CanDataFrame::new(frame.id, frame.data()).map(CanAnyFrame::Normal)
+        if frame.fd && !self.opts.fd {
+            return Err(bad("CAN FD frame on a classic socket (open with BusOptions { fd: true })"));
         }
-        .ok_or_else(|| bad("invalid data length for the frame type"))?;
+        let any = frame.to_can().ok_or_else(|| bad("invalid data length for the frame type"))?;
         self.send_can(&any)
     }
 
