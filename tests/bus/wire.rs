@@ -54,9 +54,9 @@ fn classic_messages(k: u32, t_ns: i64) -> Vec<Message> {
         Message::DelayReport(DelayReport {
             seq,
             frame: FrameKind::Sensor((k % 8) as u8),
-            direction: if k % 2 == 0 { Direction::AtoB } else { Direction::BtoA },
+            direction: if k.is_multiple_of(2) { Direction::AtoB } else { Direction::BtoA },
             frame_seq: seq.wrapping_sub(1),
-            delay_us: if k % 5 == 0 { None } else { Some(6400 + k) },
+            delay_us: if k.is_multiple_of(5) { None } else { Some(6400 + k) },
             drops: k as u16,
         }),
         Message::Status(Status {
@@ -74,7 +74,7 @@ fn classic_messages(k: u32, t_ns: i64) -> Vec<Message> {
             seq,
             index,
             count,
-            kind: if k % 3 == 0 { SampleKind::Output } else { SampleKind::State },
+            kind: if k.is_multiple_of(3) { SampleKind::Output } else { SampleKind::State },
             t_us,
             value: x + f32::from(index) * 1e-3,
         }));
