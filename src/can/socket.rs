@@ -150,6 +150,10 @@ pub struct BusOptions {
     pub tx_attempts: u32,
     /// Wait between attempts (doubles each time, capped at 8x).
     pub tx_retry_wait: Duration,
+    /// Receive buffer in bytes (SO_RCVBUFFORCE when permitted, else SO_RCVBUF,
+    /// which the kernel caps at net.core.rmem_max); `None` keeps the default. A receiver that cannot
+    /// keep up with a burst loses frames in the kernel; raise it for gateways.
+    pub rcvbuf: Option<usize>,
 }
 
 impl Default for BusOptions {
@@ -162,6 +166,7 @@ impl Default for BusOptions {
             recv_own: false,
             tx_attempts: 20,
             tx_retry_wait: Duration::from_micros(50),
+            rcvbuf: None,
         }
     }
 }
@@ -252,6 +257,13 @@ fn configure_socket<S: Socket + SocketOptions>(o: &S, opts: &BusOptions) -> io::
         None => o.set_filter_accept_all()?,
         Some(f) if f.is_empty() => o.set_filter_drop_all()?,
         Some(f) => o.set_filters(f)?,
+    }
+    if let Some(n) = opts.rcvbuf {
+        let n = n.min(i32::MAX as usize / 2) as libc::c_int;
+        // SO_RCVBUFFORCE passes net.core.rmem_max (needs CAP_NET_ADMIN); else plain SO_RCVBUF.
+        if o.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUFFORCE, n).is_err() {
+            o.set_socket_option_int(libc::SOL_SOCKET, libc::SO_RCVBUF, n)?;
+        }
     }
     o.set_nonblocking(true)
 }

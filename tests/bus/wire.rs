@@ -526,3 +526,21 @@ fn wire_raw_fd_polls_and_timeouts() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn wire_large_receive_buffer_holds_a_burst() {
+    let v = TempVcan::new();
+    let map = IdMap::default();
+    let tx = classic(&v.name);
+    let rx = bus(&v.name, BusOptions { rcvbuf: Some(8 << 20), ..BusOptions::default() });
+    let n = 3000u32;
+    for k in 0..n {
+        tx.send(&SyncFrame { counter: k as u8, t_us: k }.encode(&map).unwrap()).unwrap();
+    }
+    // Nothing was read during the burst; every frame must still be queued, in order.
+    for k in 0..n {
+        let f = next_frame(&rx).frame;
+        assert_eq!(Message::decode_frame(&f, &map).unwrap(), Message::Sync(SyncFrame { counter: k as u8, t_us: k }), "frame {k}");
+    }
+    assert!(rx.try_recv().unwrap().is_none());
+}
