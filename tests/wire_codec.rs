@@ -509,6 +509,9 @@ fn sample_assembler_reassembles_and_supersedes() {
     let Assembly::Superseded(old) = a.push(&sensor(12, 2, 3, 7.0)) else { panic!("not superseded") };
     assert_eq!((old.seq, old.have, old.is_complete()), (11, 0b101, false));
     assert_eq!(a.pending().map(|s| (s.seq, s.have)), Some((12, 0b100)));
+    // Hand-built packets that no decoder would produce are ignored, not a panic.
+    assert_eq!(a.push(&sensor(12, 9, 12, 1.0)), Assembly::Ignored);
+    assert_eq!(a.push(&sensor(12, 0, 0, 1.0)), Assembly::Ignored);
     // Across the counter wrap.
     let mut a = SampleAssembler::new();
     a.push(&sensor(255, 0, 2, 1.0));

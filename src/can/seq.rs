@@ -188,6 +188,10 @@ impl SampleAssembler {
     }
 
     pub fn push(&mut self, p: &SensorFrame) -> Assembly {
+        // Decoded frames always satisfy this; hand-built ones might not.
+        if p.count == 0 || usize::from(p.count) > MAX_STATES || p.index >= p.count {
+            return Assembly::Ignored;
+        }
         let start = |p: &SensorFrame| {
             let mut values = [0f32; MAX_STATES];
             values[usize::from(p.index)] = p.value;
