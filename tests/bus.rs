@@ -10,6 +10,8 @@ mod common;
 mod daemons;
 #[path = "bus/gateway.rs"]
 mod gateway;
+#[path = "bus/robustness.rs"]
+mod robustness;
 #[path = "bus/smoke.rs"]
 mod smoke;
 #[path = "bus/wire.rs"]
