@@ -1,0 +1,222 @@
+//! Daemon-only sections of [`LoopConfig`](super::LoopConfig): `[can]`,
+//! `[controller]`, `[plant_daemon]`, `[gateway]`. The simulator ignores them.
+//! (Created by the sim helper; owned and extended by the daemon helpers.)
+
+use serde::{Deserialize, Serialize};
+
+use super::error::ConfigError;
+use super::specs::LinkSpec;
+
+/// Highest standard (11-bit) CAN identifier.
+pub const MAX_STD_ID: u32 = 0x7FF;
+/// Highest extended (29-bit) CAN identifier.
+pub const MAX_EXT_ID: u32 = 0x1FFF_FFFF;
+/// Number of consecutive IDs a loop reserves from `can.base_id`.
+pub const LOOP_ID_BLOCK: u32 = 0x20;
+
+/// `[can]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Can {
+    /// Interface name, e.g. `vcan0`.
+    #[serde(default = "default_iface")]
+    pub interface: String,
+    /// First CAN ID of this loop's block of [`LOOP_ID_BLOCK`] IDs.
+    #[serde(default = "default_base_id")]
+    pub base_id: u32,
+    /// CAN FD frames.
+    #[serde(default)]
+    pub fd: bool,
+    /// candump-format log file (none = no log).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log: Option<String>,
+}
+
+fn default_iface() -> String {
+    "vcan0".into()
+}
+fn default_base_id() -> u32 {
+    0x100
+}
+
+impl Default for Can {
+    fn default() -> Self {
+        Can { interface: default_iface(), base_id: default_base_id(), fd: false, log: None }
+    }
+}
+
+/// Where the controller gets τsc from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DelaySource {
+    /// Kernel RX timestamp minus the sample time carried in the frame.
+    #[default]
+    Timestamp,
+    /// The gateway's delay-report frame.
+    GatewayReport,
+    /// Arrival time relative to the SYNC frame.
+    Sync,
+}
+
+/// Command sent when the loop is broken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SafeCommand {
+    #[default]
+    Zero,
+    Hold,
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Controller {
+    #[serde(default)]
+    pub delay_source: DelaySource,
+    /// Periods without a valid sample before the fail-safe (≥ 1).
+    #[serde(default = "two")]
+    pub failsafe_periods: u32,
+    #[serde(default)]
+    pub safe_command: SafeCommand,
+    /// Also compute on a local timer, not only on sensor frames.
+    #[serde(default)]
+    pub time_triggered: bool,
+}
+
+fn two() -> u32 {
+    2
+}
+
+impl Default for Controller {
+    fn default() -> Self {
+        Controller { delay_source: DelaySource::Timestamp, failsafe_periods: 2, safe_command: SafeCommand::Zero, time_triggered: false }
+    }
+}
+
+/// `[plant_daemon]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantDaemon {
+    /// Trace CSV path (columns of `sim::trace`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trace: Option<String>,
+    /// Periods without a command before the actuator goes to zero (≥ 1).
+    #[serde(default = "default_hold")]
+    pub hold_timeout_periods: u32,
+}
+
+fn default_hold() -> u32 {
+    5
+}
+
+impl Default for PlantDaemon {
+    fn default() -> Self {
+        PlantDaemon { trace: None, hold_timeout_periods: default_hold() }
+    }
+}
+
+/// Which way a gateway rule applies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Direction {
+    /// Interface a → b.
+    AToB,
+    /// Interface b → a.
+    BToA,
+    Both,
+}
+
+/// One `[[gateway.rules]]` entry: frames with `id & mask == rule.id & mask`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GatewayRule {
+    pub id: u32,
+    #[serde(default = "full_mask")]
+    pub mask: u32,
+    pub direction: Direction,
+    #[serde(default)]
+    pub link: LinkSpec,
+}
+
+fn full_mask() -> u32 {
+    MAX_EXT_ID
+}
+
+/// `[gateway]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gateway {
+    #[serde(default = "default_a")]
+    pub a: String,
+    #[serde(default = "default_b")]
+    pub b: String,
+    #[serde(default = "yes")]
+    pub fifo_per_id: bool,
+    #[serde(default = "yes")]
+    pub report_delays: bool,
+    /// Per-ID rules; the first match wins. Frames matching none use
+    /// `network.sc` (a → b) / `network.ca` (b → a).
+    #[serde(default)]
+    pub rules: Vec<GatewayRule>,
+}
+
+fn default_a() -> String {
+    "vcan0".into()
+}
+fn default_b() -> String {
+    "vcan1".into()
+}
+fn yes() -> bool {
+    true
+}
+
+impl Default for Gateway {
+    fn default() -> Self {
+        Gateway { a: default_a(), b: default_b(), fifo_per_id: true, report_delays: true, rules: Vec::new() }
+    }
+}
+
+/// Checks of the daemon sections (key paths relative to the top level).
+pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> Result<(), ConfigError> {
+    let max = if can.fd { MAX_EXT_ID } else { MAX_STD_ID };
+    if can.interface.is_empty() {
+        return Err(ConfigError::range("can.interface", "\"\"", "a non-empty interface name"));
+    }
+    if can.base_id > max.saturating_sub(LOOP_ID_BLOCK - 1) {
+        return Err(ConfigError::range(
+            "can.base_id",
+            format!("{:#x}", can.base_id),
+            format!("0 ..= {:#x} (the loop uses {} IDs from base_id)", max - (LOOP_ID_BLOCK - 1), LOOP_ID_BLOCK),
+        ));
+    }
+    if ctl.failsafe_periods == 0 {
+        return Err(ConfigError::range("controller.failsafe_periods", 0, ">= 1"));
+    }
+    if pd.hold_timeout_periods == 0 {
+        return Err(ConfigError::range("plant_daemon.hold_timeout_periods", 0, ">= 1"));
+    }
+    if gw.a == gw.b {
+        return Err(ConfigError::invalid("gateway.b", format!("must differ from gateway.a (both are {:?})", gw.a)));
+    }
+    for (i, r) in gw.rules.iter().enumerate() {
+        if r.id > MAX_EXT_ID {
+            return Err(ConfigError::range(format!("gateway.rules[{i}].id"), format!("{:#x}", r.id), format!("0 ..= {MAX_EXT_ID:#x}")));
+        }
+        if r.mask > MAX_EXT_ID || r.mask == 0 {
+            return Err(ConfigError::range(format!("gateway.rules[{i}].mask"), format!("{:#x}", r.mask), format!("1 ..= {MAX_EXT_ID:#x}")));
+        }
+        for (j, o) in gw.rules.iter().enumerate().take(i) {
+            if o.id & o.mask == r.id & r.mask && o.mask == r.mask && dir_overlap(o.direction, r.direction) {
+                return Err(ConfigError::invalid(
+                    format!("gateway.rules[{i}].id"),
+                    format!("{:#x}/{:#x} collides with gateway.rules[{j}] (same id, mask and direction; it would never match)", r.id, r.mask),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn dir_overlap(a: Direction, b: Direction) -> bool {
+    a == b || a == Direction::Both || b == Direction::Both
+}
