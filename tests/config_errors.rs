@@ -61,7 +61,7 @@ fn out_of_range_values() {
     let m = err(BASE, &["network.sc.delay.value=0.05"]);
     assert!(m.contains("network.sc.delay.value = 0.05") && m.contains("< timing.h"), "{m}");
     let m = err(BASE, &["network.ca.loss={kind=\"bernoulli\",p=1.5}"]);
-    assert!(m.contains("network.ca.loss.p = 1.5") && m.contains("[0, 1]"), "{m}");
+    assert!(m.contains("network.ca.loss.p = 1.5") && m.contains("p ≤ 1"), "{m}");
     let m = err(BASE, &["law.u_max=0"]);
     assert!(m.contains("law.u_max = 0") && m.contains("> 0"), "{m}");
     let m = err(BASE, &["network.packets=3"]);

@@ -124,11 +124,7 @@ impl LoopConfig {
 
     /// State dimension n of the plant (from the preset or `plant.a`).
     pub fn state_dim(&self) -> Option<usize> {
-        match (&self.plant.preset, &self.plant.a) {
-            (Some(p), None) => preset_dims(p).map(|d| d.0),
-            (None, Some(a)) => Some(a.len()),
-            _ => None,
-        }
+        self.plant.spec().build().ok().map(|m| m.n())
     }
 
     /// Number of simulated periods, ceil(duration / h).
@@ -182,34 +178,8 @@ impl LoopConfig {
 
     fn validate_plant(&self) -> Result<usize, ConfigError> {
         let p = &self.plant;
-        let n = match (&p.preset, &p.a) {
-            (Some(name), None) => {
-                if p.b.is_some() || p.c.is_some() || p.d.is_some() {
-                    return Err(ConfigError::invalid("plant.preset", "give either a preset or the matrices a, b, c, d, not both"));
-                }
-                match preset_dims(name) {
-                    Some(d) => d.0,
-                    None => return Err(ConfigError::range("plant.preset", format!("{name:?}"), format!("one of {}", PRESETS.join(", ")))),
-                }
-            }
-            (Some(_), Some(_)) => return Err(ConfigError::invalid("plant.a", "give either plant.preset or plant.a, not both")),
-            (None, None) => return Err(ConfigError::invalid("plant", "missing plant.preset or plant.a/b/c")),
-            (None, Some(a)) => {
-                let n = a.len();
-                check_matrix("plant.a", a, Some(n), Some(n))?;
-                let b = p.b.as_ref().ok_or_else(|| ConfigError::invalid("plant.b", "missing (n×1 input matrix)"))?;
-                check_matrix("plant.b", b, Some(n), Some(1))?;
-                let c = p.c.as_ref().ok_or_else(|| ConfigError::invalid("plant.c", "missing (p×n output matrix)"))?;
-                check_matrix("plant.c", c, None, Some(n))?;
-                if c.len() != 1 {
-                    return Err(ConfigError::range("plant.c", format!("{} rows", c.len()), "exactly 1 row (single output)"));
-                }
-                if let Some(d) = &p.d {
-                    check_matrix("plant.d", d, Some(n), Some(1))?;
-                }
-                n
-            }
-        };
+        let model = p.spec().build().map_err(|e| plant_error(&e))?;
+        let n = model.n();
         if p.x0.len() != n {
             return Err(ConfigError::range("plant.x0", format!("{:?} (length {})", p.x0, p.x0.len()), format!("a list of length n = {n}")));
         }
@@ -383,14 +353,15 @@ impl LoopConfig {
     }
 }
 
-/// Known plant presets.
-pub const PRESETS: &[&str] = &["dc-motor", "wu-chen"];
-
-/// (n, m) of a preset.
-pub fn preset_dims(name: &str) -> Option<(usize, usize)> {
-    match name {
-        "dc-motor" | "wu-chen" => Some((2, 1)),
-        _ => None,
+fn plant_error(e: &crate::control::model::ModelError) -> ConfigError {
+    use crate::control::model::ModelError as M;
+    match e {
+        M::NotSquare { rows, cols } => ConfigError::range("plant.a", format!("{rows}x{cols}"), "a square n×n matrix"),
+        M::Length { key, expected, got } => ConfigError::range(format!("plant.{key}"), format!("{got} entries"), format!("n = {expected} entries")),
+        M::RaggedRow { row, expected, got } => ConfigError::range(format!("plant.a[{row}]"), format!("{got} entries"), format!("n = {expected} entries")),
+        M::NonFinite { key, index, value } => ConfigError::range(format!("plant.{key}[{index}]"), value, "finite"),
+        M::StateCount(n) => ConfigError::range("plant.a", format!("{n} states"), format!("1 ..= {}", crate::control::model::MAX_STATES)),
+        other => ConfigError::invalid("plant", other.to_string()),
     }
 }
 
@@ -420,27 +391,17 @@ fn check_matrix(key: &str, m: &[Vec<f64>], rows: Option<usize>, cols: Option<usi
     Ok(())
 }
 
-/// Range checks of one network direction. `lost`: frames delayed ≥ h are dropped.
+/// Range checks of one network direction (the net module's own checks, plus
+/// delays vs h). `lost`: frames delayed ≥ h are dropped (late_policy = "lost").
 pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(), ConfigError> {
+    l.validate(prefix).map_err(|e| match e {
+        crate::net::NetError::Invalid { key, value, allowed } => ConfigError::range(key, value, allowed),
+        other => ConfigError::invalid(prefix, other.to_string()),
+    })?;
     let key = |k: &str| format!("{prefix}.delay.{k}");
-    let nonneg = |k: &str, v: f64| {
-        if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(ConfigError::range(key(k), v, ">= 0 (seconds)")) }
-    };
     let max_delay = 100.0 * h;
-    let upper = |k: &str, v: f64| {
-        if v > max_delay {
-            Err(ConfigError::range(key(k), v, format!("<= 100 h = {max_delay} seconds")))
-        } else {
-            Ok(())
-        }
-    };
-    let ordered = |lo: f64, hi: f64| {
-        if lo <= hi { Ok(()) } else { Err(ConfigError::range(key("max"), hi, format!(">= {prefix}.delay.min = {lo}"))) }
-    };
     match &l.delay {
         DelaySpec::Constant { value } => {
-            nonneg("value", *value)?;
-            upper("value", *value)?;
             if lost && *value >= h {
                 return Err(ConfigError::range(
                     key("value"),
@@ -448,63 +409,17 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
                     format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost; thesis Assumption 1: tau < h)"),
                 ));
             }
-        }
-        DelaySpec::Uniform { min, max } => {
-            nonneg("min", *min)?;
-            nonneg("max", *max)?;
-            ordered(*min, *max)?;
-            upper("max", *max)?;
-        }
-        DelaySpec::Normal { mean, std, min, max } => {
-            nonneg("mean", *mean)?;
-            nonneg("std", *std)?;
-            nonneg("min", *min)?;
-            nonneg("max", *max)?;
-            ordered(*min, *max)?;
-            upper("max", *max)?;
-        }
-        DelaySpec::Exponential { mean, min, max } => {
-            if !(mean.is_finite() && *mean > 0.0) {
-                return Err(ConfigError::range(key("mean"), mean, "> 0 (seconds)"));
-            }
-            nonneg("min", *min)?;
-            nonneg("max", *max)?;
-            ordered(*min, *max)?;
-            upper("max", *max)?;
-        }
-        DelaySpec::ThesisPoisson { min, max, lambda } => {
-            nonneg("min", *min)?;
-            nonneg("max", *max)?;
-            ordered(*min, *max)?;
-            upper("max", *max)?;
-            if !(lambda.is_finite() && *lambda > 0.0) {
-                return Err(ConfigError::range(key("lambda"), lambda, "> 0"));
+            if *value > max_delay {
+                return Err(ConfigError::range(key("value"), value, format!("<= 100 h = {max_delay} seconds")));
             }
         }
-        DelaySpec::Trace { path, .. } => {
-            if path.is_empty() {
-                return Err(ConfigError::range(key("path"), "\"\"", "a CSV file path"));
-            }
+        DelaySpec::Uniform { min, .. } | DelaySpec::Normal { min: Some(min), .. } if lost && *min >= h => {
+            return Err(ConfigError::range(key("min"), min, format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost)")));
         }
-    }
-    let lkey = |k: &str| format!("{prefix}.loss.{k}");
-    let prob = |k: &str, v: f64| {
-        if v.is_finite() && (0.0..=1.0).contains(&v) { Ok(()) } else { Err(ConfigError::range(lkey(k), v, "a probability in [0, 1]")) }
-    };
-    match &l.loss {
-        LossSpec::None => {}
-        LossSpec::Bernoulli { p } => prob("p", *p)?,
-        LossSpec::GilbertElliott { p_gb, p_bg, loss_good, loss_bad } => {
-            prob("p_gb", *p_gb)?;
-            prob("p_bg", *p_bg)?;
-            prob("loss_good", *loss_good)?;
-            prob("loss_bad", *loss_bad)?;
+        DelaySpec::ThesisPoisson { h: hh, .. } if (hh - h).abs() > 1e-12 * h => {
+            return Err(ConfigError::range(key("h"), hh, format!("= timing.h = {h} (the model's period must be the loop's)")));
         }
-        LossSpec::Pattern { pattern } => {
-            if pattern.is_empty() || pattern.iter().any(|b| *b > 1) {
-                return Err(ConfigError::range(lkey("pattern"), format!("{pattern:?}"), "a non-empty list of 0 (kept) / 1 (lost)"));
-            }
-        }
+        _ => {}
     }
     Ok(())
 }

@@ -1,28 +1,41 @@
-//! Provisional spec types for the sections whose real types live in other
-//! modules that have not landed yet (`control::model::PlantSpec`,
-//! `control::law::LawSpec`, `control::actuator::ActuatorSpec`,
-//! `net::LinkSpec`). When those land, these become re-exports of the real
-//! types; the TOML layout documented in docs/config.md is what stays stable.
+//! Spec types of the sections owned by other modules: re-exports where they
+//! have landed (`net::LinkSpec`, `control::model::PlantSpec`), provisional
+//! definitions for the law and actuator until `control::law` lands.
 
 use serde::{Deserialize, Serialize};
 
-/// `[plant]`: a preset or explicit continuous-time matrices, plus x0.
+pub use crate::control::model::{PlantSpec, Preset};
+
+/// `[plant]`: the keys of [`PlantSpec`] (a preset, or matrices a, b, c and
+/// optional d) plus the initial state x0. (Spelled out rather than flattened
+/// because serde cannot combine `flatten` with `deny_unknown_fields`.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantSection {
     /// `dc-motor` (thesis 3.35) or `wu-chen` (thesis 4.15). Exclusive with `a`..`d`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub preset: Option<String>,
+    pub preset: Option<Preset>,
+    /// A, n×n rows.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub a: Option<Vec<Vec<f64>>>,
+    /// B, n entries.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub b: Option<Vec<Vec<f64>>>,
+    pub b: Option<Vec<f64>>,
+    /// C, n entries (single output).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub c: Option<Vec<Vec<f64>>>,
+    pub c: Option<Vec<f64>>,
+    /// D, n entries (default: B, matched).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub d: Option<Vec<Vec<f64>>>,
+    pub d: Option<Vec<f64>>,
     /// Initial state, length n.
     pub x0: Vec<f64>,
+}
+
+impl PlantSection {
+    /// The plant part as the control module's spec.
+    pub fn spec(&self) -> PlantSpec {
+        PlantSpec { preset: self.preset, a: self.a.clone(), b: self.b.clone(), c: self.c.clone(), d: self.d.clone() }
+    }
 }
 
 /// Reaching law family.
@@ -120,49 +133,4 @@ impl Default for ActuatorSpec {
     }
 }
 
-/// One-way delay model (seconds).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-pub enum DelaySpec {
-    Constant { value: f64 },
-    Uniform { min: f64, max: f64 },
-    Normal { mean: f64, std: f64, min: f64, max: f64 },
-    Exponential { mean: f64, #[serde(default)] min: f64, max: f64 },
-    /// Thesis ch.6 Poisson-based fractional delay on [min, max].
-    ThesisPoisson { min: f64, max: f64, #[serde(default = "one")] lambda: f64 },
-    /// Replay a CSV column of delays (seconds), cycling.
-    Trace { path: String, #[serde(default)] column: Option<String> },
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-impl Default for DelaySpec {
-    fn default() -> Self {
-        DelaySpec::Constant { value: 0.0 }
-    }
-}
-
-/// Loss model.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
-pub enum LossSpec {
-    #[default]
-    None,
-    Bernoulli { p: f64 },
-    GilbertElliott { p_gb: f64, p_bg: f64, #[serde(default)] loss_good: f64, #[serde(default = "one")] loss_bad: f64 },
-    /// Deterministic pattern, `1` = lost, repeated.
-    Pattern { pattern: Vec<u8> },
-}
-
-
-/// `[network.sc]` / `[network.ca]`: one direction of the network.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LinkSpec {
-    #[serde(default)]
-    pub delay: DelaySpec,
-    #[serde(default)]
-    pub loss: LossSpec,
-}
+pub use crate::net::{DelaySpec, LinkSpec, LossSpec};
