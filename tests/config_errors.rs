@@ -54,9 +54,9 @@ fn unknown_key_names_path_and_line() {
 fn out_of_range_values() {
     let m = err(BASE, &["timing.h=-0.03"]);
     assert!(m.contains("timing.h = -0.03 is out of range: must be > 0"), "{m}");
-    let m = err(&BASE.replace("psi = 1500", "psi = 0.5\nd2 = 1.0"), &[]);
-    assert!(m.contains("law.psi = 0.5") && m.contains("law.d2 = 1"), "{m}");
-    let m = err(BASE, &["law.kind=gao", "law.q=40", "law.eps=1"]);
+    let m = err(&BASE.replace("psi = 1500", "psi = -0.5"), &[]);
+    assert!(m.contains("law.psi = -0.5") && m.contains("> 0"), "{m}");
+    let m = err(&BASE.replace("psi = 1500", "q = 40.0\nepsilon = 1.0").replace("bartoszewicz", "gao"), &[]);
     assert!(m.contains("law.q = 40") && m.contains("1 - q*h"), "{m}");
     let m = err(BASE, &["network.sc.delay.value=0.05"]);
     assert!(m.contains("network.sc.delay.value = 0.05") && m.contains("< timing.h"), "{m}");
@@ -81,7 +81,7 @@ fn wrong_x0_length() {
 fn overrides_apply_before_validation() {
     let c = LoopConfig::parse_with(BASE, None, &["sim.seed=42".into(), "law.psi=100".into(), "title=hello".into()]).unwrap();
     assert_eq!(c.sim.seed, 42);
-    assert_eq!(c.law.psi, Some(100.0));
+    assert!(matches!(c.law, dsmc_can::config::LawSpec::Bartoszewicz { psi, .. } if psi == 100.0));
     assert_eq!(c.title, "hello");
     let m = err(BASE, &["nokey"]);
     assert!(m.contains("expected key=value"), "{m}");

@@ -38,7 +38,8 @@ pub struct LoopConfig {
     #[serde(default)]
     pub design: Design,
     pub law: LawSpec,
-    #[serde(default)]
+    /// Actuator-side compensator; absent = `none` (apply what is received).
+    #[serde(default = "no_actuator_compensation")]
     pub actuator: ActuatorSpec,
     #[serde(default)]
     pub network: Network,
@@ -56,6 +57,10 @@ pub struct LoopConfig {
     pub plant_daemon: daemon::PlantDaemon,
     #[serde(default)]
     pub gateway: daemon::Gateway,
+}
+
+fn no_actuator_compensation() -> ActuatorSpec {
+    ActuatorSpec::None
 }
 
 impl LoopConfig {
@@ -140,18 +145,13 @@ impl LoopConfig {
             return Err(ConfigError::range("timing.h", h, "> 0 and <= 10 (seconds)"));
         }
         self.validate_design(n)?;
-        self.validate_law(h)?;
-        if let Some(b) = self.actuator.beta_bar
-            && !(b.is_finite() && (0.0..1.0).contains(&b))
-        {
-            return Err(ConfigError::range("actuator.beta_bar", b, "in [0, 1)"));
-        }
-        let lost = self.sim.late_policy == LatePolicy::Lost;
-        validate_link("network.sc", &self.network.sc, h, lost)?;
-        validate_link("network.ca", &self.network.ca, h, lost)?;
         if self.network.packets == 0 || self.network.packets > n {
             return Err(ConfigError::range("network.packets", self.network.packets, format!("1 ..= n = {n} (state dimension)")));
         }
+        self.validate_law(h, n)?;
+        let lost = self.sim.late_policy == LatePolicy::Lost;
+        validate_link("network.sc", &self.network.sc, h, lost)?;
+        validate_link("network.ca", &self.network.ca, h, lost)?;
         self.validate_disturbance()?;
         self.validate_reference()?;
         let s = &self.sim;
@@ -194,36 +194,34 @@ impl LoopConfig {
         if !(d.r.is_finite() && d.r > 0.0) {
             return Err(ConfigError::range("design.r", d.r, "> 0"));
         }
-        match d.method {
-            DesignMethod::Explicit => {
-                let cs = d.cs.as_ref().ok_or_else(|| ConfigError::invalid("design.cs", "required when design.method = \"explicit\""))?;
-                if cs.len() != n {
-                    return Err(ConfigError::range("design.cs", format!("{cs:?}"), format!("a list of length n = {n}")));
-                }
-                if cs.iter().any(|v| !v.is_finite()) || cs.iter().all(|v| *v == 0.0) {
-                    return Err(ConfigError::range("design.cs", format!("{cs:?}"), "finite and not all zero"));
-                }
+        if let Some(cs) = &d.cs {
+            if d.method.is_some() {
+                return Err(ConfigError::invalid("design.cs", "give either design.method (LQR) or an explicit design.cs, not both"));
             }
-            DesignMethod::Dlqr | DesignMethod::Lqr => {
-                if d.cs.is_some() {
-                    return Err(ConfigError::invalid("design.cs", "only allowed with design.method = \"explicit\""));
+            if d.q.is_some() {
+                return Err(ConfigError::invalid("design.q", "not used with an explicit design.cs; remove it"));
+            }
+            if cs.len() != n {
+                return Err(ConfigError::range("design.cs", format!("{cs:?}"), format!("a list of length n = {n}")));
+            }
+            if cs.iter().any(|v| !v.is_finite()) || cs.iter().all(|v| *v == 0.0) {
+                return Err(ConfigError::range("design.cs", format!("{cs:?}"), "finite and not all zero"));
+            }
+        }
+        if let Some(q) = &d.q {
+            if q.dim() != n {
+                return Err(ConfigError::range("design.q", format!("{} entries/rows", q.dim()), format!("n = {n} (diagonal list or n×n rows)")));
+            }
+            let rows = q.to_rows();
+            check_matrix("design.q", &rows, Some(n), Some(n))?;
+            #[allow(clippy::needless_range_loop)]
+            for i in 0..n {
+                if rows[i][i] < 0.0 {
+                    return Err(ConfigError::range(format!("design.q[{i}][{i}]"), rows[i][i], ">= 0 (Q positive semidefinite)"));
                 }
-                if let Some(q) = &d.q {
-                    if q.dim() != n {
-                        return Err(ConfigError::range("design.q", format!("{} entries/rows", q.dim()), format!("n = {n} (diagonal list or n×n rows)")));
-                    }
-                    let rows = q.to_rows();
-                    check_matrix("design.q", &rows, Some(n), Some(n))?;
-                    #[allow(clippy::needless_range_loop)]
-                    for i in 0..n {
-                        if rows[i][i] < 0.0 {
-                            return Err(ConfigError::range(format!("design.q[{i}][{i}]"), rows[i][i], ">= 0 (Q positive semidefinite)"));
-                        }
-                        for j in 0..n {
-                            if (rows[i][j] - rows[j][i]).abs() > 1e-12 * (1.0 + rows[i][j].abs()) {
-                                return Err(ConfigError::invalid("design.q", "must be symmetric"));
-                            }
-                        }
+                for j in 0..n {
+                    if (rows[i][j] - rows[j][i]).abs() > 1e-12 * (1.0 + rows[i][j].abs()) {
+                        return Err(ConfigError::invalid("design.q", "must be symmetric"));
                     }
                 }
             }
@@ -231,46 +229,72 @@ impl LoopConfig {
         Ok(())
     }
 
-    fn validate_law(&self, h: f64) -> Result<(), ConfigError> {
-        let l = &self.law;
-        let need = |key: &str, v: Option<f64>| v.ok_or_else(|| ConfigError::invalid(format!("law.{key}"), format!("required for law.kind = {:?}", kind_name(l.kind))));
-        match l.kind {
-            LawKind::Conventional | LawKind::Gao => {
-                let q = need("q", l.q)?;
-                let eps = need("eps", l.eps)?;
-                if !(q.is_finite() && q > 0.0) {
-                    return Err(ConfigError::range("law.q", q, "> 0"));
-                }
+    fn validate_law(&self, h: f64, n: usize) -> Result<(), ConfigError> {
+        let pos = |k: &str, v: f64| {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(ConfigError::range(format!("law.{k}"), v, "> 0")) }
+        };
+        let common = |u_max: Option<f64>, d_mean: f64, order: usize| -> Result<(), ConfigError> {
+            if let Some(u) = u_max {
+                pos("u_max", u)?;
+            }
+            if !d_mean.is_finite() {
+                return Err(ConfigError::range("law.d_mean", d_mean, "finite"));
+            }
+            if !(1..=4).contains(&order) {
+                return Err(ConfigError::range("law.thiran_order", order, "1 ..= 4"));
+            }
+            Ok(())
+        };
+        match &self.law {
+            LawSpec::Conventional { q, epsilon, u_max, d_mean, thiran_order, .. }
+            | LawSpec::Gao { q, epsilon, u_max, d_mean, thiran_order, .. } => {
+                pos("q", *q)?;
                 let a = 1.0 - q * h;
                 if !(a > 0.0 && a < 1.0) {
                     return Err(ConfigError::range("law.q", q, format!("0 < 1 - q*h < 1, i.e. 0 < q < 1/h = {}", 1.0 / h)));
                 }
-                if !(eps.is_finite() && eps > 0.0) {
-                    return Err(ConfigError::range("law.eps", eps, "> 0"));
-                }
+                pos("epsilon", *epsilon)?;
+                common(*u_max, *d_mean, *thiran_order)?;
             }
-            LawKind::Bartoszewicz | LawKind::RandomDelay | LawKind::MultiPacket | LawKind::Multirate => {
-                let psi = need("psi", l.psi)?;
-                if !(l.d2.is_finite() && l.d2 >= 0.0) {
-                    return Err(ConfigError::range("law.d2", l.d2, ">= 0"));
+            LawSpec::Bartoszewicz { psi, u_max, d_mean, thiran_order, .. } => {
+                pos("psi", *psi)?;
+                common(*u_max, *d_mean, *thiran_order)?;
+            }
+            LawSpec::RandomDelay { psi, alpha_bar, u_max, d_mean } => {
+                pos("psi", *psi)?;
+                if !(alpha_bar.is_finite() && (0.0..1.0).contains(alpha_bar)) {
+                    return Err(ConfigError::range("law.alpha_bar", alpha_bar, "in [0, 1)"));
                 }
-                if !(psi.is_finite() && psi > l.d2) {
-                    return Err(ConfigError::range("law.psi", psi, format!("> law.d2 = {} (band psi*d2/(psi-d2), eq. 4.4)", l.d2)));
+                common(*u_max, *d_mean, 1)?;
+            }
+            LawSpec::MultiPacket { psi, packets, u_max, d_mean, thiran_order, .. } => {
+                pos("psi", *psi)?;
+                if packets.is_empty() || packets.contains(&0) || packets.iter().sum::<usize>() != n {
+                    return Err(ConfigError::range("law.packets", format!("{packets:?}"), format!("positive packet sizes summing to n = {n}")));
                 }
+                if packets.len() != self.network.packets {
+                    return Err(ConfigError::invalid(
+                        "network.packets",
+                        format!("= {} but law.packets has {} packets; they must agree", self.network.packets, packets.len()),
+                    ));
+                }
+                common(*u_max, *d_mean, *thiran_order)?;
+            }
+            LawSpec::Multirate { psi, lambda, u_max, d_mean, thiran_order, .. } => {
+                pos("psi", *psi)?;
+                if !(1..=16).contains(lambda) || *lambda < n {
+                    return Err(ConfigError::range("law.lambda", lambda, format!("n = {n} ..= 16 (at least the observability index)")));
+                }
+                common(*u_max, *d_mean, *thiran_order)?;
             }
         }
-        if !l.d1.is_finite() {
-            return Err(ConfigError::range("law.d1", l.d1, "finite"));
+        if self.network.packets > 1 && !matches!(self.law, LawSpec::MultiPacket { .. }) {
+            return Err(ConfigError::invalid("network.packets", "> 1 needs law.kind = \"multi-packet\" (only that law handles per-packet loss)"));
         }
-        if let Some(a) = l.alpha_bar
-            && !(a.is_finite() && (0.0..1.0).contains(&a))
+        if let ActuatorSpec::Thesis632 { beta_bar } = &self.actuator
+            && !(beta_bar.is_finite() && (0.0..1.0).contains(beta_bar))
         {
-            return Err(ConfigError::range("law.alpha_bar", a, "in [0, 1)"));
-        }
-        if let Some(u) = l.u_max
-            && !(u.is_finite() && u > 0.0)
-        {
-            return Err(ConfigError::range("law.u_max", u, "> 0"));
+            return Err(ConfigError::range("actuator.beta_bar", beta_bar, "in [0, 1)"));
         }
         Ok(())
     }
@@ -363,10 +387,6 @@ fn plant_error(e: &crate::control::model::ModelError) -> ConfigError {
         M::StateCount(n) => ConfigError::range("plant.a", format!("{n} states"), format!("1 ..= {}", crate::control::model::MAX_STATES)),
         other => ConfigError::invalid("plant", other.to_string()),
     }
-}
-
-fn kind_name(k: LawKind) -> String {
-    toml::Value::try_from(k).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
 }
 
 fn check_matrix(key: &str, m: &[Vec<f64>], rows: Option<usize>, cols: Option<usize>) -> Result<(), ConfigError> {

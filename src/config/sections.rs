@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::specs::LinkSpec;
+pub use crate::control::lqr::GainMethod;
 
 /// `[timing]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -39,45 +40,33 @@ impl Weight {
     }
 }
 
-/// How the sliding gain Cs is obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DesignMethod {
-    /// Discrete LQR on (F, G) with weights q, r; Cs from the thesis's construction.
-    Dlqr,
-    /// Continuous LQR on (A, B), then Cs.
-    Lqr,
-    /// Use `design.cs` as given.
-    Explicit,
-}
-
 /// `[design]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Design {
-    #[serde(default = "default_method")]
-    pub method: DesignMethod,
+    /// `dlqr` (discrete LQR on (F, G), what the thesis says it does), `lqr`
+    /// (continuous, what reproduces the printed DC-motor Cs) or `lqrd`.
+    /// Absent: `dlqr`, unless `cs` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<GainMethod>,
     /// State weight Q (n×n or diagonal), positive semidefinite.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub q: Option<Weight>,
     /// Input weight R > 0.
     #[serde(default = "one")]
     pub r: f64,
-    /// Explicit sliding gain (length n); required when method = "explicit".
+    /// Explicit sliding gain (length n); exclusive with `method`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cs: Option<Vec<f64>>,
 }
 
-fn default_method() -> DesignMethod {
-    DesignMethod::Dlqr
-}
 fn one() -> f64 {
     1.0
 }
 
 impl Default for Design {
     fn default() -> Self {
-        Design { method: DesignMethod::Dlqr, q: None, r: 1.0, cs: None }
+        Design { method: None, q: None, r: 1.0, cs: None }
     }
 }
 

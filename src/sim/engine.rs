@@ -1,0 +1,609 @@
+//! The event-driven closed-loop simulator.
+//!
+//! Physics (exact between events): the plant dx/dt = A x + B u_a + D_d d is
+//! propagated with [`Propagator`] (exponential of the augmented plant) over
+//! every interval on which the applied input u_a and the disturbance d are
+//! constant. Per period k:
+//!
+//! 1. at t_k = k·h the sensor samples x(t_k) (multirate: the outputs y at
+//!    t_{k−1} + jζ, ζ = h/Λ, j = 0..Λ−1) and sends it, split over
+//!    `network.packets` frames; τsc(k) is drawn once per sample, loss once per
+//!    frame;
+//! 2. the sample reaches the controller at t_k + τsc(k); the law steps at once
+//!    (plus `sim.compute_time`); lost packets are passed as `lost = true` and
+//!    the law holds them (its own loss model). A fully lost sample is noticed
+//!    at the instant it would have arrived (a frame later than h under
+//!    `late_policy = "lost"` is noticed at t_k + h): the controller steps once per
+//!    sample, as the thesis's discrete model has it;
+//! 3. the command reaches the actuator τca(k) later; the actuator compensator
+//!    turns it into u_a, applied from that instant on; until then the previous
+//!    u_a holds. A lost command is passed as `None` (the compensator holds);
+//! 4. with `late_policy = "deliver-late"` frames may arrive in later periods and
+//!    out of order; a sample or command older than one already used is stale
+//!    and discarded (as the daemons do by sequence counter).
+//!
+//! The controller is given τsc of the sample it uses (what a timestamped frame
+//! tells it) and, as τca, the last delay measured at the actuator (what a
+//! gateway report tells it); before the first report, the delay model's mean.
+//!
+//! Per-period work allocates nothing: fixed-size rings for frames, commands
+//! and trace rows, a pre-sized event heap.
+
+use std::cmp::{Ordering, Reverse};
+use std::collections::BinaryHeap;
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use nalgebra::{DMatrix, DVector, RowDVector};
+
+use super::signals::{DisturbanceGen, ReferenceGen};
+use super::trace::TraceRow;
+use crate::config::{Channel, LatePolicy, LoopConfig};
+use crate::control::actuator::ActuatorCompensator;
+use crate::control::discretize::{Discrete, Propagator, c2d};
+use crate::control::law::{Law, LawContext, LawSpec, Observation};
+use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
+use crate::control::model::{MAX_STATES, StateSpace};
+use crate::net::{Link, STREAM_CA, STREAM_SC};
+
+/// Ring sizes (power of two); a row must complete within RING periods.
+const RING: usize = 512;
+/// Largest Λ of the multirate law handled.
+pub const MAX_LAMBDA: usize = 16;
+
+/// Everything derived from a config that does not change during a run:
+/// plant, discretisation, sliding gain, reference steady state.
+#[derive(Debug, Clone)]
+pub struct Design {
+    /// The plant as configured (D as configured).
+    pub plant: StateSpace,
+    /// The plant the simulator propagates: disturbance column = B (matched) or D.
+    pub sim_plant: StateSpace,
+    pub disc: Discrete,
+    /// Sliding gain Cs.
+    pub cs: RowDVector<f64>,
+    /// How Cs was obtained (for summaries).
+    pub cs_rule: String,
+    /// Steady state per unit reference: A x_ref + B u_ref = 0, C x_ref = 1.
+    pub x_ref: [f64; MAX_STATES],
+    pub u_ref: f64,
+    pub h: f64,
+}
+
+impl Design {
+    /// Plant, ZOH model and Cs from the config's `[plant]`, `[timing]`, `[design]`.
+    pub fn new(cfg: &LoopConfig) -> anyhow::Result<Design> {
+        let plant = cfg.plant.spec().build().context("plant")?;
+        let n = plant.n();
+        let h = cfg.timing.h;
+        let dcol = match cfg.disturbance.channel() {
+            Channel::B => plant.b.clone(),
+            Channel::D => plant.d.clone(),
+        };
+        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol).context("plant")?;
+        let disc = c2d(&plant, h).context("discretising the plant")?;
+        let (cs, cs_rule) = match (&cfg.design.cs, cfg.design.method) {
+            (Some(cs), _) => (RowDVector::from_row_slice(cs), format!("explicit design.cs = {cs:?}")),
+            (None, m) => {
+                let m = m.unwrap_or(GainMethod::Dlqr);
+                let q = match &cfg.design.q {
+                    Some(w) => {
+                        let rows = w.to_rows();
+                        DMatrix::from_fn(n, n, |i, j| rows[i][j])
+                    }
+                    None => q_diag(&vec![1.0; n]),
+                };
+                let cs = sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
+                let rule = format!("{m:?} with Q = {:?}, R = {}", cfg.design.q.as_ref().map(|w| w.to_rows()), cfg.design.r).to_lowercase();
+                (cs, rule)
+            }
+        };
+        let (x_ref, u_ref) = if matches!(cfg.reference, crate::config::Reference::None) {
+            ([0.0; MAX_STATES], 0.0)
+        } else {
+            steady_state(&plant).context("reference: no steady state with C x = r (the plant cannot hold a constant output)")?
+        };
+        Ok(Design { plant, sim_plant, disc, cs, cs_rule, x_ref, u_ref, h })
+    }
+
+    /// The context a law is built for.
+    pub fn law_context(&self) -> LawContext {
+        LawContext {
+            f: self.disc.f.clone(),
+            g: self.disc.g.clone(),
+            cs: self.cs.clone(),
+            h: self.h,
+            a: Some(self.plant.a.clone()),
+            b: Some(self.plant.b.clone()),
+            c: Some(self.plant.c.clone()),
+        }
+    }
+}
+
+/// Solve [A B; C 0] [x; u] = [0; 1].
+fn steady_state(p: &StateSpace) -> anyhow::Result<([f64; MAX_STATES], f64)> {
+    let n = p.n();
+    let mut m = DMatrix::zeros(n + 1, n + 1);
+    m.view_mut((0, 0), (n, n)).copy_from(&p.a);
+    m.view_mut((0, n), (n, 1)).copy_from(&p.b);
+    m.view_mut((n, 0), (1, n)).copy_from(&p.c);
+    let mut rhs = DVector::zeros(n + 1);
+    rhs[n] = 1.0;
+    let sol = m.lu().solve(&rhs).ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
+    let mut x = [0.0; MAX_STATES];
+    x[..n].copy_from_slice(&sol.as_slice()[..n]);
+    Ok((x, sol[n]))
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Sample,
+    SubSample(u8),
+    SensorArrive,
+    CommandArrive,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Event {
+    t: f64,
+    seq: u64,
+    k: u64,
+    kind: Kind,
+}
+
+impl PartialEq for Event {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == Ordering::Equal
+    }
+}
+impl Eq for Event {}
+impl PartialOrd for Event {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Event {
+    fn cmp(&self, o: &Self) -> Ordering {
+        self.t.total_cmp(&o.t).then(self.seq.cmp(&o.seq))
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    /// Law input: error state (n) or stacked output errors (Λ).
+    x: [f64; MAX_LAMBDA],
+    lost: [bool; MAX_STATES],
+    tau: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Command {
+    u: f64,
+    tau: f64,
+    lost: bool,
+}
+
+/// Counters of one run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct RunStats {
+    pub periods: u64,
+    pub sensor_frames_lost: u64,
+    pub sensor_samples_lost: u64,
+    pub sensor_late: u64,
+    pub sensor_stale: u64,
+    pub commands_lost: u64,
+    pub commands_late: u64,
+    pub commands_stale: u64,
+    pub saturated: u64,
+    /// The run stopped early because the state became non-finite or too large.
+    pub diverged: bool,
+    /// Period at which it diverged.
+    pub diverged_at: Option<u64>,
+}
+
+/// One closed loop, ready to run.
+pub struct Simulation {
+    pub design: Design,
+    n: usize,
+    h: f64,
+    periods: u64,
+    packets: usize,
+    lambda: usize,
+    late_lost: bool,
+    compute_time: f64,
+    prop: Propagator,
+    c: [f64; MAX_STATES],
+    law: Box<dyn Law>,
+    act: Box<dyn ActuatorCompensator>,
+    sc: Link,
+    ca: Link,
+    dist: DisturbanceGen,
+    max_hold: f64,
+    reference: ReferenceGen,
+    // dynamic state
+    t: f64,
+    x: [f64; MAX_STATES],
+    u_a: f64,
+    seq: u64,
+    heap: BinaryHeap<Reverse<Event>>,
+    frames: Box<[Frame]>,
+    cmds: Box<[Command]>,
+    rows: Box<[TraceRow]>,
+    done: Box<[bool]>,
+    ystack: [f64; MAX_LAMBDA],
+    next_emit: u64,
+    created: u64,
+    last_used: Option<u64>,
+    last_applied: Option<u64>,
+    tau_ca_known: f64,
+    tau_sc_known: f64,
+    stats: RunStats,
+    diverge_limit: f64,
+}
+
+impl std::fmt::Debug for Simulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Simulation").field("n", &self.n).field("h", &self.h).field("periods", &self.periods).finish_non_exhaustive()
+    }
+}
+
+impl Simulation {
+    /// Build a simulation of `cfg` (validated here too). Relative CSV paths in
+    /// the config resolve against `base` (the config file's directory).
+    pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Simulation> {
+        cfg.validate()?;
+        let design = Design::new(cfg)?;
+        Self::with_design(cfg, design, base)
+    }
+
+    /// As [`new`](Self::new) with a precomputed [`Design`] (sweeps reuse it).
+    pub fn with_design(cfg: &LoopConfig, design: Design, base: Option<&Path>) -> anyhow::Result<Simulation> {
+        let n = design.plant.n();
+        let h = cfg.timing.h;
+        let law = cfg.law.build(&design.law_context()).context("law")?;
+        let act = cfg.actuator.build(h).context("actuator")?;
+        let seed = cfg.sim.seed;
+        let resolve_trace = |l: &crate::net::LinkSpec| -> crate::net::LinkSpec {
+            let mut l = l.clone();
+            if let (crate::net::DelaySpec::Trace { path: Some(p), .. }, Some(b)) = (&mut l.delay, base)
+                && p.is_relative()
+            {
+                *p = b.join(&*p);
+            }
+            l
+        };
+        let sc = resolve_trace(&cfg.network.sc).build(seed, STREAM_SC, "network.sc")?;
+        let ca = resolve_trace(&cfg.network.ca).build(seed, STREAM_CA, "network.ca")?;
+        let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
+        let reference = ReferenceGen::new(&cfg.reference, base)?;
+        let max_hold = dist.max_hold(h);
+        // One table lookup per sub-interval: max_dt = h covers every interval.
+        let prop = Propagator::new(&design.sim_plant, h).context("propagator")?;
+        let mut c = [0.0; MAX_STATES];
+        c[..n].copy_from_slice(design.plant.c.as_slice());
+        let lambda = match &cfg.law {
+            LawSpec::Multirate { lambda, .. } => *lambda,
+            _ => 0,
+        };
+        if lambda > MAX_LAMBDA {
+            bail!("law.lambda = {lambda} is out of range: must be <= {MAX_LAMBDA}");
+        }
+        let packets = cfg.network.packets;
+        let mean_or = |l: &Link| l.delay.mean().filter(|m| m.is_finite()).unwrap_or(0.0);
+        let tau_ca_known = mean_or(&ca);
+        let tau_sc_known = mean_or(&sc);
+        let empty_frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau: 0.0 };
+        let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
+        let mut sim = Simulation {
+            design,
+            n,
+            h,
+            periods: cfg.periods() as u64,
+            packets,
+            lambda,
+            late_lost: cfg.sim.late_policy == LatePolicy::Lost,
+            compute_time: cfg.sim.compute_time,
+            prop,
+            c,
+            law,
+            act,
+            sc,
+            ca,
+            dist,
+            max_hold,
+            reference,
+            t: 0.0,
+            x: [0.0; MAX_STATES],
+            u_a: 0.0,
+            seq: 0,
+            heap: BinaryHeap::with_capacity(4 * RING + 16),
+            frames: vec![empty_frame; RING].into_boxed_slice(),
+            cmds: vec![Command { u: 0.0, tau: 0.0, lost: true }; RING].into_boxed_slice(),
+            rows: vec![TraceRow::empty(0, 0.0); RING].into_boxed_slice(),
+            done: vec![false; RING].into_boxed_slice(),
+            ystack: [0.0; MAX_LAMBDA],
+            next_emit: 0,
+            created: 0,
+            last_used: None,
+            last_applied: None,
+            tau_ca_known,
+            tau_sc_known,
+            stats: RunStats::default(),
+            diverge_limit: scale.max(1e12),
+        };
+        sim.x[..n].copy_from_slice(&cfg.plant.x0);
+        Ok(sim)
+    }
+
+    /// State dimension.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Number of periods a run produces.
+    pub fn periods(&self) -> u64 {
+        self.periods
+    }
+
+    fn push(&mut self, t: f64, k: u64, kind: Kind) {
+        self.seq += 1;
+        self.heap.push(Reverse(Event { t, seq: self.seq, k, kind }));
+    }
+
+    /// Run to the end, handing every finished row (in order of k) to `sink`.
+    /// A diverging run stops early: the remaining rows are emitted with NaN
+    /// state and `stats.diverged = true`. Errors only on internal faults
+    /// (e.g. a delay trace that ran out with `on_end = "error"`).
+    pub fn run<F: FnMut(&TraceRow)>(&mut self, mut sink: F) -> anyhow::Result<RunStats> {
+        self.push(0.0, 0, Kind::Sample);
+        while let Some(Reverse(ev)) = self.heap.pop() {
+            if self.stats.diverged {
+                break;
+            }
+            match ev.kind {
+                Kind::Sample => self.on_sample(ev.k)?,
+                Kind::SubSample(j) => {
+                    self.advance_to(ev.t);
+                    self.ystack[j as usize] = self.output_error(ev.t);
+                }
+                Kind::SensorArrive => self.on_sensor(ev.k, ev.t)?,
+                Kind::CommandArrive => self.on_command(ev.k, ev.t),
+            }
+            self.emit(&mut sink)?;
+        }
+        if self.stats.diverged {
+            // flush what is there, then NaN rows to the end
+            while self.next_emit < self.created {
+                let i = (self.next_emit as usize) % RING;
+                sink(&self.rows[i]);
+                self.next_emit += 1;
+            }
+            for k in self.next_emit..self.periods {
+                let mut r = TraceRow::empty(k, k as f64 * self.h);
+                for v in &mut r.x[..self.n] {
+                    *v = f64::NAN;
+                }
+                sink(&r);
+            }
+            self.next_emit = self.periods;
+        }
+        self.stats.periods = self.periods;
+        Ok(self.stats)
+    }
+
+    /// Run and collect all rows.
+    pub fn run_collect(&mut self) -> anyhow::Result<(Vec<TraceRow>, RunStats)> {
+        let mut rows = Vec::with_capacity(self.periods as usize);
+        let stats = self.run(|r| rows.push(*r))?;
+        Ok((rows, stats))
+    }
+
+    fn emit<F: FnMut(&TraceRow)>(&mut self, sink: &mut F) -> anyhow::Result<()> {
+        while self.next_emit < self.created {
+            let i = (self.next_emit as usize) % RING;
+            if !self.done[i] {
+                if self.created - self.next_emit >= RING as u64 {
+                    bail!("internal: period {} still open after {} periods (delays too long for the ring)", self.next_emit, RING);
+                }
+                break;
+            }
+            sink(&self.rows[i]);
+            self.next_emit += 1;
+        }
+        Ok(())
+    }
+
+    /// Exact propagation from self.t to `t` with the held u_a and d.
+    fn advance_to(&mut self, t: f64) {
+        while self.t < t {
+            let end = t.min(self.t + self.max_hold).min(self.dist.next_break(self.t));
+            let end = if end <= self.t { t } else { end };
+            let d = self.dist.at(0.5 * (self.t + end));
+            // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
+            if self.prop.advance(&mut self.x[..self.n], self.u_a, d, end - self.t).is_err() {
+                self.mark_diverged();
+                return;
+            }
+            self.t = end;
+        }
+    }
+
+    fn mark_diverged(&mut self) {
+        if !self.stats.diverged {
+            self.stats.diverged = true;
+            self.stats.diverged_at = Some(self.created.saturating_sub(1));
+        }
+    }
+
+    fn output_error(&self, t: f64) -> f64 {
+        let y: f64 = (0..self.n).map(|i| self.c[i] * self.x[i]).sum();
+        y - self.reference.at(t)
+    }
+
+    fn on_sample(&mut self, k: u64) -> anyhow::Result<()> {
+        let tk = k as f64 * self.h;
+        self.advance_to(tk);
+        let n = self.n;
+        if self.x[..n].iter().any(|v| !v.is_finite() || v.abs() > self.diverge_limit) {
+            self.mark_diverged();
+            return Ok(());
+        }
+        let r = self.reference.at(tk);
+        let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
+        let i = (k as usize) % RING;
+        let mut row = TraceRow::empty(k, tk);
+        row.r = r;
+        row.x[..n].copy_from_slice(&self.x[..n]);
+        row.y = y;
+        row.e = r - y;
+        row.d = self.dist.at(tk);
+        // the frame
+        let tau = self.sc.delay.next_delay()?;
+        let late = tau >= self.h;
+        if late {
+            self.stats.sensor_late += 1;
+        }
+        let mut frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau };
+        let mut lost_count = 0u32;
+        for p in 0..self.packets {
+            let l = self.sc.loss.next_lost() || (late && self.late_lost);
+            frame.lost[p] = l;
+            lost_count += u32::from(l);
+        }
+        self.stats.sensor_frames_lost += u64::from(lost_count);
+        if lost_count as usize == self.packets {
+            self.stats.sensor_samples_lost += 1;
+        }
+        if self.lambda > 0 {
+            // stacked output errors of the previous period (k = 0: y(0) repeated)
+            if k == 0 {
+                let e0 = y - r;
+                for j in 0..self.lambda {
+                    self.ystack[j] = e0;
+                }
+            }
+            frame.x[..self.lambda].copy_from_slice(&self.ystack[..self.lambda]);
+            self.ystack[0] = y - r;
+            let zeta = self.h / self.lambda as f64;
+            for j in 1..self.lambda {
+                self.push(tk + j as f64 * zeta, k, Kind::SubSample(j as u8));
+            }
+        } else {
+            for j in 0..n {
+                frame.x[j] = self.x[j] - self.design.x_ref[j] * r;
+            }
+        }
+        row.tau_sc = tau;
+        row.lost_sc = lost_count;
+        self.frames[i] = frame;
+        self.rows[i] = row;
+        self.done[i] = false;
+        self.created = k + 1;
+        let arrive = if late && self.late_lost { tk + self.h } else { tk + tau };
+        self.push(arrive, k, Kind::SensorArrive);
+        if k + 1 < self.periods {
+            self.push((k + 1) as f64 * self.h, k + 1, Kind::Sample);
+        }
+        Ok(())
+    }
+
+    fn on_sensor(&mut self, k: u64, t: f64) -> anyhow::Result<()> {
+        let i = (k as usize) % RING;
+        if self.last_used.is_some_and(|l| k <= l) {
+            // stale (out of order): discarded, no command for k
+            self.stats.sensor_stale += 1;
+            self.rows[i].lost_sc = self.packets as u32;
+            self.rows[i].lost_ca = true;
+            self.done[i] = true;
+            return Ok(());
+        }
+        self.last_used = Some(k);
+        let frame = self.frames[i];
+        let all_lost = frame.lost[..self.packets].iter().all(|l| *l);
+        if !all_lost {
+            self.tau_sc_known = frame.tau;
+        }
+        let lost1 = [all_lost];
+        let lost: &[bool] = if self.packets > 1 { &frame.lost[..self.packets] } else { &lost1 };
+        let len = if self.lambda > 0 { self.lambda } else { self.n };
+        let obs = Observation { k, x: &frame.x[..len], u_prev: None, tau_sc: self.tau_sc_known, tau_ca: self.tau_ca_known, lost };
+        let out = match self.law.step(&obs) {
+            Ok(o) => o,
+            Err(e) => {
+                if frame.x[..len].iter().any(|v| !v.is_finite()) {
+                    self.mark_diverged();
+                    return Ok(());
+                }
+                return Err(anyhow::anyhow!("law step at k = {k}: {e}"));
+            }
+        };
+        let row = &mut self.rows[i];
+        let u = out.u + self.design.u_ref * row.r;
+        row.s = out.s;
+        row.u = u;
+        row.alpha = out.alpha;
+        row.saturated = out.saturated;
+        if out.saturated {
+            self.stats.saturated += 1;
+        }
+        let t_send = t + self.compute_time;
+        let tau = self.ca.delay.next_delay()?;
+        let late = tau >= self.h;
+        if late {
+            self.stats.commands_late += 1;
+        }
+        let lost = self.ca.loss.next_lost() || (late && self.late_lost);
+        self.cmds[i] = Command { u, tau, lost };
+        row.tau_ca = tau;
+        let arrive = if late && self.late_lost { t_send + self.h } else { t_send + tau };
+        self.push(arrive, k, Kind::CommandArrive);
+        Ok(())
+    }
+
+    fn on_command(&mut self, k: u64, t: f64) {
+        let i = (k as usize) % RING;
+        let cmd = self.cmds[i];
+        if !cmd.lost && self.last_applied.is_some_and(|l| k <= l) {
+            self.stats.commands_stale += 1;
+            self.rows[i].lost_ca = true;
+            self.rows[i].u_a = self.u_a;
+            self.done[i] = true;
+            return;
+        }
+        self.advance_to(t);
+        if cmd.lost {
+            self.stats.commands_lost += 1;
+        } else {
+            self.tau_ca_known = cmd.tau;
+            self.last_applied = Some(k);
+        }
+        let out = self.act.apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
+        if out.u_a.is_finite() {
+            self.u_a = out.u_a;
+        } else {
+            self.mark_diverged();
+        }
+        let row = &mut self.rows[i];
+        row.u_a = self.u_a;
+        row.alpha_p = out.alpha;
+        row.lost_ca = cmd.lost;
+        self.done[i] = true;
+    }
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    pub n: usize,
+    pub rows: Vec<TraceRow>,
+    pub stats: RunStats,
+    pub cs: Vec<f64>,
+    pub cs_rule: String,
+}
+
+/// Build and run `cfg`, collecting the trace.
+pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResult> {
+    let mut sim = Simulation::new(cfg, base)?;
+    let (rows, stats) = sim.run_collect()?;
+    Ok(SimResult { n: sim.n, rows, stats, cs: sim.design.cs.iter().copied().collect(), cs_rule: sim.design.cs_rule.clone() })
+}
