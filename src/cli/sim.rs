@@ -1,8 +1,86 @@
-//! `dsmc sim` (not built yet; see the open issues).
+//! `dsmc sim`: run the offline closed-loop simulation of one config.
 
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+use crate::cli::CliError;
+use crate::config::LoopConfig;
+
+/// Simulate one loop config: exact plant propagation between events, the
+/// configured network delays/losses, the same law and actuator code as the
+/// daemons.
+///
+/// Writes into --out: trace.csv (one row per period; columns documented in
+/// docs/config.md and `sim::trace`), summary.json (IAE, ISE, ITAE, 2 %
+/// settling, overshoot, max |u|, chattering, |s| band, final error, stability
+/// verdict with its rule, seed, design and the config echoed) and
+/// response.png (output vs reference, s(k) with its band, u and u_a, delays
+/// and losses, each with a magnified view of the first ten periods).
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+#[command(after_help = "Examples:\n  dsmc sim --config examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config examples/ch6_random_delay_loss30.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5")]
+pub struct Args {
+    /// Loop config (TOML).
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// Output directory (created if missing).
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Master seed of every random stream (overrides sim.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override a config key by dotted path, value parsed as TOML (repeatable),
+    /// e.g. --set law.psi=100 --set 'network.sc.delay={kind="constant",value=0.01}'.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`dsmc sim` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut sets = args.set.clone();
+    if let Some(s) = args.seed {
+        sets.push(format!("sim.seed={s}"));
+    }
+    let cfg = LoopConfig::load(&args.config, &sets).map_err(|e| CliError::Config(e.to_string()))?;
+    let base = args.config.parent().map(|p| p.to_path_buf());
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    tracing::info!(seed = cfg.sim.seed, periods = cfg.periods(), "simulating {}", args.config.display());
+    let res = crate::sim::simulate(&cfg, base.as_deref())?;
+    let trace_path = args.out.join("trace.csv");
+    let f = std::fs::File::create(&trace_path).with_context(|| format!("creating {}", trace_path.display()))?;
+    let mut w = crate::sim::TraceWriter::new(std::io::BufWriter::new(f), res.n)?;
+    for r in &res.rows {
+        w.write(r)?;
+    }
+    w.flush().with_context(|| format!("writing {}", trace_path.display()))?;
+    let summary = crate::sim::summary::summarize(&cfg, &res)?;
+    let sp = args.out.join("summary.json");
+    std::fs::write(&sp, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", sp.display()))?;
+    if !args.no_plots {
+        let title = if cfg.title.is_empty() { args.config.display().to_string() } else { cfg.title.clone() };
+        crate::sim::plots::write_plots(&args.out, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
+    }
+    let m = &summary.metrics;
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!(
+        "{}: seed {} | {} | IAE {} | settling {} s | overshoot {} % | max|u| {} | |s| band {} | lost sc {} ca {}",
+        args.config.display(),
+        cfg.sim.seed,
+        if m.verdict.stable { "STABLE" } else { "UNSTABLE" },
+        fmt(m.iae),
+        fmt(m.settling_time),
+        fmt(m.overshoot_percent),
+        fmt(m.max_abs_u),
+        fmt(m.s_band),
+        summary.stats.sensor_samples_lost,
+        summary.stats.commands_lost
+    );
+    println!("  verdict: {}", m.verdict.reason);
+    for w in &summary.warnings {
+        println!("  warning: {w}");
+    }
+    println!("  wrote {}/{{trace.csv,summary.json{}}}", args.out.display(), if args.no_plots { "" } else { ",response.png" });
+    Ok(())
 }

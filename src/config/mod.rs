@@ -152,6 +152,22 @@ impl LoopConfig {
         let lost = self.sim.late_policy == LatePolicy::Lost;
         validate_link("network.sc", &self.network.sc, h, lost)?;
         validate_link("network.ca", &self.network.ca, h, lost)?;
+        if let Some(total) = &self.network.total {
+            let l = LinkSpec { delay: total.clone(), loss: LossSpec::None };
+            validate_link("network.total", &l, h, lost).map_err(|mut e| {
+                e.key = e.key.replace("network.total.delay", "network.total");
+                e
+            })?;
+            for (k, l) in [("network.sc.delay", &self.network.sc), ("network.ca.delay", &self.network.ca)] {
+                if l.delay != DelaySpec::default() {
+                    return Err(ConfigError::invalid(k, "must be absent when network.total is set (the total is split by network.split)"));
+                }
+            }
+        }
+        let sp = self.network.split;
+        if !(sp.is_finite() && (0.0..=1.0).contains(&sp)) {
+            return Err(ConfigError::range("network.split", sp, "in [0, 1]"));
+        }
         self.validate_disturbance()?;
         self.validate_reference()?;
         let s = &self.sim;

@@ -71,7 +71,7 @@ impl Default for Design {
 }
 
 /// `[network]`: both directions and the state split (ch.7).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Network {
     /// Sensor → controller.
@@ -84,10 +84,28 @@ pub struct Network {
     /// gets its own loss draw; all share the period's delay.
     #[serde(default = "one_usize")]
     pub packets: usize,
+    /// Total loop delay τ(k) drawn once per period and split as
+    /// τsc = split·τ, τca = (1 − split)·τ (the thesis gives its random delays
+    /// as totals, eq. 6.6). When set, `sc.delay` and `ca.delay` must be absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub total: Option<crate::net::DelaySpec>,
+    /// Share of `total` on the sensor side, in [0, 1] (default 0.5).
+    #[serde(default = "half")]
+    pub split: f64,
+}
+
+fn half() -> f64 {
+    0.5
 }
 
 fn one_usize() -> usize {
     1
+}
+
+impl Default for Network {
+    fn default() -> Self {
+        Network { sc: LinkSpec::default(), ca: LinkSpec::default(), packets: 1, total: None, split: 0.5 }
+    }
 }
 
 /// Input channel of the disturbance.

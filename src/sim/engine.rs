@@ -217,6 +217,9 @@ pub struct Simulation {
     act: Box<dyn ActuatorCompensator>,
     sc: Link,
     ca: Link,
+    total: Option<Box<dyn crate::net::DelayModel>>,
+    split: f64,
+    tau_ca_pending: Box<[f64]>,
     dist: DisturbanceGen,
     max_hold: f64,
     reference: ReferenceGen,
@@ -274,6 +277,10 @@ impl Simulation {
         };
         let sc = resolve_trace(&cfg.network.sc).build(seed, STREAM_SC, "network.sc")?;
         let ca = resolve_trace(&cfg.network.ca).build(seed, STREAM_CA, "network.ca")?;
+        let total = match &cfg.network.total {
+            Some(t) => Some(t.build_at(crate::net::substream_seed(seed, "total.delay"), "network.total")?),
+            None => None,
+        };
         let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
         let max_hold = dist.max_hold(h);
@@ -290,8 +297,10 @@ impl Simulation {
         }
         let packets = cfg.network.packets;
         let mean_or = |l: &Link| l.delay.mean().filter(|m| m.is_finite()).unwrap_or(0.0);
-        let tau_ca_known = mean_or(&ca);
-        let tau_sc_known = mean_or(&sc);
+        let split = cfg.network.split;
+        let total_mean = total.as_ref().and_then(|t| t.mean()).filter(|m| m.is_finite());
+        let tau_ca_known = total_mean.map_or_else(|| mean_or(&ca), |m| (1.0 - split) * m);
+        let tau_sc_known = total_mean.map_or_else(|| mean_or(&sc), |m| split * m);
         let empty_frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau: 0.0 };
         let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
         let mut sim = Simulation {
@@ -309,6 +318,9 @@ impl Simulation {
             act,
             sc,
             ca,
+            total,
+            split,
+            tau_ca_pending: vec![0.0; RING].into_boxed_slice(),
             dist,
             max_hold,
             reference,
@@ -458,7 +470,14 @@ impl Simulation {
         row.e = r - y;
         row.d = self.dist.at(tk);
         // the frame
-        let tau = self.sc.delay.next_delay()?;
+        let tau = match &mut self.total {
+            Some(m) => {
+                let t = m.next_delay()?;
+                self.tau_ca_pending[i] = (1.0 - self.split) * t;
+                self.split * t
+            }
+            None => self.sc.delay.next_delay()?,
+        };
         let late = tau >= self.h;
         if late {
             self.stats.sensor_late += 1;
@@ -547,15 +566,16 @@ impl Simulation {
             self.stats.saturated += 1;
         }
         let t_send = t + self.compute_time;
-        let tau = self.ca.delay.next_delay()?;
-        let late = tau >= self.h;
+        let tau = if self.total.is_some() { self.tau_ca_pending[i] } else { self.ca.delay.next_delay()? };
+        // Late (Assumption 4): the command would act after the next sampling instant.
+        let late = t_send + tau - k as f64 * self.h >= self.h;
         if late {
             self.stats.commands_late += 1;
         }
         let lost = self.ca.loss.next_lost() || (late && self.late_lost);
         self.cmds[i] = Command { u, tau, lost };
         row.tau_ca = tau;
-        let arrive = if late && self.late_lost { t_send + self.h } else { t_send + tau };
+        let arrive = if late && self.late_lost { t_send.max(k as f64 * self.h + self.h) } else { t_send + tau };
         self.push(arrive, k, Kind::CommandArrive);
         Ok(())
     }

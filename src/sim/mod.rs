@@ -12,3 +12,8 @@ pub mod trace;
 
 pub use engine::{Design, RunStats, SimResult, Simulation, simulate};
 pub use trace::{TraceRow, TraceWriter, read_trace};
+pub mod plots;
+pub mod summary;
+pub mod bench;
+
+pub use bench::bench_throughput;
