@@ -1,8 +1,59 @@
-//! `dsmc reproduce` (not built yet; see the open issues).
+//! `dsmc reproduce`: re-run every thesis experiment and regenerate docs/results.md.
 
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+/// Re-run every experiment of the thesis (chapters 3–7, configs in examples/)
+/// with the verdict computed by code, and write the report.
+///
+/// Each claim of the thesis is a set of cases (config + overrides) and checks
+/// (stable / unstable / settles by T / |s| within band / less chattering);
+/// verdict: reproduced (all checks hold), partly (some), not reproduced (none).
+/// Random cases run over 10 seeds. Alternative compensators (true Thiran
+/// allpass, model predictor, none) are run on the same cases for comparison.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+#[command(after_help = "Example:\n  dsmc reproduce                       # rewrites docs/results.md\n  dsmc reproduce --out out/repro       # also writes one response.png per claim")]
+pub struct Args {
+    /// Where to write the markdown report.
+    #[arg(long, default_value = "docs/results.md")]
+    pub results: PathBuf,
+    /// Also write, per claim, the trace, summary and plots of its first case here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Only print the summary; do not write the report.
+    #[arg(long)]
+    pub check: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`dsmc reproduce` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let start = std::time::Instant::now();
+    let claims = crate::sim::reproduce::thesis_claims();
+    let results = crate::sim::reproduce::run_all(&claims)?;
+    for r in &results {
+        println!("{:<28} {:<18} ({} of {} checks)", r.claim.id, r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len());
+    }
+    let md = crate::sim::reproduce::render_markdown(&results);
+    if !args.check {
+        if let Some(dir) = args.results.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        std::fs::write(&args.results, &md).with_context(|| format!("writing {}", args.results.display()))?;
+        println!("wrote {}", args.results.display());
+    }
+    if let Some(out) = &args.out {
+        for c in &claims {
+            let dir = out.join(c.id.replace([' ', '.'], "_"));
+            std::fs::create_dir_all(&dir)?;
+            let cfg = crate::config::LoopConfig::parse_with(c.config, None, &c.cases[0].overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let res = crate::sim::simulate(&cfg, None)?;
+            let summary = crate::sim::summary::summarize(&cfg, &res)?;
+            std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
+            let title = format!("{} — {}", c.id, c.cases[0].label);
+            crate::sim::plots::write_plots(&dir, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
+        }
+        println!("wrote plots under {}", out.display());
+    }
+    println!("reproduce took {:.2} s", start.elapsed().as_secs_f64());
+    Ok(())
 }

@@ -17,3 +17,4 @@ pub mod summary;
 pub mod bench;
 
 pub use bench::bench_throughput;
+pub mod reproduce;

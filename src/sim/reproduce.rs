@@ -1,0 +1,544 @@
+//! Every thesis experiment as data: the claim, the config, the cases run, and
+//! the checks that decide the verdict. `dsmc reproduce` runs them all and
+//! renders docs/results.md; the verdicts are computed here, never typed.
+//!
+//! Verdict rule (stated in the generated document too): a claim is
+//! **reproduced** if every check holds, **partly reproduced** if at least one
+//! holds, **not reproduced** if none holds. A check on a case with random
+//! delays or losses is evaluated over [`SEEDS`] seeds: "stable" holds if at
+//! least 80 % of the seeds are stable, "unstable" if at most 20 % are; numeric
+//! checks use the median over the seeds.
+
+use rayon::prelude::*;
+
+use super::engine::simulate;
+use super::summary::{metrics_of, metrics_options};
+use crate::config::LoopConfig;
+
+/// Seeds per random case.
+pub const SEEDS: u64 = 10;
+
+/// One run variant of a claim: a label and `--set` overrides on the claim's config.
+#[derive(Debug, Clone)]
+pub struct Case {
+    pub label: &'static str,
+    pub overrides: Vec<String>,
+}
+
+/// What the thesis says about a case.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Expect {
+    Stable,
+    Unstable,
+    /// 2 % settling time ≤ this (s).
+    SettlesBy(f64),
+    /// |s| band after reaching ≤ this.
+    SBandWithin(f64),
+    /// Steady-state chattering index smaller than that of case `than`.
+    ChatterLessThan { than: usize },
+}
+
+/// A check: case index and expectation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Check {
+    pub case: usize,
+    pub expect: Expect,
+}
+
+/// One claim of the thesis.
+#[derive(Debug, Clone)]
+pub struct Claim {
+    pub id: &'static str,
+    /// Where the thesis states it.
+    pub source: &'static str,
+    pub statement: &'static str,
+    /// Example file name under examples/.
+    pub config_name: &'static str,
+    pub config: &'static str,
+    pub cases: Vec<Case>,
+    pub checks: Vec<Check>,
+    /// Also run the alternative compensators on these cases.
+    pub alternatives: Vec<usize>,
+    /// Our explanation of what we see (mechanisms, not numbers).
+    pub notes: &'static str,
+}
+
+/// Measured outcome of one case (over its seeds).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Outcome {
+    pub label: String,
+    pub seeds: u64,
+    pub stable_fraction: f64,
+    /// Medians over seeds (None if undefined for more than half of them).
+    pub settling: Option<f64>,
+    pub iae: Option<f64>,
+    pub s_band: Option<f64>,
+    pub chattering: Option<f64>,
+    pub max_u: Option<f64>,
+    pub lost_sc: f64,
+    pub lost_ca: f64,
+}
+
+/// Verdict of a claim.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Verdict {
+    Reproduced,
+    Partly,
+    NotReproduced,
+}
+
+impl Verdict {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Verdict::Reproduced => "reproduced",
+            Verdict::Partly => "partly reproduced",
+            Verdict::NotReproduced => "not reproduced",
+        }
+    }
+}
+
+/// Does `o` (with `all` the claim's outcomes) satisfy `e`? Returns (holds, measured text).
+pub fn check_holds(e: Expect, o: &Outcome, all: &[Outcome]) -> (bool, String) {
+    let f = |v: Option<f64>| v.map_or("undefined".to_string(), |v| format!("{v:.3}"));
+    match e {
+        Expect::Stable => (o.stable_fraction >= 0.8, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
+        Expect::Unstable => (o.stable_fraction <= 0.2, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
+        Expect::SettlesBy(t) => (o.settling.is_some_and(|s| s <= t), format!("settling {} s", f(o.settling))),
+        Expect::SBandWithin(b) => (o.s_band.is_some_and(|s| s <= b), format!("|s| band {}", f(o.s_band))),
+        Expect::ChatterLessThan { than } => {
+            let other = all.get(than).and_then(|x| x.chattering);
+            (matches!((o.chattering, other), (Some(a), Some(b)) if a < b), format!("chattering {} vs {}", f(o.chattering), f(other)))
+        }
+    }
+}
+
+/// The verdict rule applied to check results.
+pub fn verdict_of(holds: &[bool]) -> Verdict {
+    let n = holds.iter().filter(|h| **h).count();
+    if !holds.is_empty() && n == holds.len() {
+        Verdict::Reproduced
+    } else if n > 0 {
+        Verdict::Partly
+    } else {
+        Verdict::NotReproduced
+    }
+}
+
+fn expect_text(e: Expect, cases: &[Case]) -> String {
+    match e {
+        Expect::Stable => "stable".into(),
+        Expect::Unstable => "unstable".into(),
+        Expect::SettlesBy(t) => format!("settles (2 %) by {t} s"),
+        Expect::SBandWithin(b) => format!("|s| <= {b}"),
+        Expect::ChatterLessThan { than } => format!("less chattering than '{}'", cases.get(than).map_or("?", |c| c.label)),
+    }
+}
+
+fn median(mut v: Vec<f64>, of: usize) -> Option<f64> {
+    if v.len() * 2 <= of {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+fn is_random(cfg: &LoopConfig) -> bool {
+    use crate::net::{DelaySpec, LossSpec};
+    let rd = |d: &DelaySpec| !matches!(d, DelaySpec::Constant { .. } | DelaySpec::Trace { .. });
+    let rl = |l: &LossSpec| !matches!(l, LossSpec::None | LossSpec::Pattern { .. } | LossSpec::LostIndices { .. });
+    let n = &cfg.network;
+    rd(&n.sc.delay) || rd(&n.ca.delay) || n.total.as_ref().is_some_and(rd) || rl(&n.sc.loss) || rl(&n.ca.loss)
+        || matches!(cfg.disturbance, crate::config::Disturbance::Noise { .. })
+}
+
+/// Run one case over its seeds.
+pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
+    let base = LoopConfig::parse_with(config, None, &case.overrides).map_err(|e| anyhow::anyhow!("case {}: {e}", case.label))?;
+    let seeds = if is_random(&base) { SEEDS } else { 1 };
+    let runs: Vec<anyhow::Result<(bool, [Option<f64>; 5], f64, f64)>> = (0..seeds)
+        .into_par_iter()
+        .map(|i| {
+            let mut cfg = base.clone();
+            cfg.sim.seed = base.sim.seed.wrapping_add(i);
+            let r = simulate(&cfg, None)?;
+            let m = metrics_of(&r.rows, &metrics_options(&r.rows, &cfg))?;
+            let p = r.stats.periods.max(1) as f64;
+            Ok((
+                m.verdict.stable,
+                [m.settling_time, m.iae, m.s_band, m.chattering_steady, m.max_abs_u],
+                r.stats.sensor_samples_lost as f64 / p,
+                r.stats.commands_lost as f64 / p,
+            ))
+        })
+        .collect();
+    let runs: Vec<_> = runs.into_iter().collect::<anyhow::Result<_>>()?;
+    let n = runs.len();
+    let col = |j: usize| median(runs.iter().filter_map(|r| r.1[j]).filter(|v| v.is_finite()).collect(), n);
+    Ok(Outcome {
+        label: case.label.to_string(),
+        seeds: n as u64,
+        stable_fraction: runs.iter().filter(|r| r.0).count() as f64 / n as f64,
+        settling: col(0),
+        iae: col(1),
+        s_band: col(2),
+        chattering: col(3),
+        max_u: col(4),
+        lost_sc: runs.iter().map(|r| r.2).sum::<f64>() / n as f64,
+        lost_ca: runs.iter().map(|r| r.3).sum::<f64>() / n as f64,
+    })
+}
+
+/// Alternative compensators shown beside each claim: (label, overrides).
+pub fn alternatives_for(config: &str) -> Vec<(&'static str, Vec<String>)> {
+    let law_kind = LoopConfig::parse_with(config, None, &[]).map(|c| c.law.kind()).unwrap_or("");
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
+    match law_kind {
+        "random-delay" => vec![
+            ("bartoszewicz, thesis Thiran 1-alpha z^-1 + (3.33)", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thesis-thiran\"}", "actuator={kind=\"thesis-3.33\"}"])),
+            ("bartoszewicz, Thiran allpass", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thiran-allpass\"}", "actuator={kind=\"none\"}"])),
+            ("bartoszewicz, model predictor", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"predictor\"}", "actuator={kind=\"none\"}"])),
+            ("bartoszewicz, no compensation", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"none\"}", "actuator={kind=\"none\"}"])),
+        ],
+        _ => vec![
+            ("thesis surface, no actuator compensation", s(&["actuator={kind=\"none\"}"])),
+            ("Thiran allpass surface", s(&["law.compensator=\"thiran-allpass\"", "actuator={kind=\"none\"}"])),
+            ("model predictor", s(&["law.compensator=\"predictor\"", "actuator={kind=\"none\"}"])),
+            ("no compensation", s(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"])),
+        ],
+    }
+}
+
+/// A claim with its outcomes and verdict.
+#[derive(Debug, Clone)]
+pub struct ClaimResult {
+    pub claim: Claim,
+    pub outcomes: Vec<Outcome>,
+    /// (check, holds, measured)
+    pub checks: Vec<(Check, bool, String)>,
+    pub verdict: Verdict,
+    /// (case label, alternative label, outcome)
+    pub alternatives: Vec<(String, String, Outcome)>,
+}
+
+/// Run one claim.
+pub fn run_claim(claim: &Claim) -> anyhow::Result<ClaimResult> {
+    let outcomes: Vec<Outcome> = claim.cases.iter().map(|c| run_case(claim.config, c)).collect::<anyhow::Result<_>>()?;
+    let checks: Vec<(Check, bool, String)> = claim
+        .checks
+        .iter()
+        .map(|c| {
+            let (h, m) = check_holds(c.expect, &outcomes[c.case], &outcomes);
+            (*c, h, m)
+        })
+        .collect();
+    let verdict = verdict_of(&checks.iter().map(|c| c.1).collect::<Vec<_>>());
+    let mut alternatives = Vec::new();
+    for &ci in &claim.alternatives {
+        let case = &claim.cases[ci];
+        for (label, extra) in alternatives_for(claim.config) {
+            let mut o = case.overrides.clone();
+            o.extend(extra);
+            let out = run_case(claim.config, &Case { label, overrides: o })?;
+            alternatives.push((case.label.to_string(), label.to_string(), out));
+        }
+    }
+    Ok(ClaimResult { claim: claim.clone(), outcomes, checks, verdict, alternatives })
+}
+
+/// Run every claim (claims in parallel).
+pub fn run_all(claims: &[Claim]) -> anyhow::Result<Vec<ClaimResult>> {
+    claims.par_iter().map(run_claim).collect()
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("–".into(), |v| {
+        if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-3) { format!("{v:.2e}") } else { format!("{v:.digits$}") }
+    })
+}
+
+fn outcome_row(label: &str, o: &Outcome) -> String {
+    let stable = if o.seeds == 1 {
+        (if o.stable_fraction > 0.5 { "yes" } else { "**no**" }).to_string()
+    } else {
+        format!("{:.0} % of {}", 100.0 * o.stable_fraction, o.seeds)
+    };
+    format!(
+        "| {label} | {stable} | {} | {} | {} | {} | {} | {:.0} / {:.0} % |",
+        fmt_opt(o.settling, 3),
+        fmt_opt(o.iae, 3),
+        fmt_opt(o.s_band, 3),
+        fmt_opt(o.chattering, 1),
+        fmt_opt(o.max_u, 1),
+        100.0 * o.lost_sc,
+        100.0 * o.lost_ca
+    )
+}
+
+const TABLE_HEAD: &str = "| case | stable | settling (s) | IAE | \\|s\\| band | chattering (steady, /s) | max \\|u\\| | lost sc / ca |\n|---|---|---|---|---|---|---|---|";
+
+/// Render docs/results.md.
+pub fn render_markdown(results: &[ClaimResult]) -> String {
+    let mut md = String::new();
+    md.push_str("# Thesis results reproduced\n\n");
+    md.push_str("<!-- Generated by `dsmc reproduce`; do not edit. tests/sim_reproduce.rs checks it is up to date. -->\n\n");
+    md.push_str(
+        "Every experiment of the thesis (chapters 3–7) re-run by our simulator with the same law and actuator code the\n\
+         daemons run (exact plant propagation between events, modelled network). Each claim lists the thesis's\n\
+         statement, our numbers, and a verdict **computed by code** (`sim::reproduce::verdict_of`):\n\n\
+         - **reproduced**: every check of the claim holds; **partly reproduced**: at least one holds; **not reproduced**: none holds.\n\
+         - A case with random delays or losses runs over 10 seeds: *stable* holds if ≥ 80 % of the seeds are stable,\n\
+         \x20 *unstable* if ≤ 20 % are; numbers are medians over the seeds.\n\
+         - *Stable* is the metric module's rule (finite signals, bounded error, final error ≤ 5 % of the initial one\n\
+         \x20 over the last 10 % of the run, not growing); settling is the 2 % band; the |s| band is max |s| in steady state;\n\
+         \x20 chattering is Σ|Δu| per second in steady state.\n\
+         - Parameters the thesis leaves open (disturbance size, delay variation, which link loses) are chosen and\n\
+         \x20 stated in each example config (examples/*.toml).\n\n",
+    );
+    md.push_str("## Summary\n\n| claim | source | verdict |\n|---|---|---|\n");
+    for r in results {
+        md.push_str(&format!("| [{}](#{}) | {} | {} |\n", r.claim.id, anchor(r.claim.id), r.claim.source, r.verdict.as_str()));
+    }
+    md.push('\n');
+    for r in results {
+        let c = &r.claim;
+        md.push_str(&format!("## {}\n\n", c.id));
+        md.push_str(&format!("**Thesis ({}):** {}\n\n", c.source, c.statement));
+        md.push_str(&format!("Config: `examples/{}`; cases: ", c.config_name));
+        let cases: Vec<String> = c
+            .cases
+            .iter()
+            .map(|k| if k.overrides.is_empty() { format!("*{}* (as is)", k.label) } else { format!("*{}* (`{}`)", k.label, k.overrides.join(" ")) })
+            .collect();
+        md.push_str(&cases.join("; "));
+        md.push_str(".\n\n");
+        md.push_str(TABLE_HEAD);
+        md.push('\n');
+        for o in &r.outcomes {
+            md.push_str(&outcome_row(&o.label, o));
+            md.push('\n');
+        }
+        md.push_str("\n| check | thesis | ours | holds |\n|---|---|---|---|\n");
+        for (chk, holds, measured) in &r.checks {
+            md.push_str(&format!(
+                "| {} | {} | {} | {} |\n",
+                c.cases[chk.case].label,
+                expect_text(chk.expect, &c.cases),
+                measured,
+                if *holds { "yes" } else { "**no**" }
+            ));
+        }
+        md.push_str(&format!("\n**Verdict: {}** ({} of {} checks hold).\n\n", r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len()));
+        if !r.alternatives.is_empty() {
+            md.push_str("Alternative compensators on the same cases (not part of the verdict):\n\n");
+            md.push_str(TABLE_HEAD);
+            md.push('\n');
+            for (case, alt, o) in &r.alternatives {
+                md.push_str(&outcome_row(&format!("{case}: {alt}"), o));
+                md.push('\n');
+            }
+            md.push('\n');
+        }
+        if !c.notes.is_empty() {
+            md.push_str(&format!("*Notes.* {}\n\n", c.notes));
+        }
+    }
+    md
+}
+
+fn anchor(id: &str) -> String {
+    id.to_lowercase()
+        .chars()
+        .filter_map(|c| if c.is_alphanumeric() { Some(c) } else if c == ' ' || c == '-' { Some('-') } else { None })
+        .collect()
+}
+
+fn sets(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
+fn tau_split(tau_ms: f64) -> Vec<String> {
+    let half = tau_ms / 2000.0;
+    vec![format!("network.sc.delay.value={half}"), format!("network.ca.delay.value={half}")]
+}
+
+fn case(label: &'static str, overrides: Vec<String>) -> Case {
+    Case { label, overrides }
+}
+
+fn chk(case: usize, expect: Expect) -> Check {
+    Check { case, expect }
+}
+
+fn loss_both(p: f64, law_alpha: bool) -> Vec<String> {
+    let mut v = vec![format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}"), format!("network.ca.loss={{kind=\"bernoulli\",p={p}}}")];
+    if law_alpha {
+        // the law refuses alpha_bar >= 0.5 (surface root -a/(1-a) on the unit circle)
+        let a = if p >= 0.5 { 0.49 } else { p };
+        v.push(format!("law.alpha_bar={a}"));
+        v.push(format!("actuator.beta_bar={p}"));
+    }
+    v
+}
+
+/// The thesis's experiments.
+pub fn thesis_claims() -> Vec<Claim> {
+    use Expect::*;
+    let ch3 = include_str!("../../examples/ch3_dc_motor_gao.toml");
+    let ch4 = include_str!("../../examples/ch4_dc_motor_bartoszewicz.toml");
+    let wu = include_str!("../../examples/ch4_wu_chen.toml");
+    let can = include_str!("../../examples/ch4_truetime_can.toml");
+    let eth = include_str!("../../examples/ch4_truetime_ethernet.toml");
+    let ch5 = include_str!("../../examples/ch5_multirate.toml");
+    let ch6 = include_str!("../../examples/ch6_random_delay_loss.toml");
+    let ch6r = include_str!("../../examples/ch6_reversed_probability.toml");
+    let ch7 = include_str!("../../examples/ch7_multi_packet.toml");
+    let conventional = |q: f64, e: f64| sets(&[&format!("law={{kind=\"conventional\",q={q},epsilon={e}}}"), "actuator={kind=\"none\"}"]);
+    let uncompensated = || sets(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"]);
+    let tt_loss = |p: f64| vec![format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}")];
+    vec![
+        Claim {
+            id: "ch3 Table 3.1",
+            source: "§3.6.2, Table 3.1, Figs. 3.6–3.10",
+            statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band, printed as |s(k)| ≤ 5.",
+            config_name: "ch3_dc_motor_gao.toml",
+            config: ch3,
+            cases: vec![case("τ = 12.8 ms", tau_split(12.8)), case("τ = 24 ms", tau_split(24.0)), case("τ = 28 ms", tau_split(28.0))],
+            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(5.0)), chk(1, SBandWithin(5.0)), chk(2, SBandWithin(5.0))],
+            alternatives: vec![2],
+            notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band). Gao's law makes s(k) alternate around 0 with amplitude ≈ εh/(2 − qh) by design, so a band of 5 cannot be met with ε = 2000.",
+        },
+        Claim {
+            id: "ch3 Table 3.2",
+            source: "§3.6.2, Table 3.2, Fig. 3.11",
+            statement: "At τ = 12.8 ms the conventional SMC (surface Cs x(k − τ'), no compensation) is unstable with high chattering, while the proposed switching DSMC is stable with settling time 1 s.",
+            config_name: "ch3_dc_motor_gao.toml",
+            config: ch3,
+            cases: vec![case("conventional SMC", conventional(30.0, 2000.0)), case("proposed (Gao + Thiran)", vec![])],
+            checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0))],
+            alternatives: vec![],
+            notes: "",
+        },
+        Claim {
+            id: "ch4 DC motor",
+            source: "§4.4.2, Figs. 4.14–4.18",
+            statement: "The non-switching DSMC (Bartoszewicz law, ψ = 1500) controls the DC motor for total delays 10, 18 and 28 ms, with s(k) within |s(k)| ≤ 0.2.",
+            config_name: "ch4_dc_motor_bartoszewicz.toml",
+            config: ch4,
+            cases: vec![case("τ = 10 ms", tau_split(10.0)), case("τ = 18 ms", tau_split(18.0)), case("τ = 28 ms", tau_split(28.0))],
+            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(0.2)), chk(1, SBandWithin(0.2)), chk(2, SBandWithin(0.2))],
+            alternatives: vec![2],
+            notes: "1 − αz⁻¹ is not a delay operator: its DC gain is 1 − α = 1/(1 + τ'), and for τ' ∈ (0, 1) it is a scaled first-order predictor of x(k − τ'), which the reaching law then treats as the current state. What keeps the loop stable is the Bartoszewicz law's low gain near s = 0, not the compensation; the alternative rows show how each compensator changes the numbers.",
+        },
+        Claim {
+            id: "ch4 Table 4.1",
+            source: "§4.4.2, Table 4.1, Figs. 4.19–4.20",
+            statement: "At τ = 12.8 ms: conventional SMC unstable; switching DSMC stable, settling 1 s, chattering within the band; non-switching DSMC stable, settling 0.3 s, negligible chattering.",
+            config_name: "ch4_dc_motor_bartoszewicz.toml",
+            config: ch4,
+            cases: vec![
+                case("conventional SMC", conventional(30.0, 2000.0)),
+                case("switching DSMC", sets(&["law={kind=\"gao\",q=30.0,epsilon=2000.0}"])),
+                case("non-switching DSMC", vec![]),
+            ],
+            checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0)), chk(2, Stable), chk(2, SettlesBy(0.3)), chk(2, ChatterLessThan { than: 1 })],
+            alternatives: vec![2],
+            notes: "",
+        },
+        Claim {
+            id: "ch4 Wu-Chen",
+            source: "§4.4.1, Figs. 4.2–4.13",
+            statement: "For the Wu–Chen example from x0 = [1, 1] with delays 3 ≤ τ ≤ 20 ms and ψ = 100, both states converge to zero and s(k) stays within |s(k)| ≤ 0.2.",
+            config_name: "ch4_wu_chen.toml",
+            config: wu,
+            cases: vec![case("τ ∈ [3, 20] ms", vec![])],
+            checks: vec![chk(0, Stable), chk(0, SBandWithin(0.2))],
+            alternatives: vec![0],
+            notes: "",
+        },
+        Claim {
+            id: "ch4 TrueTime CAN",
+            source: "§4.4.3, Figs. 4.21–4.36, Table 4.2",
+            statement: "Over CAN (τ = 14.7 ms incl. processing) the non-switching DSMC tracks the reference with settling 1 s and tolerates 10 % and 30 % packet loss; at 50 % loss the system goes unstable; the conventional SMC is unstable.",
+            config_name: "ch4_truetime_can.toml",
+            config: can,
+            cases: vec![
+                case("no loss", vec![]),
+                case("10 % loss", tt_loss(0.1)),
+                case("30 % loss", tt_loss(0.3)),
+                case("50 % loss", tt_loss(0.5)),
+                case("uncompensated (conventional surface, same law)", uncompensated()),
+                case("conventional Gao SMC, ch.3 q and ε", conventional(30.0, 2000.0)),
+            ],
+            checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
+            alternatives: vec![0],
+            notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives.",
+        },
+        Claim {
+            id: "ch4 TrueTime Ethernet",
+            source: "§4.4.3, Figs. 4.37–4.52, Table 4.2",
+            statement: "Over switched Ethernet (τ = 27.5 ms incl. processing) the non-switching DSMC tracks with settling 1 s and tolerates up to 30 % loss; 50 % loss is unstable; the conventional SMC is unstable.",
+            config_name: "ch4_truetime_ethernet.toml",
+            config: eth,
+            cases: vec![
+                case("no loss", vec![]),
+                case("10 % loss", tt_loss(0.1)),
+                case("30 % loss", tt_loss(0.3)),
+                case("50 % loss", tt_loss(0.5)),
+                case("uncompensated (conventional surface, same law)", uncompensated()),
+                case("conventional Gao SMC, ch.3 q and ε", conventional(30.0, 2000.0)),
+            ],
+            checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
+            alternatives: vec![0],
+            notes: "Same remarks as for CAN; with τ′ca = 0.443 the (3.33) gain deficit 1 − α′ = 0.69 is larger, and the settling time with thesis compensation grows accordingly.",
+        },
+        Claim {
+            id: "ch5 multirate",
+            source: "§5.5, Figs. 5.2–5.18",
+            statement: "The multirate output-feedback DSMC (Λ = 3) drives the Wu–Chen states from x0 = [0.5, 0.5] to zero for total delays 12.8 and 25.6 ms.",
+            config_name: "ch5_multirate.toml",
+            config: ch5,
+            cases: vec![case("τ = 12.8 ms", vec![]), case("τ = 25.6 ms", tau_split(25.6))],
+            checks: vec![chk(0, Stable), chk(1, Stable)],
+            alternatives: vec![1],
+            notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms).",
+        },
+        Claim {
+            id: "ch6 random delay and loss",
+            source: "§6.5.1, Figs. 6.2–6.20",
+            statement: "With random total delay 3–55 ms (Poisson model, P(τ < h) = 0.63), x0 = [5, −5], ψ = 10: the DSMC is stable with |s(k)| ≤ 0.1 without loss, and with 10 % and 30 % Bernoulli packet loss; at 50 % loss the response is unacceptable (high-frequency oscillations).",
+            config_name: "ch6_random_delay_loss.toml",
+            config: ch6,
+            cases: vec![
+                case("no loss", loss_both(0.0, true)),
+                case("10 % loss", loss_both(0.1, true)),
+                case("30 % loss", vec![]),
+                case("50 % loss", loss_both(0.5, true)),
+            ],
+            checks: vec![chk(0, Stable), chk(0, SBandWithin(0.1)), chk(1, Stable), chk(2, Stable), chk(3, Unstable)],
+            alternatives: vec![0, 2],
+            notes: "Under Assumption 4 a sample whose delay exceeds h is lost, so the delay model alone loses 37 % of the periods' commands before any Bernoulli loss. The surface (6.23) is a filter of x'c with root −ᾱ/(1 − ᾱ) (control::band): holding s in its band makes x'c(k+1) ≈ −ᾱ/(1 − ᾱ)·x'c(k), an alternating mode that is stable only for ᾱ < 1/2 and decays slowly near it, which matches the thesis's high-frequency oscillations at 50 %. At ᾱ = 0.5 the root is on the unit circle and our law refuses to build, so the 50 % case runs with design value ᾱ = 0.49 against a real loss of 50 %.",
+        },
+        Claim {
+            id: "ch6 reversed probabilities",
+            source: "§6.5.1, Figs. 6.21–6.22",
+            statement: "With the delay probabilities reversed (P(τ < h) = 0.37) the technique cannot compensate the delay and the response becomes unstable with high-frequency oscillations.",
+            config_name: "ch6_reversed_probability.toml",
+            config: ch6r,
+            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![])],
+            checks: vec![chk(0, Unstable)],
+            alternatives: vec![],
+            notes: "",
+        },
+        Claim {
+            id: "ch7 multiple packet loss",
+            source: "§7.5.1, Figs. 7.3–7.21",
+            statement: "With the state sent as two packets, random delay 3–55 ms (P(τ < h) = 0.67) and x0 = [5, −5], the DSMC converges with 10 % and 20 % multiple packet loss; at 30 % the delay is no longer compensated.",
+            config_name: "ch7_multi_packet.toml",
+            config: ch7,
+            cases: vec![case("10 % loss", vec![]), case("20 % loss", loss_both(0.2, false)), case("30 % loss", loss_both(0.3, false))],
+            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Unstable)],
+            alternatives: vec![],
+            notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule.",
+        },
+    ]
+}
