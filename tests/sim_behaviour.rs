@@ -1,0 +1,95 @@
+//! Loop behaviour: settling of the non-switching law, holds on loss, late frames.
+
+use dsmc_can::config::LoopConfig;
+use dsmc_can::sim::simulate;
+use dsmc_can::sim::summary::{metrics_of, metrics_options};
+
+fn example(name: &str, extra: &[&str]) -> LoopConfig {
+    let p = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
+    let o: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+    LoopConfig::load(p, &o).unwrap()
+}
+
+#[test]
+fn non_switching_dc_motor_settles_well_under_one_second() {
+    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &[]);
+    let r = simulate(&cfg, None).unwrap();
+    let m = metrics_of(&r.rows, &metrics_options(&r.rows, &cfg)).unwrap();
+    assert!(m.verdict.stable, "{}", m.verdict.reason);
+    let ts = m.settling_time.expect("settles");
+    assert!(ts < 0.7, "2 % settling {ts} s");
+    assert!(r.rows.last().unwrap().e.abs() < 0.02);
+}
+
+#[test]
+fn lost_commands_hold_the_actuator() {
+    // every other command lost, no actuator compensation: u_a(k) = u_a(k-1) on lost k
+    let cfg = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &["actuator={kind=\"none\"}", "network.ca.loss={kind=\"pattern\",pattern=\"01\"}"],
+    );
+    let r = simulate(&cfg, None).unwrap();
+    let mut lost = 0;
+    for w in r.rows.windows(2) {
+        if w[1].lost_ca {
+            lost += 1;
+            assert_eq!(w[1].u_a, w[0].u_a, "k = {}", w[1].k);
+        } else {
+            assert_eq!(w[1].u_a, w[1].u, "k = {}", w[1].k);
+        }
+    }
+    assert_eq!(lost, r.rows.len() / 2);
+    assert_eq!(r.stats.commands_lost as usize, r.rows.len() / 2);
+}
+
+#[test]
+fn lost_samples_are_held_by_the_law() {
+    // every odd sample lost: counted per period, and the law still steps (it
+    // holds the last received state, its own loss model).
+    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &["network.sc.loss={kind=\"pattern\",pattern=\"01\"}"]);
+    let r = simulate(&cfg, None).unwrap();
+    assert_eq!(r.stats.sensor_samples_lost as usize, r.rows.len() / 2);
+    assert!(r.rows.iter().skip(1).step_by(2).all(|x| x.lost_sc == 1));
+    assert!(r.rows.iter().step_by(2).all(|x| x.lost_sc == 0));
+    assert!(r.rows.iter().all(|x| x.u.is_finite() && x.s.is_finite()), "a command every period");
+}
+
+#[test]
+fn late_frames_lost_or_delivered_late() {
+    // sc delay 20 ms + ca 15 ms = 35 ms > h: under "lost" every command is late.
+    let lost = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &["network.sc.delay.value=0.02", "network.ca.delay.value=0.015"],
+    );
+    let r = simulate(&lost, None).unwrap();
+    assert_eq!(r.stats.commands_late as usize, r.rows.len());
+    assert_eq!(r.stats.commands_lost as usize, r.rows.len());
+    assert!(r.rows.iter().all(|x| x.u_a == 0.0), "nothing applied");
+    // deliver-late: every command applied 35 ms after its sample, i.e. 5 ms into the next period
+    let late = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &["network.sc.delay.value=0.02", "network.ca.delay.value=0.015", "sim.late_policy=\"deliver-late\""],
+    );
+    let r = simulate(&late, None).unwrap();
+    assert_eq!(r.stats.commands_lost, 0);
+    assert_eq!(r.stats.commands_stale, 0);
+    assert!(r.rows.iter().all(|x| x.u_a.is_finite() && !x.lost_ca));
+}
+
+#[test]
+fn constant_delay_over_h_is_a_config_error_under_lost_policy() {
+    let p = format!("{}/examples/ch4_dc_motor_bartoszewicz.toml", env!("CARGO_MANIFEST_DIR"));
+    let e = LoopConfig::load(&p, &["network.sc.delay.value=0.031".into()]).unwrap_err().to_string();
+    assert!(e.contains("network.sc.delay.value = 0.031") && e.contains("timing.h"), "{e}");
+    assert!(LoopConfig::load(&p, &["network.sc.delay.value=0.031".into(), "sim.late_policy=\"deliver-late\"".into()]).is_ok());
+}
+
+#[test]
+fn tracking_uses_the_error_state() {
+    // step reference 1 rad: the DC motor output converges to r, not to 0
+    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &["reference.value=2.5"]);
+    let r = simulate(&cfg, None).unwrap();
+    let last = r.rows.last().unwrap();
+    assert!((last.y - 2.5).abs() < 0.05, "y = {}", last.y);
+    assert_eq!(last.r, 2.5);
+}
