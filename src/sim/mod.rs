@@ -18,3 +18,4 @@ pub mod bench;
 
 pub use bench::bench_throughput;
 pub mod reproduce;
+pub mod sweep;
