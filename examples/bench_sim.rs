@@ -1,6 +1,9 @@
-//! `cargo run --release --example bench_sim [periods]`: prints simulator throughput.
+//! `cargo run --release --example bench_sim [periods] [--set key=value ...]`:
+//! prints simulator throughput (the `dsmc bench` CLI calls the same function).
 fn main() -> anyhow::Result<()> {
-    let n = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(2_000_000u64);
-    dsmc_can::sim::bench_throughput(n)?;
+    let mut args = std::env::args().skip(1);
+    let n = args.next().and_then(|a| a.parse().ok()).unwrap_or(2_000_000u64);
+    let sets: Vec<String> = args.filter(|a| a != "--set").collect();
+    dsmc_can::sim::bench::bench_throughput_with(n, &sets)?;
     Ok(())
 }

@@ -91,3 +91,36 @@ fn the_check_can_fail() {
     let (dev, _) = max_dev(Preset::DcMotor, &c, 0.010);
     assert!(dev > 1e-6, "wrong split not detected ({dev:e})");
 }
+
+#[test]
+fn sine_disturbance_is_exact() {
+    // zero delay, d = 0.7 sin(2π·1.3 t + 0.4) + 0.1: the simulator (superposition with the
+    // periodic particular solution) against a fine midpoint recursion with 2000 sub-steps.
+    let c = cfg(
+        "wu-chen",
+        "[1.0, 1.0]",
+        0.0,
+        0.0,
+        &["disturbance={kind=\"sine\",amplitude=0.7,freq=1.3,phase=0.4,offset=0.1}", "sim.duration=1.5"],
+    );
+    let r = simulate(&c, None).unwrap();
+    let sys = Preset::WuChen.state_space();
+    let m = 2000;
+    let dt = 0.03 / m as f64;
+    let fine = c2d(&sys, dt).unwrap();
+    let mut worst = 0.0f64;
+    for k in 0..r.rows.len() - 1 {
+        let mut x = DVector::from_column_slice(&r.rows[k].x[..2]);
+        let u = r.rows[k].u_a;
+        for j in 0..m {
+            let t = k as f64 * 0.03 + (j as f64 + 0.5) * dt;
+            let d = 0.7 * (2.0 * std::f64::consts::PI * 1.3 * t + 0.4).sin() + 0.1;
+            x = &fine.f * &x + &fine.g * u + &fine.gd * d;
+        }
+        let sim = DVector::from_column_slice(&r.rows[k + 1].x[..2]);
+        worst = worst.max((&x - &sim).amax());
+    }
+    assert!(worst < 1e-9, "max deviation {worst:e}");
+    // and the held-midpoint alternative would be visibly worse: d matters here
+    assert!(r.rows.iter().map(|x| x.d.abs()).fold(0.0, f64::max) > 0.5);
+}

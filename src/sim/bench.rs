@@ -42,24 +42,47 @@ duration = 30000.0
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Throughput {
     pub periods: u64,
+    /// Wall-clock seconds.
     pub seconds: f64,
     pub periods_per_second: f64,
+    /// CPU seconds of the calling thread (immune to other load on the machine).
+    pub cpu_seconds: f64,
+    pub periods_per_cpu_second: f64,
+}
+
+/// CPU time of the calling thread (s); NaN if the clock is unavailable.
+fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc == 0 { ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9 } else { f64::NAN }
 }
 
 /// Simulate `periods` periods of [`BENCH_CONFIG`] on the calling thread and
 /// print and return the throughput (periods simulated per wall-clock second).
 pub fn bench_throughput(periods: u64) -> anyhow::Result<Throughput> {
+    bench_throughput_with(periods, &[])
+}
+
+/// [`bench_throughput`] with `--set`-style overrides on [`BENCH_CONFIG`].
+pub fn bench_throughput_with(periods: u64, overrides: &[String]) -> anyhow::Result<Throughput> {
     let h = 0.03;
-    let cfg = LoopConfig::parse_with(BENCH_CONFIG, None, &[format!("sim.duration={}", periods as f64 * h)])?;
+    let mut o = overrides.to_vec();
+    o.push(format!("sim.duration={}", periods as f64 * h));
+    let cfg = LoopConfig::parse_with(BENCH_CONFIG, None, &o)?;
     let mut sim = super::Simulation::new(&cfg, None)?;
     let mut acc = 0.0f64;
     let start = Instant::now();
+    let cpu0 = thread_cpu_seconds();
     let stats = sim.run(|r| acc += r.e.abs())?;
+    let cpu_seconds = thread_cpu_seconds() - cpu0;
     let seconds = start.elapsed().as_secs_f64();
-    let t = Throughput { periods: stats.periods, seconds, periods_per_second: stats.periods as f64 / seconds };
+    let p = stats.periods as f64;
+    let t = Throughput { periods: stats.periods, seconds, periods_per_second: p / seconds, cpu_seconds, periods_per_cpu_second: p / cpu_seconds };
     println!(
-        "sim throughput: {} periods in {:.3} s = {:.3e} periods/s (DC motor, thesis Poisson delays, 10 % loss, exact propagation; checksum {acc:.6e})",
-        t.periods, t.seconds, t.periods_per_second
+        "sim throughput: {} periods in {:.3} s wall = {:.3e} periods/s; {:.3} s CPU = {:.3e} periods per CPU-second \
+         (DC motor, Bartoszewicz + Thiran, thesis Poisson delays, 10 % loss, exact propagation; checksum {acc:.6e})",
+        t.periods, t.seconds, t.periods_per_second, t.cpu_seconds, t.periods_per_cpu_second
     );
     Ok(t)
 }

@@ -222,6 +222,14 @@ pub struct Simulation {
     tau_ca_pending: Box<[f64]>,
     dist: DisturbanceGen,
     max_hold: f64,
+    /// Propagated dimension: n, or n + 2 with the sine oscillator states.
+    n_prop: usize,
+    /// Sine disturbance inside the propagator: the held `d` is then its offset only.
+    sine_exact: Option<f64>,
+    /// Periodic particular solution of the sine disturbance (x = z + x_p).
+    particular: Option<Particular>,
+    /// Scratch: the true state x at the last read.
+    xs: [f64; MAX_STATES],
     reference: ReferenceGen,
     // dynamic state
     t: f64,
@@ -283,9 +291,44 @@ impl Simulation {
         };
         let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
-        let max_hold = dist.max_hold(h);
-        // One table lookup per sub-interval: max_dt = h covers every interval.
-        let prop = Propagator::new(&design.sim_plant, h).context("propagator")?;
+        // A sine disturbance a·sin(ωt + φ) + c is handled exactly. Preferred:
+        // superposition x = z + x_p(t) with the periodic particular solution
+        // x_p = X_r sin θ + X_i cos θ, (iωI − A)(X_r + iX_i) = a D, θ = ωt + φ;
+        // z obeys the plant with constant disturbance c, propagated in n dims.
+        // If iω is (nearly) an eigenvalue of A, two oscillator states
+        // [cos θ, sin θ] join the plant instead (n + 2 ≤ MAX_STATES).
+        let mut particular = None;
+        let (prop, n_prop, sine_exact, max_hold, x_osc) = match &cfg.disturbance {
+            crate::config::Disturbance::Sine { amplitude, freq, phase, offset, .. } => {
+                let w = 2.0 * std::f64::consts::PI * freq;
+                let sp = &design.sim_plant;
+                if let Some(pp) = Particular::new(&sp.a, &sp.d, *amplitude, w, *phase) {
+                    particular = Some(pp);
+                    (Propagator::new(sp, h).context("propagator")?, n, Some(*offset), f64::INFINITY, None)
+                } else if n + 2 <= MAX_STATES {
+                    let m = n + 2;
+                    let mut a = DMatrix::zeros(m, m);
+                    a.view_mut((0, 0), (n, n)).copy_from(&sp.a);
+                    for i in 0..n {
+                        a[(i, n + 1)] = amplitude * sp.d[i];
+                    }
+                    a[(n, n + 1)] = -w;
+                    a[(n + 1, n)] = w;
+                    let mut b = DVector::zeros(m);
+                    b.rows_mut(0, n).copy_from(&sp.b);
+                    let mut dd = DVector::zeros(m);
+                    dd.rows_mut(0, n).copy_from(&sp.d);
+                    let mut c = RowDVector::zeros(m);
+                    c.columns_mut(0, n).copy_from(&sp.c);
+                    let aug = StateSpace::new(a, b, c, dd).context("augmented plant")?;
+                    let prop = Propagator::new(&aug, h).context("propagator")?;
+                    (prop, m, Some(*offset), f64::INFINITY, Some((phase.cos(), phase.sin())))
+                } else {
+                    (Propagator::new(sp, h).context("propagator")?, n, None, dist.max_hold(h), None)
+                }
+            }
+            _ => (Propagator::new(&design.sim_plant, h).context("propagator")?, n, None, dist.max_hold(h), None),
+        };
         let mut c = [0.0; MAX_STATES];
         c[..n].copy_from_slice(design.plant.c.as_slice());
         let lambda = match &cfg.law {
@@ -323,6 +366,10 @@ impl Simulation {
             tau_ca_pending: vec![0.0; RING].into_boxed_slice(),
             dist,
             max_hold,
+            n_prop,
+            sine_exact,
+            particular,
+            xs: [0.0; MAX_STATES],
             reference,
             t: 0.0,
             x: [0.0; MAX_STATES],
@@ -344,6 +391,14 @@ impl Simulation {
             diverge_limit: scale.max(1e12),
         };
         sim.x[..n].copy_from_slice(&cfg.plant.x0);
+        if let Some(p) = &sim.particular {
+            // z(0) = x0 − x_p(0)
+            p.add(0.0, &mut sim.x[..n], -1.0);
+        }
+        if let Some((c, sn)) = x_osc {
+            sim.x[n] = c;
+            sim.x[n + 1] = sn;
+        }
         Ok(sim)
     }
 
@@ -430,9 +485,12 @@ impl Simulation {
         while self.t < t {
             let end = t.min(self.t + self.max_hold).min(self.dist.next_break(self.t));
             let end = if end <= self.t { t } else { end };
-            let d = self.dist.at(0.5 * (self.t + end));
+            let d = match self.sine_exact {
+                Some(offset) => offset,
+                None => self.dist.at(0.5 * (self.t + end)),
+            };
             // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
-            if self.prop.advance(&mut self.x[..self.n], self.u_a, d, end - self.t).is_err() {
+            if self.prop.advance(&mut self.x[..self.n_prop], self.u_a, d, end - self.t).is_err() {
                 self.mark_diverged();
                 return;
             }
@@ -447,8 +505,18 @@ impl Simulation {
         }
     }
 
-    fn output_error(&self, t: f64) -> f64 {
-        let y: f64 = (0..self.n).map(|i| self.c[i] * self.x[i]).sum();
+    /// The true plant state at the current time self.t into self.xs.
+    fn read_state(&mut self) {
+        let n = self.n;
+        self.xs[..n].copy_from_slice(&self.x[..n]);
+        if let Some(p) = &self.particular {
+            p.add(self.t, &mut self.xs[..n], 1.0);
+        }
+    }
+
+    fn output_error(&mut self, t: f64) -> f64 {
+        self.read_state();
+        let y: f64 = (0..self.n).map(|i| self.c[i] * self.xs[i]).sum();
         y - self.reference.at(t)
     }
 
@@ -456,16 +524,17 @@ impl Simulation {
         let tk = k as f64 * self.h;
         self.advance_to(tk);
         let n = self.n;
-        if self.x[..n].iter().any(|v| !v.is_finite() || v.abs() > self.diverge_limit) {
+        self.read_state();
+        if self.xs[..n].iter().any(|v| !v.is_finite() || v.abs() > self.diverge_limit) {
             self.mark_diverged();
             return Ok(());
         }
         let r = self.reference.at(tk);
-        let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
+        let y: f64 = (0..n).map(|i| self.c[i] * self.xs[i]).sum();
         let i = (k as usize) % RING;
         let mut row = TraceRow::empty(k, tk);
         row.r = r;
-        row.x[..n].copy_from_slice(&self.x[..n]);
+        row.x[..n].copy_from_slice(&self.xs[..n]);
         row.y = y;
         row.e = r - y;
         row.d = self.dist.at(tk);
@@ -509,7 +578,7 @@ impl Simulation {
             }
         } else {
             for j in 0..n {
-                frame.x[j] = self.x[j] - self.design.x_ref[j] * r;
+                frame.x[j] = self.xs[j] - self.design.x_ref[j] * r;
             }
         }
         row.tau_sc = tau;
@@ -626,4 +695,55 @@ pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResu
     let mut sim = Simulation::new(cfg, base)?;
     let (rows, stats) = sim.run_collect()?;
     Ok(SimResult { n: sim.n, rows, stats, cs: sim.design.cs.iter().copied().collect(), cs_rule: sim.design.cs_rule.clone() })
+}
+
+/// Periodic particular solution x_p(t) = X_r sin(ωt+φ) + X_i cos(ωt+φ) of
+/// dx/dt = A x + D a sin(ωt + φ).
+#[derive(Debug, Clone)]
+struct Particular {
+    xr: [f64; MAX_STATES],
+    xi: [f64; MAX_STATES],
+    n: usize,
+    w: f64,
+    phase: f64,
+}
+
+impl Particular {
+    /// None if (iωI − A) is (nearly) singular.
+    fn new(a: &DMatrix<f64>, d: &DVector<f64>, amp: f64, w: f64, phase: f64) -> Option<Particular> {
+        let n = a.nrows();
+        let mut m = DMatrix::zeros(2 * n, 2 * n);
+        // [−A, −ωI; ωI, −A] [Xr; Xi] = [a D; 0]
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] = -a[(i, j)];
+                m[(n + i, n + j)] = -a[(i, j)];
+            }
+            m[(i, n + i)] = -w;
+            m[(n + i, i)] = w;
+        }
+        let mut rhs = DVector::zeros(2 * n);
+        for i in 0..n {
+            rhs[i] = amp * d[i];
+        }
+        let svd = m.clone().svd(false, false);
+        let smin = svd.singular_values.min();
+        let smax = svd.singular_values.max();
+        if !(smin > 1e-9 * smax.max(1.0)) {
+            return None;
+        }
+        let sol = m.lu().solve(&rhs)?;
+        let mut p = Particular { xr: [0.0; MAX_STATES], xi: [0.0; MAX_STATES], n, w, phase };
+        p.xr[..n].copy_from_slice(&sol.as_slice()[..n]);
+        p.xi[..n].copy_from_slice(&sol.as_slice()[n..]);
+        Some(p)
+    }
+
+    /// x += sign · x_p(t)
+    fn add(&self, t: f64, x: &mut [f64], sign: f64) {
+        let (s, c) = (self.w * t + self.phase).sin_cos();
+        for i in 0..self.n {
+            x[i] += sign * (self.xr[i] * s + self.xi[i] * c);
+        }
+    }
 }

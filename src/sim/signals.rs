@@ -1,12 +1,13 @@
 //! Disturbance d(t) and reference r(t) generators built from the config.
 //!
-//! Exactness: between events the simulator holds d constant over
-//! sub-intervals and propagates exactly with that constant (the plant's
-//! augmented exponential). Constant and step disturbances are therefore exact
-//! (the step instant is a breakpoint); band-limited noise is piecewise constant
-//! by construction (regenerated every `dt`), so it is exact too; a sine or a CSV
-//! profile is held at the sub-interval midpoint with sub-intervals of at most
-//! 1/32 of the sine period (and ≤ h/4), a midpoint rule with error O(Δt²).
+//! Exactness: between events the simulator propagates the plant exactly
+//! (matrix exponential of the augmented plant). A sine disturbance is exact:
+//! the engine adds the oscillator states [cos(ωt+φ), sin(ωt+φ)] to the plant
+//! (for n ≤ 6). Constant and step disturbances are exact (the step instant is a
+//! breakpoint); band-limited noise is piecewise constant by construction
+//! (regenerated every `dt`), so it is exact too. A CSV profile (and a sine on a
+//! plant with n > 6) is held at the sub-interval midpoint with sub-intervals of
+//! at most h/4 (sine: also ≤ 1/32 of its period), a midpoint rule with error O(Δt²).
 
 use std::path::Path;
 
