@@ -18,7 +18,7 @@ use crate::config::LoopConfig;
 /// response.png (output vs reference, s(k) with its band, u and u_a, delays
 /// and losses, each with a magnified view of the first ten periods).
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Examples:\n  dsmc sim --config examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config examples/ch6_random_delay_loss30.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5")]
+#[command(after_help = "Examples:\n  dsmc sim --config examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config examples/ch6_random_delay_loss.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5")]
 pub struct Args {
     /// Loop config (TOML).
     #[arg(long, short)]
