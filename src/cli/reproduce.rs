@@ -1,5 +1,13 @@
 //! `dsmc reproduce`: re-run every thesis experiment and regenerate docs/results.md.
 
+/// println! that ignores a closed stdout (e.g. `| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -31,7 +39,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let claims = crate::sim::reproduce::thesis_claims();
     let results = crate::sim::reproduce::run_all(&claims)?;
     for r in &results {
-        println!("{:<28} {:<18} ({} of {} checks)", r.claim.id, r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len());
+        say!("{:<28} {:<18} ({} of {} checks)", r.claim.id, r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len());
     }
     let md = crate::sim::reproduce::render_markdown(&results);
     if !args.check {
@@ -39,7 +47,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         std::fs::write(&args.results, &md).with_context(|| format!("writing {}", args.results.display()))?;
-        println!("wrote {}", args.results.display());
+        say!("wrote {}", args.results.display());
     }
     if let Some(out) = &args.out {
         for c in &claims {
@@ -52,8 +60,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let title = format!("{} — {}", c.id, c.cases[0].label);
             crate::sim::plots::write_plots(&dir, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
         }
-        println!("wrote plots under {}", out.display());
+        say!("wrote plots under {}", out.display());
     }
-    println!("reproduce took {:.2} s", start.elapsed().as_secs_f64());
+    say!("reproduce took {:.2} s", start.elapsed().as_secs_f64());
     Ok(())
 }

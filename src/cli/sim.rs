@@ -1,5 +1,13 @@
 //! `dsmc sim`: run the offline closed-loop simulation of one config.
 
+/// println! that ignores a closed stdout (e.g. `| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -59,12 +67,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let sp = args.out.join("summary.json");
     std::fs::write(&sp, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", sp.display()))?;
     if !args.no_plots {
-        let title = if cfg.title.is_empty() { args.config.display().to_string() } else { cfg.title.clone() };
+        let mut title = if cfg.title.is_empty() { args.config.display().to_string() } else { cfg.title.clone() };
+        if !args.set.is_empty() {
+            title = format!("{title} [{}]", args.set.join(" "));
+        }
         crate::sim::plots::write_plots(&args.out, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
     }
     let m = &summary.metrics;
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-    println!(
+    say!(
         "{}: seed {} | {} | IAE {} | settling {} s | overshoot {} % | max|u| {} | |s| band {} | lost sc {} ca {}",
         args.config.display(),
         cfg.sim.seed,
@@ -77,10 +88,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         summary.stats.sensor_samples_lost,
         summary.stats.commands_lost
     );
-    println!("  verdict: {}", m.verdict.reason);
+    say!("  verdict: {}", m.verdict.reason);
     for w in &summary.warnings {
-        println!("  warning: {w}");
+        say!("  warning: {w}");
     }
-    println!("  wrote {}/{{trace.csv,summary.json{}}}", args.out.display(), if args.no_plots { "" } else { ",response.png" });
+    say!("  wrote {}/{{trace.csv,summary.json{}}}", args.out.display(), if args.no_plots { "" } else { ",response.png" });
     Ok(())
 }

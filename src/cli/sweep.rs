@@ -1,5 +1,13 @@
 //! `dsmc sweep`: a grid of delay × loss (or any config keys) × laws × seeds, in parallel.
 
+/// println! that ignores a closed stdout (e.g. `| head`) instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -78,9 +86,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let csv = args.out.join("sweep.csv");
     std::fs::write(&csv, to_csv(&rows, &axes)).with_context(|| format!("writing {}", csv.display()))?;
     let errors = rows.iter().filter(|r| r.error.is_some()).count();
-    println!("{} runs in {:.2} s; {} invalid combinations; wrote {}", rows.len(), start.elapsed().as_secs_f64(), errors, csv.display());
+    say!("{} runs in {:.2} s; {} invalid combinations; wrote {}", rows.len(), start.elapsed().as_secs_f64(), errors, csv.display());
     if let Some(e) = rows.iter().find_map(|r| r.error.as_ref()) {
-        println!("  first error: {e}");
+        say!("  first error: {e}");
     }
     // heatmaps over the first two axes (others must be single-valued to map cleanly)
     if !axes.is_empty() && axes.iter().skip(2).all(|a| a.values.len() == 1) {
@@ -102,7 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let h = crate::plot::Heatmap::new(format!("{}: median IAE", law.label), xs, ys, iae).labels(label(xa), label(&ya)).colorbar_label("median IAE");
             h.save_png(args.out.join(format!("iae_{slug}.png")))?;
         }
-        println!("  heatmaps: {}/{{stability,iae}}_<law>.png", args.out.display());
+        say!("  heatmaps: {}/{{stability,iae}}_<law>.png", args.out.display());
     }
     Ok(())
 }

@@ -729,7 +729,7 @@ impl Particular {
         let svd = m.clone().svd(false, false);
         let smin = svd.singular_values.min();
         let smax = svd.singular_values.max();
-        if !(smin > 1e-9 * smax.max(1.0)) {
+        if smin.is_nan() || smin <= 1e-9 * smax.max(1.0) {
             return None;
         }
         let sol = m.lu().solve(&rhs)?;
@@ -742,8 +742,8 @@ impl Particular {
     /// x += sign · x_p(t)
     fn add(&self, t: f64, x: &mut [f64], sign: f64) {
         let (s, c) = (self.w * t + self.phase).sin_cos();
-        for i in 0..self.n {
-            x[i] += sign * (self.xr[i] * s + self.xi[i] * c);
+        for ((xi, r), im) in x.iter_mut().zip(&self.xr[..self.n]).zip(&self.xi[..self.n]) {
+            *xi += sign * (r * s + im * c);
         }
     }
 }

@@ -15,6 +15,9 @@ use super::engine::simulate;
 use super::summary::{metrics_of, metrics_options};
 use crate::config::LoopConfig;
 
+/// Gao band (3.21) εh/(2 − qh) for the thesis's q = 30, ε = 2000, h = 0.03.
+const GAO_BAND: f64 = 2000.0 * 0.03 / (2.0 - 30.0 * 0.03);
+
 /// Seeds per random case.
 pub const SEEDS: u64 = 10;
 
@@ -151,11 +154,14 @@ fn is_random(cfg: &LoopConfig) -> bool {
         || matches!(cfg.disturbance, crate::config::Disturbance::Noise { .. })
 }
 
+/// (stable, [settling, iae, s_band, chattering, max_u], lost_sc, lost_ca) of one run.
+type RunSummary = (bool, [Option<f64>; 5], f64, f64);
+
 /// Run one case over its seeds.
 pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
     let base = LoopConfig::parse_with(config, None, &case.overrides).map_err(|e| anyhow::anyhow!("case {}: {e}", case.label))?;
     let seeds = if is_random(&base) { SEEDS } else { 1 };
-    let runs: Vec<anyhow::Result<(bool, [Option<f64>; 5], f64, f64)>> = (0..seeds)
+    let runs: Vec<anyhow::Result<RunSummary>> = (0..seeds)
         .into_par_iter()
         .map(|i| {
             let mut cfg = base.clone();
@@ -399,13 +405,13 @@ pub fn thesis_claims() -> Vec<Claim> {
         Claim {
             id: "ch3 Table 3.1",
             source: "§3.6.2, Table 3.1, Figs. 3.6–3.10",
-            statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band, printed as |s(k)| ≤ 5.",
+            statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band (3.21), |s(k)| ≤ εh/(2 − qh) (the text prints the band as |s(k)| ≤ 5; (3.21) gives 54.5).",
             config_name: "ch3_dc_motor_gao.toml",
             config: ch3,
             cases: vec![case("τ = 12.8 ms", tau_split(12.8)), case("τ = 24 ms", tau_split(24.0)), case("τ = 28 ms", tau_split(28.0))],
-            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(5.0)), chk(1, SBandWithin(5.0)), chk(2, SBandWithin(5.0))],
+            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(GAO_BAND)), chk(1, SBandWithin(GAO_BAND)), chk(2, SBandWithin(GAO_BAND))],
             alternatives: vec![2],
-            notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band). Gao's law makes s(k) alternate around 0 with amplitude ≈ εh/(2 − qh) by design, so a band of 5 cannot be met with ε = 2000.",
+            notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band); we check against 54.5. Gao's law makes s(k) alternate around 0 by design (the two-cycle of amplitude εh/(2 − qh) without disturbance); with CsG = 0.0164 the switching term εh/(CsG) ≈ 3650 V makes u swing by thousands of volts and the position ripple exceeds our 5 % final-error rule at 24 and 28 ms, where the delay lengthens the cycle. That is what 'unstable' means in these rows: a bounded limit cycle, not divergence.",
         },
         Claim {
             id: "ch3 Table 3.2",

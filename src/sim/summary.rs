@@ -58,7 +58,7 @@ pub fn disturbance_bound(d: &Disturbance) -> Option<f64> {
 pub fn metrics_options(rows: &[TraceRow], cfg: &LoopConfig) -> MetricsOptions {
     let mut o = MetricsOptions::default();
     let e0 = rows.first().map_or(0.0, |r| r.e);
-    if !(e0.abs() > 1e-12) {
+    if e0.is_nan() || e0.abs() <= 1e-12 {
         let s = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs()));
         o.scale = BandScale::Given(s);
     }

@@ -47,7 +47,7 @@ pub fn parse_axis(s: &str) -> anyhow::Result<Axis> {
             anyhow::bail!("--grid {s:?}: range must be start:stop:step");
         }
         let (a, b, st) = (num(p[0])?, num(p[1])?, num(p[2])?);
-        if !(st > 0.0) || b < a {
+        if st.is_nan() || st <= 0.0 || b < a {
             anyhow::bail!("--grid {s:?}: need step > 0 and stop >= start");
         }
         let n = ((b - a) / st + 1e-9).floor() as usize + 1;
