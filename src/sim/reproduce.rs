@@ -106,7 +106,10 @@ pub fn check_holds(e: Expect, o: &Outcome, all: &[Outcome]) -> (bool, String) {
     match e {
         Expect::Stable => (o.stable_fraction >= 0.8, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
         Expect::Unstable => (o.stable_fraction <= 0.2, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
-        Expect::SettlesBy(t) => (o.settling.is_some_and(|s| s <= t), format!("settling {} s", f(o.settling))),
+        Expect::SettlesBy(t) => (
+            o.settling.is_some_and(|s| s <= t),
+            o.settling.map_or("never settles into the 2 % band within the run".to_string(), |s| format!("settling {s:.3} s")),
+        ),
         Expect::SBandWithin(b) => (o.s_band.is_some_and(|s| s <= b), format!("|s| band {}", f(o.s_band))),
         Expect::ChatterLessThan { than } => {
             let other = all.get(than).and_then(|x| x.chattering);
@@ -305,6 +308,26 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
         md.push_str(&format!("| [{}](#{}) | {} | {} |\n", r.claim.id, anchor(r.claim.id), r.claim.source, r.verdict.as_str()));
     }
     md.push('\n');
+    md.push_str("## Checks that fail\n\n");
+    let mut any = false;
+    for r in results {
+        for (chk, holds, measured) in &r.checks {
+            if !holds {
+                any = true;
+                md.push_str(&format!(
+                    "- **{}**, {}: thesis *{}*; ours: {}.\n",
+                    r.claim.id,
+                    r.claim.cases[chk.case].label,
+                    expect_text(chk.expect, &r.claim.cases),
+                    measured
+                ));
+            }
+        }
+    }
+    if !any {
+        md.push_str("None.\n");
+    }
+    md.push_str("\nThe notes under each claim explain what we understand of each failure.\n\n");
     for r in results {
         let c = &r.claim;
         md.push_str(&format!("## {}\n\n", c.id));
@@ -422,7 +445,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("conventional SMC", conventional(30.0, 2000.0)), case("proposed (Gao + Thiran)", vec![])],
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0))],
             alternatives: vec![],
-            notes: "",
+            notes: "We cannot reproduce the instability of the conventional SMC (Fig. 3.11): on the printed DC-motor model the velocity mode e^{−201 t} decays to 0.28 within τsc = 6.4 ms and the position moves little, so the uncompensated sample is close to x(k), and the Gao limit cycle (amplitude set by ε) dominates both laws. Neither law settles into a 2 % band: both keep the Gao two-cycle, of ±εh/(CsG) ≈ ±3650 V in u.",
         },
         Claim {
             id: "ch4 DC motor",
@@ -448,7 +471,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0)), chk(2, Stable), chk(2, SettlesBy(0.3)), chk(2, ChatterLessThan { than: 1 })],
             alternatives: vec![2],
-            notes: "",
+            notes: "The non-switching law's far lower chattering reproduces clearly. Its settling time is set by the sliding dynamics of the printed Cs (the invariant zero of (F, G, Cs)) and by the (3.33) actuator scaling: the alternative rows without actuator compensation settle faster. The conventional SMC remark of Table 3.2 applies here too.",
         },
         Claim {
             id: "ch4 Wu-Chen",
@@ -477,7 +500,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
             alternatives: vec![0],
-            notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives.",
+            notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives. Loss on the sensor link only makes the law reuse the last sample; on this slow plant (poles −0.7, −1.5 s⁻¹) holding a sample for a period or two changes little, so we see no instability at 50 % loss; the text does not say what TrueTime's loss did beyond dropping frames.",
         },
         Claim {
             id: "ch4 TrueTime Ethernet",
@@ -506,7 +529,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("τ = 12.8 ms", vec![]), case("τ = 25.6 ms", tau_split(25.6))],
             checks: vec![chk(0, Stable), chk(1, Stable)],
             alternatives: vec![1],
-            notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms).",
+            notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms). The estimator (5.6) reconstructs x from the output stack and the input the law sent, but the (3.33) actuator applies u − α′u(k−1) instead, so the estimate is biased by an amount that grows with τca; compare the alternative rows at 25.6 ms without actuator compensation.",
         },
         Claim {
             id: "ch6 random delay and loss",
@@ -544,7 +567,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("10 % loss", vec![]), case("20 % loss", loss_both(0.2, false)), case("30 % loss", loss_both(0.3, false))],
             checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Unstable)],
             alternatives: vec![],
-            notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule.",
+            notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule. Each state packet is held separately when lost (7.3–7.6), so a 30 % per-packet loss still delivers most of the state each period; the |s| band grows with the loss but the loop stays stable over all seeds.",
         },
     ]
 }
