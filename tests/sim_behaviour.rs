@@ -93,3 +93,46 @@ fn tracking_uses_the_error_state() {
     assert!((last.y - 2.5).abs() < 0.05, "y = {}", last.y);
     assert_eq!(last.r, 2.5);
 }
+
+#[test]
+fn out_of_order_frames_are_discarded_as_stale() {
+    // delays up to 2.7 h with deliver-late: frames overtake each other; an older
+    // sample arriving after a newer one is discarded (no command for it).
+    let cfg = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &[
+            "network.sc.delay={kind=\"uniform\",min=0.0,max=0.08}",
+            "network.ca.delay={kind=\"uniform\",min=0.0,max=0.05}",
+            "sim.late_policy=\"deliver-late\"",
+            "sim.duration=6.0",
+        ],
+    );
+    let r = simulate(&cfg, None).unwrap();
+    assert_eq!(r.rows.len(), 200);
+    assert!(r.stats.sensor_stale > 0, "{:?}", r.stats);
+    assert!(r.stats.commands_stale > 0, "{:?}", r.stats);
+    for (i, x) in r.rows.iter().enumerate() {
+        assert_eq!(x.k as usize, i, "rows in order");
+        if x.lost_sc == 0 {
+            assert!(x.u.is_finite(), "k = {i}: used sample has a command");
+        } else {
+            assert!(x.lost_ca, "k = {i}: stale sample has no command");
+        }
+    }
+    // same config, same seed: identical counters
+    assert_eq!(simulate(&cfg, None).unwrap().stats, r.stats);
+}
+
+#[test]
+fn a_diverging_loop_is_a_result_not_a_failure() {
+    // a sliding gain whose surface dynamics are unstable: the state blows up
+    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &["design.cs=[1.0, -31.6288]", "sim.duration=60.0"]);
+    let r = simulate(&cfg, None).unwrap();
+    assert_eq!(r.rows.len(), 2000);
+    let m = metrics_of(&r.rows, &metrics_options(&r.rows, &cfg)).unwrap();
+    assert!(!m.verdict.stable, "{}", m.verdict.reason);
+    if r.stats.diverged {
+        let k = r.stats.diverged_at.unwrap() as usize;
+        assert!(r.rows[k + 1..].iter().all(|x| x.x[0].is_nan()));
+    }
+}
