@@ -553,10 +553,10 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "With the delay probabilities reversed (P(τ < h) = 0.37) the technique cannot compensate the delay and the response becomes unstable with high-frequency oscillations.",
             config_name: "ch6_reversed_probability.toml",
             config: ch6r,
-            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![])],
-            checks: vec![chk(0, Unstable)],
+            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![]), case("P(τ < h) = 0.37, no loss", loss_both(0.0, true))],
+            checks: vec![chk(0, Unstable), chk(1, Unstable)],
             alternatives: vec![],
-            notes: "",
+            notes: "The text attributes the failure to the reversed delay probabilities and does not say which loss was active; we run it with the 30 % loss of the base case and without loss. Under Assumption 4, P(τ ≥ h) = 0.63 loses 63 % of the commands; the actuator holds, the plant is slow, and without packet loss the loop still converges. With 30 % loss on top (76 % of commands lost) it does not.",
         },
         Claim {
             id: "ch7 multiple packet loss",
