@@ -110,3 +110,18 @@ fn every_example_parses_and_validates() {
     }
     assert!(n >= 1);
 }
+
+#[test]
+fn config_echo_round_trips() {
+    // summary.json echoes the config; the echo must parse back to the same config
+    for name in ["ch6_random_delay_loss.toml", "ch7_multi_packet.toml", "ch5_multirate.toml", "ch3_dc_motor_gao.toml"] {
+        let p = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
+        let c = LoopConfig::from_file(&p).unwrap();
+        let text = toml::to_string(&c).unwrap();
+        let back = LoopConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}\n{text}"));
+        assert_eq!(back, c, "{name}");
+        let json = serde_json::to_string(&c).unwrap();
+        let back: LoopConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, c, "{name} (json)");
+    }
+}
