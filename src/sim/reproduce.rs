@@ -328,6 +328,7 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
         md.push_str("None.\n");
     }
     md.push_str("\nThe notes under each claim explain what we understand of each failure.\n\n");
+    md.push_str(&compensator_facts());
     for r in results {
         let c = &r.claim;
         md.push_str(&format!("## {}\n\n", c.id));
@@ -371,6 +372,36 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
             md.push_str(&format!("*Notes.* {}\n\n", c.notes));
         }
     }
+    md
+}
+
+/// Computed facts about the thesis's compensators (control::thiran, control::band).
+fn compensator_facts() -> String {
+    use crate::control::thiran::{alpha, allpass_group_delay_dc, fir_group_delay_dc, thiran};
+    let mut md = String::from(
+        "## What 1 − αz⁻¹ and (6.23) are\n\n\
+         The thesis's Thiran term (3.15) is the FIR 1 − αz⁻¹ with α = τ′/(1 + τ′). It is not a delay z^−τ′: its DC gain is\n\
+         1 − α = 1/(1 + τ′) and its DC group delay is −α/(1 − α) = −τ′, an *advance*: (1 − αz⁻¹) = (1 − α)·[(1 + τ′) − τ′z⁻¹],\n\
+         i.e. a linear extrapolation by τ′ periods scaled by 1/(1 + τ′). Applied to the received sample it predicts the\n\
+         state at the compute instant, but shrinks it; the same holds for the actuator term (3.33). A first-order\n\
+         Thiran allpass has unit gain and group delay τ′ (computed by `control::thiran`):\n\n\
+         | τ′ | α | DC gain of 1 − αz⁻¹ | DC group delay of 1 − αz⁻¹ (periods) | group delay of the Thiran allpass (periods) |\n|---|---|---|---|---|\n",
+    );
+    for tp in [0.213, 0.4, 0.466, 0.8] {
+        let a = alpha(tp).unwrap_or(f64::NAN);
+        let fir = [1.0, -a];
+        let ap = thiran(tp, 1).map(|d| allpass_group_delay_dc(&d)).unwrap_or(f64::NAN);
+        md.push_str(&format!("| {tp} | {a:.4} | {:.4} | {:.4} | {ap:.4} |\n", 1.0 - a, fir_group_delay_dc(&fir)));
+    }
+    md.push_str(
+        "\nThe ch.6 surface (6.23) s = (1 − ᾱ)x′c(k) + ᾱx′c(k − 1) is a filter of x′c with root −ᾱ/(1 − ᾱ): driving s into its band\n\
+         forces x′c(k + 1) ≈ −ᾱ/(1 − ᾱ)·x′c(k), an alternating mode that decays slowly as ᾱ → 0.5 and is unstable beyond:\n\n\
+         | ᾱ | surface root −ᾱ/(1 − ᾱ) |\n|---|---|\n",
+    );
+    for ab in [0.1f64, 0.3, 0.49, 0.5] {
+        md.push_str(&format!("| {ab} | {:.4} |\n", -ab / (1.0 - ab)));
+    }
+    md.push('\n');
     md
 }
 
