@@ -435,7 +435,14 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
         other => ConfigError::invalid(prefix, other.to_string()),
     })?;
     let key = |k: &str| format!("{prefix}.delay.{k}");
-    let max_delay = 100.0 * h;
+    let max_delay = crate::control::law::MAX_DELAY_PERIODS * h;
+    let too_long = |k: &str, v: f64| {
+        if v >= max_delay {
+            Err(ConfigError::range(key(k), v, format!("< {} h = {max_delay} seconds (the laws' limit)", crate::control::law::MAX_DELAY_PERIODS)))
+        } else {
+            Ok(())
+        }
+    };
     match &l.delay {
         DelaySpec::Constant { value } => {
             if lost && *value >= h {
@@ -445,9 +452,7 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
                     format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost; thesis Assumption 1: tau < h)"),
                 ));
             }
-            if *value > max_delay {
-                return Err(ConfigError::range(key("value"), value, format!("<= 100 h = {max_delay} seconds")));
-            }
+            too_long("value", *value)?;
         }
         DelaySpec::Uniform { min, .. } | DelaySpec::Normal { min: Some(min), .. } if lost && *min >= h => {
             return Err(ConfigError::range(key("min"), min, format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost)")));
@@ -455,6 +460,11 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
         DelaySpec::ThesisPoisson { h: hh, .. } if (hh - h).abs() > 1e-12 * h => {
             return Err(ConfigError::range(key("h"), hh, format!("= timing.h = {h} (the model's period must be the loop's)")));
         }
+        _ => {}
+    }
+    match &l.delay {
+        DelaySpec::Uniform { max, .. } | DelaySpec::ThesisPoisson { max, .. } => too_long("max", *max)?,
+        DelaySpec::Normal { max: Some(m), .. } | DelaySpec::Exponential { max: Some(m), .. } => too_long("max", *m)?,
         _ => {}
     }
     Ok(())

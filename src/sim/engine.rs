@@ -547,14 +547,16 @@ impl Simulation {
             }
             None => self.sc.delay.next_delay()?,
         };
+        // ≥ 16 h is lost whatever the policy (the laws refuse such delays)
         let late = tau >= self.h;
+        let hopeless = tau >= crate::control::law::MAX_DELAY_PERIODS * self.h;
         if late {
             self.stats.sensor_late += 1;
         }
         let mut frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau };
         let mut lost_count = 0u32;
         for p in 0..self.packets {
-            let l = self.sc.loss.next_lost() || (late && self.late_lost);
+            let l = self.sc.loss.next_lost() || (late && self.late_lost) || hopeless;
             frame.lost[p] = l;
             lost_count += u32::from(l);
         }
@@ -587,7 +589,7 @@ impl Simulation {
         self.rows[i] = row;
         self.done[i] = false;
         self.created = k + 1;
-        let arrive = if late && self.late_lost { tk + self.h } else { tk + tau };
+        let arrive = if (late && self.late_lost) || hopeless { tk + self.h } else { tk + tau };
         self.push(arrive, k, Kind::SensorArrive);
         if k + 1 < self.periods {
             self.push((k + 1) as f64 * self.h, k + 1, Kind::Sample);
@@ -638,13 +640,14 @@ impl Simulation {
         let tau = if self.total.is_some() { self.tau_ca_pending[i] } else { self.ca.delay.next_delay()? };
         // Late (Assumption 4): the command would act after the next sampling instant.
         let late = t_send + tau - k as f64 * self.h >= self.h;
+        let hopeless = tau >= crate::control::law::MAX_DELAY_PERIODS * self.h;
         if late {
             self.stats.commands_late += 1;
         }
-        let lost = self.ca.loss.next_lost() || (late && self.late_lost);
+        let lost = self.ca.loss.next_lost() || (late && self.late_lost) || hopeless;
         self.cmds[i] = Command { u, tau, lost };
         row.tau_ca = tau;
-        let arrive = if late && self.late_lost { t_send.max(k as f64 * self.h + self.h) } else { t_send + tau };
+        let arrive = if (late && self.late_lost) || hopeless { t_send.max(k as f64 * self.h + self.h) } else { t_send + tau };
         self.push(arrive, k, Kind::CommandArrive);
         Ok(())
     }
