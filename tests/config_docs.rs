@@ -4,7 +4,11 @@ fn leaf_keys(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
     match v {
         toml::Value::Table(t) => {
             for (k, v) in t {
-                let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
                 leaf_keys(&p, v, out);
             }
         }
@@ -41,7 +45,8 @@ fn documented(doc: &str, key: &str) -> bool {
 
 #[test]
 fn every_example_key_is_documented() {
-    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/config.md")).unwrap();
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/config.md")).unwrap();
     let mut missing = Vec::new();
     let mut seen = 0;
     for e in std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/examples")).unwrap() {
@@ -55,12 +60,19 @@ fn every_example_key_is_documented() {
         for k in keys {
             seen += 1;
             if !documented(&doc, &k) {
-                missing.push(format!("{} ({})", k, p.file_name().unwrap().to_string_lossy()));
+                missing.push(format!(
+                    "{} ({})",
+                    k,
+                    p.file_name().unwrap().to_string_lossy()
+                ));
             }
         }
     }
     assert!(seen > 50);
-    assert!(!documented(&doc, "sim.bogus_key") && !documented(&doc, "network.sc.delay.bogus"), "the check must be able to fail");
+    assert!(
+        !documented(&doc, "sim.bogus_key") && !documented(&doc, "network.sc.delay.bogus"),
+        "the check must be able to fail"
+    );
     assert!(missing.is_empty(), "undocumented keys: {missing:?}");
 }
 
@@ -70,14 +82,21 @@ fn every_section_of_a_full_config_is_documented() {
     let src = include_str!("../examples/ch6_random_delay_loss.toml");
     let cfg = dsmc_can::config::LoopConfig::from_toml_str(src).unwrap();
     let v = toml::Value::try_from(&cfg).unwrap();
-    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/config.md")).unwrap();
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/config.md")).unwrap();
     let t = v.as_table().unwrap();
     for (section, body) in t {
         if let Some(tb) = body.as_table() {
-            assert!(doc.contains(&format!("[{section}]")) || doc.contains(&format!("`{section}.")), "section {section} undocumented");
+            assert!(
+                doc.contains(&format!("[{section}]")) || doc.contains(&format!("`{section}.")),
+                "section {section} undocumented"
+            );
             for k in tb.keys() {
                 let key = format!("{section}.{k}");
-                assert!(documented(&doc, &key) || doc.contains(&format!("`{key}")), "{key} undocumented");
+                assert!(
+                    documented(&doc, &key) || doc.contains(&format!("`{key}")),
+                    "{key} undocumented"
+                );
             }
         }
     }

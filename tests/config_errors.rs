@@ -53,33 +53,65 @@ fn unknown_key_names_path_and_line() {
 #[test]
 fn out_of_range_values() {
     let m = err(BASE, &["timing.h=-0.03"]);
-    assert!(m.contains("timing.h = -0.03 is out of range: must be > 0"), "{m}");
+    assert!(
+        m.contains("timing.h = -0.03 is out of range: must be > 0"),
+        "{m}"
+    );
     let m = err(&BASE.replace("psi = 1500", "psi = -0.5"), &[]);
     assert!(m.contains("law.psi = -0.5") && m.contains("> 0"), "{m}");
-    let m = err(&BASE.replace("psi = 1500", "q = 40.0\nepsilon = 1.0").replace("bartoszewicz", "gao"), &[]);
+    let m = err(
+        &BASE
+            .replace("psi = 1500", "q = 40.0\nepsilon = 1.0")
+            .replace("bartoszewicz", "gao"),
+        &[],
+    );
     assert!(m.contains("law.q = 40") && m.contains("1 - q*h"), "{m}");
     let m = err(BASE, &["network.sc.delay.value=0.05"]);
-    assert!(m.contains("network.sc.delay.value = 0.05") && m.contains("< timing.h"), "{m}");
+    assert!(
+        m.contains("network.sc.delay.value = 0.05") && m.contains("< timing.h"),
+        "{m}"
+    );
     let m = err(BASE, &["network.ca.loss={kind=\"bernoulli\",p=1.5}"]);
-    assert!(m.contains("network.ca.loss.p = 1.5") && m.contains("p ≤ 1"), "{m}");
+    assert!(
+        m.contains("network.ca.loss.p = 1.5") && m.contains("p ≤ 1"),
+        "{m}"
+    );
     let m = err(BASE, &["law.u_max=0"]);
     assert!(m.contains("law.u_max = 0") && m.contains("> 0"), "{m}");
     let m = err(BASE, &["network.packets=3"]);
-    assert!(m.contains("network.packets = 3") && m.contains("n = 2"), "{m}");
+    assert!(
+        m.contains("network.packets = 3") && m.contains("n = 2"),
+        "{m}"
+    );
     let m = err(BASE, &["can.base_id=0x7f0"]);
     assert!(m.contains("can.base_id = 0x7f0"), "{m}");
 }
 
 #[test]
 fn wrong_x0_length() {
-    let m = err(&BASE.replace("x0 = [0.0, 1.0]", "x0 = [0.0, 1.0, 2.0]"), &[]);
-    assert!(m.contains("plant.x0 = [0.0, 1.0, 2.0] (length 3)") && m.contains("length n = 2"), "{m}");
+    let m = err(
+        &BASE.replace("x0 = [0.0, 1.0]", "x0 = [0.0, 1.0, 2.0]"),
+        &[],
+    );
+    assert!(
+        m.contains("plant.x0 = [0.0, 1.0, 2.0] (length 3)") && m.contains("length n = 2"),
+        "{m}"
+    );
     assert!(m.starts_with("cfg.toml:4:"), "line of plant.x0: {m}");
 }
 
 #[test]
 fn overrides_apply_before_validation() {
-    let c = LoopConfig::parse_with(BASE, None, &["sim.seed=42".into(), "law.psi=100".into(), "title=hello".into()]).unwrap();
+    let c = LoopConfig::parse_with(
+        BASE,
+        None,
+        &[
+            "sim.seed=42".into(),
+            "law.psi=100".into(),
+            "title=hello".into(),
+        ],
+    )
+    .unwrap();
     assert_eq!(c.sim.seed, 42);
     assert!(matches!(c.law, dsmc_can::config::LawSpec::Bartoszewicz { psi, .. } if psi == 100.0));
     assert_eq!(c.title, "hello");
@@ -95,7 +127,10 @@ fn gateway_rules_collide() {
         "{BASE}\n[[gateway.rules]]\nid = 0x100\ndirection = \"a-to-b\"\n[[gateway.rules]]\nid = 0x100\ndirection = \"both\"\n"
     );
     let m = err(&src, &[]);
-    assert!(m.contains("gateway.rules[1].id") && m.contains("collides"), "{m}");
+    assert!(
+        m.contains("gateway.rules[1].id") && m.contains("collides"),
+        "{m}"
+    );
 }
 
 #[test]
@@ -114,11 +149,17 @@ fn every_example_parses_and_validates() {
 #[test]
 fn config_echo_round_trips() {
     // summary.json echoes the config; the echo must parse back to the same config
-    for name in ["ch6_random_delay_loss.toml", "ch7_multi_packet.toml", "ch5_multirate.toml", "ch3_dc_motor_gao.toml"] {
+    for name in [
+        "ch6_random_delay_loss.toml",
+        "ch7_multi_packet.toml",
+        "ch5_multirate.toml",
+        "ch3_dc_motor_gao.toml",
+    ] {
         let p = format!("{}/examples/{name}", env!("CARGO_MANIFEST_DIR"));
         let c = LoopConfig::from_file(&p).unwrap();
         let text = toml::to_string(&c).unwrap();
-        let back = LoopConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}\n{text}"));
+        let back =
+            LoopConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{name}: {e}\n{text}"));
         assert_eq!(back, c, "{name}");
         let json = serde_json::to_string(&c).unwrap();
         let back: LoopConfig = serde_json::from_str(&json).unwrap();

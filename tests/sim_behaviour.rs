@@ -26,7 +26,10 @@ fn lost_commands_hold_the_actuator() {
     // every other command lost, no actuator compensation: u_a(k) = u_a(k-1) on lost k
     let cfg = example(
         "ch4_dc_motor_bartoszewicz.toml",
-        &["actuator={kind=\"none\"}", "network.ca.loss={kind=\"pattern\",pattern=\"01\"}"],
+        &[
+            "actuator={kind=\"none\"}",
+            "network.ca.loss={kind=\"pattern\",pattern=\"01\"}",
+        ],
     );
     let r = simulate(&cfg, None).unwrap();
     let mut lost = 0;
@@ -46,12 +49,18 @@ fn lost_commands_hold_the_actuator() {
 fn lost_samples_are_held_by_the_law() {
     // every odd sample lost: counted per period, and the law still steps (it
     // holds the last received state, its own loss model).
-    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &["network.sc.loss={kind=\"pattern\",pattern=\"01\"}"]);
+    let cfg = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &["network.sc.loss={kind=\"pattern\",pattern=\"01\"}"],
+    );
     let r = simulate(&cfg, None).unwrap();
     assert_eq!(r.stats.sensor_samples_lost as usize, r.rows.len() / 2);
     assert!(r.rows.iter().skip(1).step_by(2).all(|x| x.lost_sc == 1));
     assert!(r.rows.iter().step_by(2).all(|x| x.lost_sc == 0));
-    assert!(r.rows.iter().all(|x| x.u.is_finite() && x.s.is_finite()), "a command every period");
+    assert!(
+        r.rows.iter().all(|x| x.u.is_finite() && x.s.is_finite()),
+        "a command every period"
+    );
 }
 
 #[test]
@@ -59,7 +68,10 @@ fn late_frames_lost_or_delivered_late() {
     // sc delay 20 ms + ca 15 ms = 35 ms > h: under "lost" every command is late.
     let lost = example(
         "ch4_dc_motor_bartoszewicz.toml",
-        &["network.sc.delay.value=0.02", "network.ca.delay.value=0.015"],
+        &[
+            "network.sc.delay.value=0.02",
+            "network.ca.delay.value=0.015",
+        ],
     );
     let r = simulate(&lost, None).unwrap();
     assert_eq!(r.stats.commands_late as usize, r.rows.len());
@@ -68,7 +80,11 @@ fn late_frames_lost_or_delivered_late() {
     // deliver-late: every command applied 35 ms after its sample, i.e. 5 ms into the next period
     let late = example(
         "ch4_dc_motor_bartoszewicz.toml",
-        &["network.sc.delay.value=0.02", "network.ca.delay.value=0.015", "sim.late_policy=\"deliver-late\""],
+        &[
+            "network.sc.delay.value=0.02",
+            "network.ca.delay.value=0.015",
+            "sim.late_policy=\"deliver-late\"",
+        ],
     );
     let r = simulate(&late, None).unwrap();
     assert_eq!(r.stats.commands_lost, 0);
@@ -78,10 +94,27 @@ fn late_frames_lost_or_delivered_late() {
 
 #[test]
 fn constant_delay_over_h_is_a_config_error_under_lost_policy() {
-    let p = format!("{}/examples/ch4_dc_motor_bartoszewicz.toml", env!("CARGO_MANIFEST_DIR"));
-    let e = LoopConfig::load(&p, &["network.sc.delay.value=0.031".into()]).unwrap_err().to_string();
-    assert!(e.contains("network.sc.delay.value = 0.031") && e.contains("timing.h"), "{e}");
-    assert!(LoopConfig::load(&p, &["network.sc.delay.value=0.031".into(), "sim.late_policy=\"deliver-late\"".into()]).is_ok());
+    let p = format!(
+        "{}/examples/ch4_dc_motor_bartoszewicz.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let e = LoopConfig::load(&p, &["network.sc.delay.value=0.031".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("network.sc.delay.value = 0.031") && e.contains("timing.h"),
+        "{e}"
+    );
+    assert!(
+        LoopConfig::load(
+            &p,
+            &[
+                "network.sc.delay.value=0.031".into(),
+                "sim.late_policy=\"deliver-late\"".into()
+            ]
+        )
+        .is_ok()
+    );
 }
 
 #[test]
@@ -126,7 +159,10 @@ fn out_of_order_frames_are_discarded_as_stale() {
 #[test]
 fn a_diverging_loop_is_a_result_not_a_failure() {
     // a sliding gain whose surface dynamics are unstable: the state blows up
-    let cfg = example("ch4_dc_motor_bartoszewicz.toml", &["design.cs=[1.0, -31.6288]", "sim.duration=60.0"]);
+    let cfg = example(
+        "ch4_dc_motor_bartoszewicz.toml",
+        &["design.cs=[1.0, -31.6288]", "sim.duration=60.0"],
+    );
     let r = simulate(&cfg, None).unwrap();
     assert_eq!(r.rows.len(), 2000);
     let m = metrics_of(&r.rows, &metrics_options(&r.rows, &cfg)).unwrap();

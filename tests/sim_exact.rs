@@ -42,7 +42,11 @@ fn max_dev(preset: Preset, c: &LoopConfig, tau: f64) -> (f64, usize) {
     assert!(!r.stats.diverged);
     let sys = preset.state_space();
     let d = c2d(&sys, 0.03).unwrap();
-    let split = if tau > 0.0 { Some(split_input(&sys, 0.03, tau).unwrap()) } else { None };
+    let split = if tau > 0.0 {
+        Some(split_input(&sys, 0.03, tau).unwrap())
+    } else {
+        None
+    };
     let n = sys.n();
     let mut worst = 0.0f64;
     let mut x = DVector::from_column_slice(&r.rows[0].x[..n]);
@@ -65,7 +69,10 @@ fn max_dev(preset: Preset, c: &LoopConfig, tau: f64) -> (f64, usize) {
 
 #[test]
 fn zero_delay_equals_discrete_recursion() {
-    for (p, name, x0) in [(Preset::DcMotor, "dc-motor", "[0.5, -1.0]"), (Preset::WuChen, "wu-chen", "[1.0, 1.0]")] {
+    for (p, name, x0) in [
+        (Preset::DcMotor, "dc-motor", "[0.5, -1.0]"),
+        (Preset::WuChen, "wu-chen", "[1.0, 1.0]"),
+    ] {
         let c = cfg(name, x0, 0.0, 0.0, &[]);
         let (dev, rows) = max_dev(p, &c, 0.0);
         assert_eq!(rows, 100);
@@ -75,11 +82,17 @@ fn zero_delay_equals_discrete_recursion() {
 
 #[test]
 fn constant_delay_equals_split_recursion() {
-    for (p, name, x0) in [(Preset::DcMotor, "dc-motor", "[0.5, -1.0]"), (Preset::WuChen, "wu-chen", "[1.0, 1.0]")] {
+    for (p, name, x0) in [
+        (Preset::DcMotor, "dc-motor", "[0.5, -1.0]"),
+        (Preset::WuChen, "wu-chen", "[1.0, 1.0]"),
+    ] {
         for (sc, ca) in [(0.0064, 0.0064), (0.0, 0.021), (0.014, 0.0)] {
             let c = cfg(name, x0, sc, ca, &["actuator={kind=\"thesis-3.33\"}"]);
             let (dev, _) = max_dev(p, &c, sc + ca);
-            assert!(dev < 1e-12, "{name} tau_sc={sc} tau_ca={ca}: max deviation {dev:e}");
+            assert!(
+                dev < 1e-12,
+                "{name} tau_sc={sc} tau_ca={ca}: max deviation {dev:e}"
+            );
         }
     }
 }
@@ -101,7 +114,10 @@ fn sine_disturbance_is_exact() {
         "[1.0, 1.0]",
         0.0,
         0.0,
-        &["disturbance={kind=\"sine\",amplitude=0.7,freq=1.3,phase=0.4,offset=0.1}", "sim.duration=1.5"],
+        &[
+            "disturbance={kind=\"sine\",amplitude=0.7,freq=1.3,phase=0.4,offset=0.1}",
+            "sim.duration=1.5",
+        ],
     );
     let r = simulate(&c, None).unwrap();
     let sys = Preset::WuChen.state_space();

@@ -21,7 +21,9 @@ use anyhow::Context;
 /// Random cases run over 10 seeds. Alternative compensators (true Thiran
 /// allpass, model predictor, none) are run on the same cases for comparison.
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Runs every thesis experiment (examples/ch3_* .. ch7_*), evaluates each claim's checks (stable / unstable / settles by T / |s| within band / less chattering; random cases over 10 seeds) and writes docs/results.md with our numbers beside the thesis's, the alternative compensators (Thiran allpass, model predictor, none) and a verdict computed by code: reproduced (all checks hold), partly (some), not reproduced (none).\n\nExample:\n  dsmc reproduce                       # rewrites docs/results.md\n  dsmc reproduce --out out/repro       # also writes one response.png per claim")]
+#[command(
+    after_help = "Runs every thesis experiment (examples/ch3_* .. ch7_*), evaluates each claim's checks (stable / unstable / settles by T / |s| within band / less chattering; random cases over 10 seeds) and writes docs/results.md with our numbers beside the thesis's, the alternative compensators (Thiran allpass, model predictor, none) and a verdict computed by code: reproduced (all checks hold), partly (some), not reproduced (none).\n\nExample:\n  dsmc reproduce                       # rewrites docs/results.md\n  dsmc reproduce --out out/repro       # also writes one response.png per claim"
+)]
 pub struct Args {
     /// Where to write the markdown report.
     #[arg(long, default_value = "docs/results.md")]
@@ -39,26 +41,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let claims = crate::sim::reproduce::thesis_claims();
     let results = crate::sim::reproduce::run_all(&claims)?;
     for r in &results {
-        say!("{:<28} {:<18} ({} of {} checks)", r.claim.id, r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len());
+        say!(
+            "{:<28} {:<18} ({} of {} checks)",
+            r.claim.id,
+            r.verdict.as_str(),
+            r.checks.iter().filter(|c| c.1).count(),
+            r.checks.len()
+        );
     }
     let md = crate::sim::reproduce::render_markdown(&results);
     if !args.check {
         if let Some(dir) = args.results.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
-        std::fs::write(&args.results, &md).with_context(|| format!("writing {}", args.results.display()))?;
+        std::fs::write(&args.results, &md)
+            .with_context(|| format!("writing {}", args.results.display()))?;
         say!("wrote {}", args.results.display());
     }
     if let Some(out) = &args.out {
         for c in &claims {
             let dir = out.join(c.id.replace([' ', '.'], "_"));
             std::fs::create_dir_all(&dir)?;
-            let cfg = crate::config::LoopConfig::parse_with(c.config, None, &c.cases[0].overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let cfg = crate::config::LoopConfig::parse_with(c.config, None, &c.cases[0].overrides)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let res = crate::sim::simulate(&cfg, None)?;
             let summary = crate::sim::summary::summarize(&cfg, &res)?;
-            std::fs::write(dir.join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
+            std::fs::write(
+                dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary)? + "\n",
+            )?;
             let title = format!("{} — {}", c.id, c.cases[0].label);
-            crate::sim::plots::write_plots(&dir, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
+            crate::sim::plots::write_plots(
+                &dir,
+                &title,
+                &res.rows,
+                cfg.timing.h,
+                summary.band.guaranteed,
+            )?;
         }
         say!("wrote plots under {}", out.display());
     }

@@ -26,9 +26,11 @@ use crate::config::LoopConfig;
 /// response.png (output vs reference, s(k) with its band, u and u_a, delays
 /// and losses, each with a magnified view of the first ten periods).
 #[derive(clap::Args, Debug)]
-#[command(after_help = "Writes into --out: trace.csv (one row per period: k,t,r,x0..,y,e,s,u,u_a,d,tau_sc,tau_ca,alpha,alpha_p,lost_sc,lost_ca,saturated; docs/config.md), summary.json (IAE, ISE, ITAE, 2 % settling, overshoot, max |u|, chattering whole run and steady state, |s| band, final error, stability verdict with its rule, seed, Cs, theoretical band, counters, the config echoed) and response.png (output vs reference, s(k) with its band, u and u_a, delays and losses; magnified first ten periods).
+#[command(
+    after_help = "Writes into --out: trace.csv (one row per period: k,t,r,x0..,y,e,s,u,u_a,d,tau_sc,tau_ca,alpha,alpha_p,lost_sc,lost_ca,saturated; docs/config.md), summary.json (IAE, ISE, ITAE, 2 % settling, overshoot, max |u|, chattering whole run and steady state, |s| band, final error, stability verdict with its rule, seed, Cs, theoretical band, counters, the config echoed) and response.png (output vs reference, s(k) with its band, u and u_a, delays and losses; magnified first ten periods).
 
-The plant is propagated exactly between events (sample, arrival, actuation); the law and actuator compensator are the daemons' own code.\n\nExamples:\n  dsmc sim --config examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config examples/ch6_random_delay_loss.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5")]
+The plant is propagated exactly between events (sample, arrival, actuation); the law and actuator compensator are the daemons' own code.\n\nExamples:\n  dsmc sim --config examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config examples/ch6_random_delay_loss.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5"
+)]
 pub struct Args {
     /// Loop config (TOML).
     #[arg(long, short)]
@@ -55,25 +57,44 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let cfg = LoopConfig::load(&args.config, &sets).map_err(|e| CliError::Config(e.to_string()))?;
     let base = args.config.parent().map(|p| p.to_path_buf());
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    tracing::info!(seed = cfg.sim.seed, periods = cfg.periods(), "simulating {}", args.config.display());
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    tracing::info!(
+        seed = cfg.sim.seed,
+        periods = cfg.periods(),
+        "simulating {}",
+        args.config.display()
+    );
     let res = crate::sim::simulate(&cfg, base.as_deref())?;
     let trace_path = args.out.join("trace.csv");
-    let f = std::fs::File::create(&trace_path).with_context(|| format!("creating {}", trace_path.display()))?;
+    let f = std::fs::File::create(&trace_path)
+        .with_context(|| format!("creating {}", trace_path.display()))?;
     let mut w = crate::sim::TraceWriter::new(std::io::BufWriter::new(f), res.n)?;
     for r in &res.rows {
         w.write(r)?;
     }
-    w.flush().with_context(|| format!("writing {}", trace_path.display()))?;
+    w.flush()
+        .with_context(|| format!("writing {}", trace_path.display()))?;
     let summary = crate::sim::summary::summarize(&cfg, &res)?;
     let sp = args.out.join("summary.json");
-    std::fs::write(&sp, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", sp.display()))?;
+    std::fs::write(&sp, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| format!("writing {}", sp.display()))?;
     if !args.no_plots {
-        let mut title = if cfg.title.is_empty() { args.config.display().to_string() } else { cfg.title.clone() };
+        let mut title = if cfg.title.is_empty() {
+            args.config.display().to_string()
+        } else {
+            cfg.title.clone()
+        };
         if !args.set.is_empty() {
             title = format!("{title} [{}]", args.set.join(" "));
         }
-        crate::sim::plots::write_plots(&args.out, &title, &res.rows, cfg.timing.h, summary.band.guaranteed)?;
+        crate::sim::plots::write_plots(
+            &args.out,
+            &title,
+            &res.rows,
+            cfg.timing.h,
+            summary.band.guaranteed,
+        )?;
     }
     let m = &summary.metrics;
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
@@ -81,7 +102,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{}: seed {} | {} | IAE {} | settling {} s | overshoot {} % | max|u| {} | |s| band {} | lost sc {} ca {}",
         args.config.display(),
         cfg.sim.seed,
-        if m.verdict.stable { "STABLE" } else { "UNSTABLE" },
+        if m.verdict.stable {
+            "STABLE"
+        } else {
+            "UNSTABLE"
+        },
         fmt(m.iae),
         fmt(m.settling_time),
         fmt(m.overshoot_percent),
@@ -94,6 +119,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for w in &summary.warnings {
         say!("  warning: {w}");
     }
-    say!("  wrote {}/{{trace.csv,summary.json{}}}", args.out.display(), if args.no_plots { "" } else { ",response.png" });
+    say!(
+        "  wrote {}/{{trace.csv,summary.json{}}}",
+        args.out.display(),
+        if args.no_plots { "" } else { ",response.png" }
+    );
     Ok(())
 }

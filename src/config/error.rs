@@ -35,16 +35,28 @@ pub enum ConfigErrorKind {
 }
 
 impl ConfigError {
-    pub fn range(key: impl Into<String>, value: impl fmt::Display, allowed: impl Into<String>) -> Self {
+    pub fn range(
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        allowed: impl Into<String>,
+    ) -> Self {
         ConfigError {
             file: None,
             line: None,
             key: key.into(),
-            kind: ConfigErrorKind::OutOfRange { value: value.to_string(), allowed: allowed.into() },
+            kind: ConfigErrorKind::OutOfRange {
+                value: value.to_string(),
+                allowed: allowed.into(),
+            },
         }
     }
     pub fn invalid(key: impl Into<String>, msg: impl Into<String>) -> Self {
-        ConfigError { file: None, line: None, key: key.into(), kind: ConfigErrorKind::Invalid(msg.into()) }
+        ConfigError {
+            file: None,
+            line: None,
+            key: key.into(),
+            kind: ConfigErrorKind::Invalid(msg.into()),
+        }
     }
     pub(crate) fn with_file(mut self, file: Option<PathBuf>) -> Self {
         if self.file.is_none() {
@@ -62,7 +74,11 @@ impl fmt::Display for ConfigError {
             (None, Some(l)) => write!(f, "line {l}: ")?,
             (None, None) => {}
         }
-        let key = if self.key.is_empty() { "<top level>" } else { self.key.as_str() };
+        let key = if self.key.is_empty() {
+            "<top level>"
+        } else {
+            self.key.as_str()
+        };
         match &self.kind {
             ConfigErrorKind::Parse(m) => write!(f, "{key}: {m}"),
             ConfigErrorKind::UnknownKey { allowed } => {

@@ -88,13 +88,19 @@ impl LoopConfig {
 
     /// Parse TOML text, apply `key=value` overrides (value parsed as TOML, bare
     /// words as strings), then validate. Errors carry `file` and a line.
-    pub fn parse_with(src: &str, file: Option<&Path>, overrides: &[String]) -> Result<LoopConfig, ConfigError> {
+    pub fn parse_with(
+        src: &str,
+        file: Option<&Path>,
+        overrides: &[String],
+    ) -> Result<LoopConfig, ConfigError> {
         let file_buf: Option<PathBuf> = file.map(Path::to_path_buf);
         // First pass on the text itself: syntax and unknown keys get spans.
         let parsed: Result<LoopConfig, toml::de::Error> = toml::from_str(src);
         let cfg = match parsed {
             Ok(c) if overrides.is_empty() => c,
-            Err(e) if overrides.is_empty() => return Err(from_toml_error(&e, src).with_file(file_buf)),
+            Err(e) if overrides.is_empty() => {
+                return Err(from_toml_error(&e, src).with_file(file_buf));
+            }
             first => {
                 // Overrides may fix what the file lacks: rebuild from the table.
                 let mut table: toml::Table = match toml::from_str(src) {
@@ -146,21 +152,34 @@ impl LoopConfig {
         }
         self.validate_design(n)?;
         if self.network.packets == 0 || self.network.packets > n {
-            return Err(ConfigError::range("network.packets", self.network.packets, format!("1 ..= n = {n} (state dimension)")));
+            return Err(ConfigError::range(
+                "network.packets",
+                self.network.packets,
+                format!("1 ..= n = {n} (state dimension)"),
+            ));
         }
         self.validate_law(h, n)?;
         let lost = self.sim.late_policy == LatePolicy::Lost;
         validate_link("network.sc", &self.network.sc, h, lost)?;
         validate_link("network.ca", &self.network.ca, h, lost)?;
         if let Some(total) = &self.network.total {
-            let l = LinkSpec { delay: total.clone(), loss: LossSpec::None };
+            let l = LinkSpec {
+                delay: total.clone(),
+                loss: LossSpec::None,
+            };
             validate_link("network.total", &l, h, lost).map_err(|mut e| {
                 e.key = e.key.replace("network.total.delay", "network.total");
                 e
             })?;
-            for (k, l) in [("network.sc.delay", &self.network.sc), ("network.ca.delay", &self.network.ca)] {
+            for (k, l) in [
+                ("network.sc.delay", &self.network.sc),
+                ("network.ca.delay", &self.network.ca),
+            ] {
                 if l.delay != DelaySpec::default() {
-                    return Err(ConfigError::invalid(k, "must be absent when network.total is set (the total is split by network.split)"));
+                    return Err(ConfigError::invalid(
+                        k,
+                        "must be absent when network.total is set (the total is split by network.split)",
+                    ));
                 }
             }
         }
@@ -172,20 +191,41 @@ impl LoopConfig {
         self.validate_reference()?;
         let s = &self.sim;
         if !(s.duration.is_finite() && s.duration > 0.0) {
-            return Err(ConfigError::range("sim.duration", s.duration, "> 0 (seconds)"));
+            return Err(ConfigError::range(
+                "sim.duration",
+                s.duration,
+                "> 0 (seconds)",
+            ));
         }
         if s.duration / h > 1e9 {
-            return Err(ConfigError::range("sim.duration", s.duration, format!("<= 1e9 periods of h = {h}")));
+            return Err(ConfigError::range(
+                "sim.duration",
+                s.duration,
+                format!("<= 1e9 periods of h = {h}"),
+            ));
         }
         if !(s.compute_time.is_finite() && s.compute_time >= 0.0 && s.compute_time < h) {
-            return Err(ConfigError::range("sim.compute_time", s.compute_time, format!("in [0, h = {h}) seconds")));
+            return Err(ConfigError::range(
+                "sim.compute_time",
+                s.compute_time,
+                format!("in [0, h = {h}) seconds"),
+            ));
         }
         if let Some(sf) = s.steady_from
             && !(sf.is_finite() && sf >= 0.0 && sf < s.duration)
         {
-            return Err(ConfigError::range("sim.steady_from", sf, format!("in [0, sim.duration = {})", s.duration)));
+            return Err(ConfigError::range(
+                "sim.steady_from",
+                sf,
+                format!("in [0, sim.duration = {})", s.duration),
+            ));
         }
-        daemon::validate(&self.can, &self.controller, &self.plant_daemon, &self.gateway)?;
+        daemon::validate(
+            &self.can,
+            &self.controller,
+            &self.plant_daemon,
+            &self.gateway,
+        )?;
         for (i, r) in self.gateway.rules.iter().enumerate() {
             validate_link(&format!("gateway.rules[{i}].link"), &r.link, h, false)?;
         }
@@ -197,7 +237,11 @@ impl LoopConfig {
         let model = p.spec().build().map_err(|e| plant_error(&e))?;
         let n = model.n();
         if p.x0.len() != n {
-            return Err(ConfigError::range("plant.x0", format!("{:?} (length {})", p.x0, p.x0.len()), format!("a list of length n = {n}")));
+            return Err(ConfigError::range(
+                "plant.x0",
+                format!("{:?} (length {})", p.x0, p.x0.len()),
+                format!("a list of length n = {n}"),
+            ));
         }
         if let Some(v) = p.x0.iter().find(|v| !v.is_finite()) {
             return Err(ConfigError::range("plant.x0", v, "finite numbers"));
@@ -212,28 +256,50 @@ impl LoopConfig {
         }
         if let Some(cs) = &d.cs {
             if d.method.is_some() {
-                return Err(ConfigError::invalid("design.cs", "give either design.method (LQR) or an explicit design.cs, not both"));
+                return Err(ConfigError::invalid(
+                    "design.cs",
+                    "give either design.method (LQR) or an explicit design.cs, not both",
+                ));
             }
             if d.q.is_some() {
-                return Err(ConfigError::invalid("design.q", "not used with an explicit design.cs; remove it"));
+                return Err(ConfigError::invalid(
+                    "design.q",
+                    "not used with an explicit design.cs; remove it",
+                ));
             }
             if cs.len() != n {
-                return Err(ConfigError::range("design.cs", format!("{cs:?}"), format!("a list of length n = {n}")));
+                return Err(ConfigError::range(
+                    "design.cs",
+                    format!("{cs:?}"),
+                    format!("a list of length n = {n}"),
+                ));
             }
             if cs.iter().any(|v| !v.is_finite()) || cs.iter().all(|v| *v == 0.0) {
-                return Err(ConfigError::range("design.cs", format!("{cs:?}"), "finite and not all zero"));
+                return Err(ConfigError::range(
+                    "design.cs",
+                    format!("{cs:?}"),
+                    "finite and not all zero",
+                ));
             }
         }
         if let Some(q) = &d.q {
             if q.dim() != n {
-                return Err(ConfigError::range("design.q", format!("{} entries/rows", q.dim()), format!("n = {n} (diagonal list or n×n rows)")));
+                return Err(ConfigError::range(
+                    "design.q",
+                    format!("{} entries/rows", q.dim()),
+                    format!("n = {n} (diagonal list or n×n rows)"),
+                ));
             }
             let rows = q.to_rows();
             check_matrix("design.q", &rows, Some(n), Some(n))?;
             #[allow(clippy::needless_range_loop)]
             for i in 0..n {
                 if rows[i][i] < 0.0 {
-                    return Err(ConfigError::range(format!("design.q[{i}][{i}]"), rows[i][i], ">= 0 (Q positive semidefinite)"));
+                    return Err(ConfigError::range(
+                        format!("design.q[{i}][{i}]"),
+                        rows[i][i],
+                        ">= 0 (Q positive semidefinite)",
+                    ));
                 }
                 for j in 0..n {
                     if (rows[i][j] - rows[j][i]).abs() > 1e-12 * (1.0 + rows[i][j].abs()) {
@@ -247,7 +313,11 @@ impl LoopConfig {
 
     fn validate_law(&self, h: f64, n: usize) -> Result<(), ConfigError> {
         let pos = |k: &str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(ConfigError::range(format!("law.{k}"), v, "> 0")) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ConfigError::range(format!("law.{k}"), v, "> 0"))
+            }
         };
         let common = |u_max: Option<f64>, d_mean: f64, order: usize| -> Result<(), ConfigError> {
             if let Some(u) = u_max {
@@ -262,61 +332,130 @@ impl LoopConfig {
             Ok(())
         };
         match &self.law {
-            LawSpec::Conventional { q, epsilon, u_max, d_mean, thiran_order, .. }
-            | LawSpec::Gao { q, epsilon, u_max, d_mean, thiran_order, .. } => {
+            LawSpec::Conventional {
+                q,
+                epsilon,
+                u_max,
+                d_mean,
+                thiran_order,
+                ..
+            }
+            | LawSpec::Gao {
+                q,
+                epsilon,
+                u_max,
+                d_mean,
+                thiran_order,
+                ..
+            } => {
                 pos("q", *q)?;
                 let a = 1.0 - q * h;
                 if !(a > 0.0 && a < 1.0) {
-                    return Err(ConfigError::range("law.q", q, format!("0 < 1 - q*h < 1, i.e. 0 < q < 1/h = {}", 1.0 / h)));
+                    return Err(ConfigError::range(
+                        "law.q",
+                        q,
+                        format!("0 < 1 - q*h < 1, i.e. 0 < q < 1/h = {}", 1.0 / h),
+                    ));
                 }
                 pos("epsilon", *epsilon)?;
                 common(*u_max, *d_mean, *thiran_order)?;
             }
-            LawSpec::Bartoszewicz { psi, u_max, d_mean, thiran_order, .. } => {
+            LawSpec::Bartoszewicz {
+                psi,
+                u_max,
+                d_mean,
+                thiran_order,
+                ..
+            } => {
                 pos("psi", *psi)?;
                 common(*u_max, *d_mean, *thiran_order)?;
             }
-            LawSpec::RandomDelay { psi, alpha_bar, u_max, d_mean } => {
+            LawSpec::RandomDelay {
+                psi,
+                alpha_bar,
+                u_max,
+                d_mean,
+            } => {
                 pos("psi", *psi)?;
                 if !(alpha_bar.is_finite() && (0.0..1.0).contains(alpha_bar)) {
                     return Err(ConfigError::range("law.alpha_bar", alpha_bar, "in [0, 1)"));
                 }
                 common(*u_max, *d_mean, 1)?;
             }
-            LawSpec::MultiPacket { psi, packets, u_max, d_mean, thiran_order, .. } => {
+            LawSpec::MultiPacket {
+                psi,
+                packets,
+                u_max,
+                d_mean,
+                thiran_order,
+                ..
+            } => {
                 pos("psi", *psi)?;
-                if packets.is_empty() || packets.contains(&0) || packets.iter().sum::<usize>() != n {
-                    return Err(ConfigError::range("law.packets", format!("{packets:?}"), format!("positive packet sizes summing to n = {n}")));
+                if packets.is_empty() || packets.contains(&0) || packets.iter().sum::<usize>() != n
+                {
+                    return Err(ConfigError::range(
+                        "law.packets",
+                        format!("{packets:?}"),
+                        format!("positive packet sizes summing to n = {n}"),
+                    ));
                 }
                 if packets.len() != self.network.packets {
                     return Err(ConfigError::invalid(
                         "network.packets",
-                        format!("= {} but law.packets has {} packets; they must agree", self.network.packets, packets.len()),
+                        format!(
+                            "= {} but law.packets has {} packets; they must agree",
+                            self.network.packets,
+                            packets.len()
+                        ),
                     ));
                 }
                 common(*u_max, *d_mean, *thiran_order)?;
             }
-            LawSpec::Multirate { psi, lambda, u_max, d_mean, thiran_order, .. } => {
+            LawSpec::Multirate {
+                psi,
+                lambda,
+                u_max,
+                d_mean,
+                thiran_order,
+                ..
+            } => {
                 pos("psi", *psi)?;
                 if !(1..=16).contains(lambda) || *lambda < n {
-                    return Err(ConfigError::range("law.lambda", lambda, format!("n = {n} ..= 16 (at least the observability index)")));
+                    return Err(ConfigError::range(
+                        "law.lambda",
+                        lambda,
+                        format!("n = {n} ..= 16 (at least the observability index)"),
+                    ));
                 }
                 common(*u_max, *d_mean, *thiran_order)?;
             }
         }
         if self.network.packets > 1 && !matches!(self.law, LawSpec::MultiPacket { .. }) {
-            return Err(ConfigError::invalid("network.packets", "> 1 needs law.kind = \"multi-packet\" (only that law handles per-packet loss)"));
+            return Err(ConfigError::invalid(
+                "network.packets",
+                "> 1 needs law.kind = \"multi-packet\" (only that law handles per-packet loss)",
+            ));
         }
         if let ActuatorSpec::Thesis632 { beta_bar } = &self.actuator
             && !(beta_bar.is_finite() && (0.0..1.0).contains(beta_bar))
         {
-            return Err(ConfigError::range("actuator.beta_bar", beta_bar, "in [0, 1)"));
+            return Err(ConfigError::range(
+                "actuator.beta_bar",
+                beta_bar,
+                "in [0, 1)",
+            ));
         }
         Ok(())
     }
 
     fn validate_disturbance(&self) -> Result<(), ConfigError> {
-        let fin = |k: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(ConfigError::range(format!("disturbance.{k}"), v, "finite")) };
+        let fin = |k: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(ConfigError::range(format!("disturbance.{k}"), v, "finite"))
+            }
+        };
         match &self.disturbance {
             Disturbance::None => {}
             Disturbance::Constant { value, .. } => fin("value", *value)?,
@@ -326,7 +465,13 @@ impl LoopConfig {
                     return Err(ConfigError::range("disturbance.at", at, ">= 0 (seconds)"));
                 }
             }
-            Disturbance::Sine { amplitude, freq, phase, offset, .. } => {
+            Disturbance::Sine {
+                amplitude,
+                freq,
+                phase,
+                offset,
+                ..
+            } => {
                 fin("amplitude", *amplitude)?;
                 fin("phase", *phase)?;
                 fin("offset", *offset)?;
@@ -334,33 +479,59 @@ impl LoopConfig {
                     return Err(ConfigError::range("disturbance.freq", freq, ">= 0 (Hz)"));
                 }
             }
-            Disturbance::Noise { std, bandwidth, dt, .. } => {
+            Disturbance::Noise {
+                std, bandwidth, dt, ..
+            } => {
                 if !(std.is_finite() && *std >= 0.0) {
                     return Err(ConfigError::range("disturbance.std", std, ">= 0"));
                 }
                 if !(bandwidth.is_finite() && *bandwidth > 0.0) {
-                    return Err(ConfigError::range("disturbance.bandwidth", bandwidth, "> 0 (Hz)"));
+                    return Err(ConfigError::range(
+                        "disturbance.bandwidth",
+                        bandwidth,
+                        "> 0 (Hz)",
+                    ));
                 }
                 if let Some(dt) = dt
                     && !(dt.is_finite() && *dt > 0.0 && *dt <= self.timing.h)
                 {
-                    return Err(ConfigError::range("disturbance.dt", dt, format!("in (0, h = {}]", self.timing.h)));
+                    return Err(ConfigError::range(
+                        "disturbance.dt",
+                        dt,
+                        format!("in (0, h = {}]", self.timing.h),
+                    ));
                 }
             }
             Disturbance::Csv { path, .. } => {
                 if path.is_empty() {
-                    return Err(ConfigError::range("disturbance.path", "\"\"", "a CSV file path"));
+                    return Err(ConfigError::range(
+                        "disturbance.path",
+                        "\"\"",
+                        "a CSV file path",
+                    ));
                 }
             }
         }
-        if self.disturbance.channel() == Channel::D && self.plant.preset.is_none() && self.plant.d.is_none() {
-            return Err(ConfigError::invalid("disturbance.through", "\"D\" needs plant.d (or a preset, which defines D)"));
+        if self.disturbance.channel() == Channel::D
+            && self.plant.preset.is_none()
+            && self.plant.d.is_none()
+        {
+            return Err(ConfigError::invalid(
+                "disturbance.through",
+                "\"D\" needs plant.d (or a preset, which defines D)",
+            ));
         }
         Ok(())
     }
 
     fn validate_reference(&self) -> Result<(), ConfigError> {
-        let fin = |k: &str, v: f64| if v.is_finite() { Ok(()) } else { Err(ConfigError::range(format!("reference.{k}"), v, "finite")) };
+        let fin = |k: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(ConfigError::range(format!("reference.{k}"), v, "finite"))
+            }
+        };
         match &self.reference {
             Reference::None => {}
             Reference::Step { at, value } => {
@@ -369,14 +540,26 @@ impl LoopConfig {
                     return Err(ConfigError::range("reference.at", at, ">= 0 (seconds)"));
                 }
             }
-            Reference::Square { amplitude, period, offset } => {
+            Reference::Square {
+                amplitude,
+                period,
+                offset,
+            } => {
                 fin("amplitude", *amplitude)?;
                 fin("offset", *offset)?;
                 if !(period.is_finite() && *period > 0.0) {
-                    return Err(ConfigError::range("reference.period", period, "> 0 (seconds)"));
+                    return Err(ConfigError::range(
+                        "reference.period",
+                        period,
+                        "> 0 (seconds)",
+                    ));
                 }
             }
-            Reference::Sine { amplitude, freq, offset } => {
+            Reference::Sine {
+                amplitude,
+                freq,
+                offset,
+            } => {
                 fin("amplitude", *amplitude)?;
                 fin("offset", *offset)?;
                 if !(freq.is_finite() && *freq >= 0.0) {
@@ -385,7 +568,11 @@ impl LoopConfig {
             }
             Reference::Csv { path } => {
                 if path.is_empty() {
-                    return Err(ConfigError::range("reference.path", "\"\"", "a CSV file path"));
+                    return Err(ConfigError::range(
+                        "reference.path",
+                        "\"\"",
+                        "a CSV file path",
+                    ));
                 }
             }
         }
@@ -396,20 +583,45 @@ impl LoopConfig {
 fn plant_error(e: &crate::control::model::ModelError) -> ConfigError {
     use crate::control::model::ModelError as M;
     match e {
-        M::NotSquare { rows, cols } => ConfigError::range("plant.a", format!("{rows}x{cols}"), "a square n×n matrix"),
-        M::Length { key, expected, got } => ConfigError::range(format!("plant.{key}"), format!("{got} entries"), format!("n = {expected} entries")),
-        M::RaggedRow { row, expected, got } => ConfigError::range(format!("plant.a[{row}]"), format!("{got} entries"), format!("n = {expected} entries")),
-        M::NonFinite { key, index, value } => ConfigError::range(format!("plant.{key}[{index}]"), value, "finite"),
-        M::StateCount(n) => ConfigError::range("plant.a", format!("{n} states"), format!("1 ..= {}", crate::control::model::MAX_STATES)),
+        M::NotSquare { rows, cols } => {
+            ConfigError::range("plant.a", format!("{rows}x{cols}"), "a square n×n matrix")
+        }
+        M::Length { key, expected, got } => ConfigError::range(
+            format!("plant.{key}"),
+            format!("{got} entries"),
+            format!("n = {expected} entries"),
+        ),
+        M::RaggedRow { row, expected, got } => ConfigError::range(
+            format!("plant.a[{row}]"),
+            format!("{got} entries"),
+            format!("n = {expected} entries"),
+        ),
+        M::NonFinite { key, index, value } => {
+            ConfigError::range(format!("plant.{key}[{index}]"), value, "finite")
+        }
+        M::StateCount(n) => ConfigError::range(
+            "plant.a",
+            format!("{n} states"),
+            format!("1 ..= {}", crate::control::model::MAX_STATES),
+        ),
         other => ConfigError::invalid("plant", other.to_string()),
     }
 }
 
-fn check_matrix(key: &str, m: &[Vec<f64>], rows: Option<usize>, cols: Option<usize>) -> Result<(), ConfigError> {
+fn check_matrix(
+    key: &str,
+    m: &[Vec<f64>],
+    rows: Option<usize>,
+    cols: Option<usize>,
+) -> Result<(), ConfigError> {
     if let Some(r) = rows
         && m.len() != r
     {
-        return Err(ConfigError::range(key, format!("{} rows", m.len()), format!("{r} rows")));
+        return Err(ConfigError::range(
+            key,
+            format!("{} rows", m.len()),
+            format!("{r} rows"),
+        ));
     }
     if m.is_empty() {
         return Err(ConfigError::range(key, "[]", "a non-empty matrix"));
@@ -418,10 +630,18 @@ fn check_matrix(key: &str, m: &[Vec<f64>], rows: Option<usize>, cols: Option<usi
         if let Some(c) = cols
             && row.len() != c
         {
-            return Err(ConfigError::range(format!("{key}[{i}]"), format!("{} columns", row.len()), format!("{c} columns")));
+            return Err(ConfigError::range(
+                format!("{key}[{i}]"),
+                format!("{} columns", row.len()),
+                format!("{c} columns"),
+            ));
         }
         if let Some(v) = row.iter().find(|v| !v.is_finite()) {
-            return Err(ConfigError::range(format!("{key}[{i}]"), v, "finite numbers"));
+            return Err(ConfigError::range(
+                format!("{key}[{i}]"),
+                v,
+                "finite numbers",
+            ));
         }
     }
     Ok(())
@@ -431,14 +651,25 @@ fn check_matrix(key: &str, m: &[Vec<f64>], rows: Option<usize>, cols: Option<usi
 /// delays vs h). `lost`: frames delayed ≥ h are dropped (late_policy = "lost").
 pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(), ConfigError> {
     l.validate(prefix).map_err(|e| match e {
-        crate::net::NetError::Invalid { key, value, allowed } => ConfigError::range(key, value, allowed),
+        crate::net::NetError::Invalid {
+            key,
+            value,
+            allowed,
+        } => ConfigError::range(key, value, allowed),
         other => ConfigError::invalid(prefix, other.to_string()),
     })?;
     let key = |k: &str| format!("{prefix}.delay.{k}");
     let max_delay = crate::control::law::MAX_DELAY_PERIODS * h;
     let too_long = |k: &str, v: f64| {
         if v >= max_delay {
-            Err(ConfigError::range(key(k), v, format!("< {} h = {max_delay} seconds (the laws' limit)", crate::control::law::MAX_DELAY_PERIODS)))
+            Err(ConfigError::range(
+                key(k),
+                v,
+                format!(
+                    "< {} h = {max_delay} seconds (the laws' limit)",
+                    crate::control::law::MAX_DELAY_PERIODS
+                ),
+            ))
         } else {
             Ok(())
         }
@@ -449,22 +680,40 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
                 return Err(ConfigError::range(
                     key("value"),
                     value,
-                    format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost; thesis Assumption 1: tau < h)"),
+                    format!(
+                        "< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost; thesis Assumption 1: tau < h)"
+                    ),
                 ));
             }
             too_long("value", *value)?;
         }
-        DelaySpec::Uniform { min, .. } | DelaySpec::Normal { min: Some(min), .. } if lost && *min >= h => {
-            return Err(ConfigError::range(key("min"), min, format!("< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost)")));
+        DelaySpec::Uniform { min, .. } | DelaySpec::Normal { min: Some(min), .. }
+            if lost && *min >= h =>
+        {
+            return Err(ConfigError::range(
+                key("min"),
+                min,
+                format!(
+                    "< timing.h = {h} when sim.late_policy = \"lost\" (every frame would be lost)"
+                ),
+            ));
         }
         DelaySpec::ThesisPoisson { h: hh, .. } if (hh - h).abs() > 1e-12 * h => {
-            return Err(ConfigError::range(key("h"), hh, format!("= timing.h = {h} (the model's period must be the loop's)")));
+            return Err(ConfigError::range(
+                key("h"),
+                hh,
+                format!("= timing.h = {h} (the model's period must be the loop's)"),
+            ));
         }
         _ => {}
     }
     match &l.delay {
-        DelaySpec::Uniform { max, .. } | DelaySpec::ThesisPoisson { max, .. } => too_long("max", *max)?,
-        DelaySpec::Normal { max: Some(m), .. } | DelaySpec::Exponential { max: Some(m), .. } => too_long("max", *m)?,
+        DelaySpec::Uniform { max, .. } | DelaySpec::ThesisPoisson { max, .. } => {
+            too_long("max", *max)?
+        }
+        DelaySpec::Normal { max: Some(m), .. } | DelaySpec::Exponential { max: Some(m), .. } => {
+            too_long("max", *m)?
+        }
         _ => {}
     }
     Ok(())
@@ -473,8 +722,15 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
 /// Apply one `key.path=value` override to a parsed table. The value is parsed
 /// as a TOML value; if that fails it is taken as a bare string.
 pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
-    let bad = |key: &str, m: String| ConfigError { file: None, line: None, key: key.to_string(), kind: ConfigErrorKind::Override(m) };
-    let (key, raw) = spec.split_once('=').ok_or_else(|| bad(spec, "expected key=value".into()))?;
+    let bad = |key: &str, m: String| ConfigError {
+        file: None,
+        line: None,
+        key: key.to_string(),
+        kind: ConfigErrorKind::Override(m),
+    };
+    let (key, raw) = spec
+        .split_once('=')
+        .ok_or_else(|| bad(spec, "expected key=value".into()))?;
     let key = key.trim();
     let raw = raw.trim();
     if key.is_empty() {
@@ -490,7 +746,10 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
         let last = i + 1 == parts.len();
         let (name, index) = match part.split_once('[') {
             Some((n, rest)) => {
-                let idx: usize = rest.trim_end_matches(']').parse().map_err(|_| bad(key, format!("bad index in `{part}`")))?;
+                let idx: usize = rest
+                    .trim_end_matches(']')
+                    .parse()
+                    .map_err(|_| bad(key, format!("bad index in `{part}`")))?;
                 (n, Some(idx))
             }
             None => (*part, None),
@@ -502,13 +761,22 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
             cur.insert(name.to_string(), value);
             return Ok(());
         }
-        let entry = cur.entry(name.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry(name.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         let target = match index {
             None => entry,
             Some(idx) => {
-                let arr = entry.as_array_mut().ok_or_else(|| bad(key, format!("`{name}` is not a list")))?;
+                let arr = entry
+                    .as_array_mut()
+                    .ok_or_else(|| bad(key, format!("`{name}` is not a list")))?;
                 let len = arr.len();
-                let slot = arr.get_mut(idx).ok_or_else(|| bad(key, format!("index {idx} out of range (list has {len} entries)")))?;
+                let slot = arr.get_mut(idx).ok_or_else(|| {
+                    bad(
+                        key,
+                        format!("index {idx} out of range (list has {len} entries)"),
+                    )
+                })?;
                 if last {
                     *slot = value;
                     return Ok(());
@@ -518,7 +786,12 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
         };
         cur = match target {
             toml::Value::Table(t) => t,
-            other => return Err(bad(key, format!("`{name}` is a {} not a table", other.type_str()))),
+            other => {
+                return Err(bad(
+                    key,
+                    format!("`{name}` is a {} not a table", other.type_str()),
+                ));
+            }
         };
     }
     Ok(())
@@ -527,29 +800,66 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
 fn from_toml_error(e: &toml::de::Error, src: &str) -> ConfigError {
     let msg = e.message().trim().to_string();
     let span = e.span();
-    let line = span.as_ref().filter(|_| !src.is_empty()).map(|s| line_of_offset(src, s.start));
-    let mut key = span.as_ref().filter(|_| !src.is_empty()).map(|s| key_path_at(src, s.clone())).unwrap_or_default();
+    let line = span
+        .as_ref()
+        .filter(|_| !src.is_empty())
+        .map(|s| line_of_offset(src, s.start));
+    let mut key = span
+        .as_ref()
+        .filter(|_| !src.is_empty())
+        .map(|s| key_path_at(src, s.clone()))
+        .unwrap_or_default();
     if let Some(rest) = msg.strip_prefix("unknown field `") {
         let field = rest.split('`').next().unwrap_or("");
-        let allowed = rest.split_once("expected ").map(|x| x.1.to_string()).unwrap_or_default();
+        let allowed = rest
+            .split_once("expected ")
+            .map(|x| x.1.to_string())
+            .unwrap_or_default();
         // The span points at the key itself, or (for tagged enums) at its table.
         let mut line = line;
         if !key.ends_with(field) {
-            key = if key.is_empty() { field.to_string() } else { format!("{key}.{field}") };
+            key = if key.is_empty() {
+                field.to_string()
+            } else {
+                format!("{key}.{field}")
+            };
             line = line_of_key(src, &key).or(line);
         }
-        return ConfigError { file: None, line, key, kind: ConfigErrorKind::UnknownKey { allowed } };
+        return ConfigError {
+            file: None,
+            line,
+            key,
+            kind: ConfigErrorKind::UnknownKey { allowed },
+        };
     }
     if let Some(rest) = msg.strip_prefix("missing field `") {
         let field = rest.split('`').next().unwrap_or("");
-        let key = if key.is_empty() { field.to_string() } else { format!("{key}.{field}") };
-        return ConfigError { file: None, line, key, kind: ConfigErrorKind::Parse("missing required key".into()) };
+        let key = if key.is_empty() {
+            field.to_string()
+        } else {
+            format!("{key}.{field}")
+        };
+        return ConfigError {
+            file: None,
+            line,
+            key,
+            kind: ConfigErrorKind::Parse("missing required key".into()),
+        };
     }
-    ConfigError { file: None, line, key, kind: ConfigErrorKind::Parse(msg) }
+    ConfigError {
+        file: None,
+        line,
+        key,
+        kind: ConfigErrorKind::Parse(msg),
+    }
 }
 
 fn line_of_offset(src: &str, off: usize) -> usize {
-    src[..off.min(src.len())].bytes().filter(|b| *b == b'\n').count() + 1
+    src[..off.min(src.len())]
+        .bytes()
+        .filter(|b| *b == b'\n')
+        .count()
+        + 1
 }
 
 /// Dotted key of the item at `span`: the last `[table]` header before it plus
@@ -562,7 +872,9 @@ fn key_path_at(src: &str, span: Range<usize>) -> String {
     let header = current_header(&src[..line_start]);
     let trimmed = line.trim_start();
     if trimmed.starts_with('[') {
-        return trimmed.trim_matches(|c| c == '[' || c == ']' || c == ' ').to_string();
+        return trimmed
+            .trim_matches(|c| c == '[' || c == ']' || c == ' ')
+            .to_string();
     }
     let mut parts: Vec<String> = Vec::new();
     if !header.is_empty() {
@@ -578,7 +890,12 @@ fn key_path_at(src: &str, span: Range<usize>) -> String {
     {
         let tok = &src[span.clone()];
         let tok = clean_key(tok.split('=').next().unwrap_or(tok));
-        if !tok.is_empty() && !tok.starts_with('{') && tok.chars().all(|c| c.is_alphanumeric() || c == '_' || c == '-' || c == '.') {
+        if !tok.is_empty()
+            && !tok.starts_with('{')
+            && tok
+                .chars()
+                .all(|c| c.is_alphanumeric() || c == '_' || c == '-' || c == '.')
+        {
             parts.push(tok);
         }
     }
@@ -586,7 +903,12 @@ fn key_path_at(src: &str, span: Range<usize>) -> String {
 }
 
 fn clean_key(k: &str) -> String {
-    k.trim().trim_matches('"').split('.').map(|p| p.trim().trim_matches('"')).collect::<Vec<_>>().join(".")
+    k.trim()
+        .trim_matches('"')
+        .split('.')
+        .map(|p| p.trim().trim_matches('"'))
+        .collect::<Vec<_>>()
+        .join(".")
 }
 
 fn current_header(before: &str) -> String {
@@ -624,7 +946,11 @@ pub fn line_of_key(src: &str, key: &str) -> Option<usize> {
         }
         if let Some((k, _)) = t.split_once('=') {
             let k = clean_key(k);
-            let full = if header.is_empty() { k.clone() } else { format!("{header}.{k}") };
+            let full = if header.is_empty() {
+                k.clone()
+            } else {
+                format!("{header}.{k}")
+            };
             if full == key || (key.starts_with(&format!("{full}.")) && t.contains('{')) {
                 return Some(i + 1);
             }

@@ -27,7 +27,11 @@ impl Weight {
     pub fn to_rows(&self) -> Vec<Vec<f64>> {
         match self {
             Weight::Diag(d) => (0..d.len())
-                .map(|i| (0..d.len()).map(|j| if i == j { d[i] } else { 0.0 }).collect())
+                .map(|i| {
+                    (0..d.len())
+                        .map(|j| if i == j { d[i] } else { 0.0 })
+                        .collect()
+                })
                 .collect(),
             Weight::Full(r) => r.clone(),
         }
@@ -66,7 +70,12 @@ fn one() -> f64 {
 
 impl Default for Design {
     fn default() -> Self {
-        Design { method: None, q: None, r: 1.0, cs: None }
+        Design {
+            method: None,
+            q: None,
+            r: 1.0,
+            cs: None,
+        }
     }
 }
 
@@ -104,7 +113,13 @@ fn one_usize() -> usize {
 
 impl Default for Network {
     fn default() -> Self {
-        Network { sc: LinkSpec::default(), ca: LinkSpec::default(), packets: 1, total: None, split: 0.5 }
+        Network {
+            sc: LinkSpec::default(),
+            ca: LinkSpec::default(),
+            packets: 1,
+            total: None,
+            split: 0.5,
+        }
     }
 }
 
@@ -164,7 +179,6 @@ pub enum Disturbance {
     },
 }
 
-
 impl Disturbance {
     pub fn channel(&self) -> Channel {
         match self {
@@ -206,7 +220,6 @@ pub enum Reference {
     Csv { path: String },
 }
 
-
 /// What happens to a frame whose delay exceeds h.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -239,6 +252,12 @@ pub struct Sim {
 
 impl Default for Sim {
     fn default() -> Self {
-        Sim { duration: 2.0, seed: 0, late_policy: LatePolicy::Lost, compute_time: 0.0, steady_from: None }
+        Sim {
+            duration: 2.0,
+            seed: 0,
+            late_policy: LatePolicy::Lost,
+            compute_time: 0.0,
+            steady_from: None,
+        }
     }
 }

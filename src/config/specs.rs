@@ -35,7 +35,13 @@ pub struct PlantSection {
 impl PlantSection {
     /// The plant part as the control module's spec.
     pub fn spec(&self) -> PlantSpec {
-        PlantSpec { preset: self.preset, a: self.a.clone(), b: self.b.clone(), c: self.c.clone(), d: self.d.clone() }
+        PlantSpec {
+            preset: self.preset,
+            a: self.a.clone(),
+            b: self.b.clone(),
+            c: self.c.clone(),
+            d: self.d.clone(),
+        }
     }
 }
 

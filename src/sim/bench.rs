@@ -52,10 +52,17 @@ pub struct Throughput {
 
 /// CPU time of the calling thread (s); NaN if the clock is unavailable.
 fn thread_cpu_seconds() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: clock_gettime writes into the timespec we own.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc == 0 { ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9 } else { f64::NAN }
+    if rc == 0 {
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    } else {
+        f64::NAN
+    }
 }
 
 /// Simulate `periods` periods of [`BENCH_CONFIG`] on the calling thread and
@@ -78,7 +85,13 @@ pub fn bench_throughput_with(periods: u64, overrides: &[String]) -> anyhow::Resu
     let cpu_seconds = thread_cpu_seconds() - cpu0;
     let seconds = start.elapsed().as_secs_f64();
     let p = stats.periods as f64;
-    let t = Throughput { periods: stats.periods, seconds, periods_per_second: p / seconds, cpu_seconds, periods_per_cpu_second: p / cpu_seconds };
+    let t = Throughput {
+        periods: stats.periods,
+        seconds,
+        periods_per_second: p / seconds,
+        cpu_seconds,
+        periods_per_cpu_second: p / cpu_seconds,
+    };
     println!(
         "sim throughput: {} periods in {:.3} s wall = {:.3e} periods/s; {:.3} s CPU = {:.3e} periods per CPU-second \
          (DC motor, Bartoszewicz + Thiran, thesis Poisson delays, 10 % loss, exact propagation; checksum {acc:.6e})",

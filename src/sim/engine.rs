@@ -80,10 +80,14 @@ impl Design {
             Channel::B => plant.b.clone(),
             Channel::D => plant.d.clone(),
         };
-        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol).context("plant")?;
+        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol)
+            .context("plant")?;
         let disc = c2d(&plant, h).context("discretising the plant")?;
         let (cs, cs_rule) = match (&cfg.design.cs, cfg.design.method) {
-            (Some(cs), _) => (RowDVector::from_row_slice(cs), format!("explicit design.cs = {cs:?}")),
+            (Some(cs), _) => (
+                RowDVector::from_row_slice(cs),
+                format!("explicit design.cs = {cs:?}"),
+            ),
             (None, m) => {
                 let m = m.unwrap_or(GainMethod::Dlqr);
                 let q = match &cfg.design.q {
@@ -93,17 +97,34 @@ impl Design {
                     }
                     None => q_diag(&vec![1.0; n]),
                 };
-                let cs = sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
-                let rule = format!("{m:?} with Q = {:?}, R = {}", cfg.design.q.as_ref().map(|w| w.to_rows()), cfg.design.r).to_lowercase();
+                let cs =
+                    sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
+                let rule = format!(
+                    "{m:?} with Q = {:?}, R = {}",
+                    cfg.design.q.as_ref().map(|w| w.to_rows()),
+                    cfg.design.r
+                )
+                .to_lowercase();
                 (cs, rule)
             }
         };
         let (x_ref, u_ref) = if matches!(cfg.reference, crate::config::Reference::None) {
             ([0.0; MAX_STATES], 0.0)
         } else {
-            steady_state(&plant).context("reference: no steady state with C x = r (the plant cannot hold a constant output)")?
+            steady_state(&plant).context(
+                "reference: no steady state with C x = r (the plant cannot hold a constant output)",
+            )?
         };
-        Ok(Design { plant, sim_plant, disc, cs, cs_rule, x_ref, u_ref, h })
+        Ok(Design {
+            plant,
+            sim_plant,
+            disc,
+            cs,
+            cs_rule,
+            x_ref,
+            u_ref,
+            h,
+        })
     }
 
     /// The context a law is built for.
@@ -129,7 +150,10 @@ fn steady_state(p: &StateSpace) -> anyhow::Result<([f64; MAX_STATES], f64)> {
     m.view_mut((n, 0), (1, n)).copy_from(&p.c);
     let mut rhs = DVector::zeros(n + 1);
     rhs[n] = 1.0;
-    let sol = m.lu().solve(&rhs).ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
+    let sol = m
+        .lu()
+        .solve(&rhs)
+        .ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
     let mut x = [0.0; MAX_STATES];
     x[..n].copy_from_slice(&sol.as_slice()[..n]);
     Ok((x, sol[n]))
@@ -254,7 +278,11 @@ pub struct Simulation {
 
 impl std::fmt::Debug for Simulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Simulation").field("n", &self.n).field("h", &self.h).field("periods", &self.periods).finish_non_exhaustive()
+        f.debug_struct("Simulation")
+            .field("n", &self.n)
+            .field("h", &self.h)
+            .field("periods", &self.periods)
+            .finish_non_exhaustive()
     }
 }
 
@@ -268,7 +296,11 @@ impl Simulation {
     }
 
     /// As [`new`](Self::new) with a precomputed [`Design`] (sweeps reuse it).
-    pub fn with_design(cfg: &LoopConfig, design: Design, base: Option<&Path>) -> anyhow::Result<Simulation> {
+    pub fn with_design(
+        cfg: &LoopConfig,
+        design: Design,
+        base: Option<&Path>,
+    ) -> anyhow::Result<Simulation> {
         let n = design.plant.n();
         let h = cfg.timing.h;
         let law = cfg.law.build(&design.law_context()).context("law")?;
@@ -276,7 +308,8 @@ impl Simulation {
         let seed = cfg.sim.seed;
         let resolve_trace = |l: &crate::net::LinkSpec| -> crate::net::LinkSpec {
             let mut l = l.clone();
-            if let (crate::net::DelaySpec::Trace { path: Some(p), .. }, Some(b)) = (&mut l.delay, base)
+            if let (crate::net::DelaySpec::Trace { path: Some(p), .. }, Some(b)) =
+                (&mut l.delay, base)
                 && p.is_relative()
             {
                 *p = b.join(&*p);
@@ -286,7 +319,10 @@ impl Simulation {
         let sc = resolve_trace(&cfg.network.sc).build(seed, STREAM_SC, "network.sc")?;
         let ca = resolve_trace(&cfg.network.ca).build(seed, STREAM_CA, "network.ca")?;
         let total = match &cfg.network.total {
-            Some(t) => Some(t.build_at(crate::net::substream_seed(seed, "total.delay"), "network.total")?),
+            Some(t) => Some(t.build_at(
+                crate::net::substream_seed(seed, "total.delay"),
+                "network.total",
+            )?),
             None => None,
         };
         let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
@@ -299,12 +335,24 @@ impl Simulation {
         // [cos θ, sin θ] join the plant instead (n + 2 ≤ MAX_STATES).
         let mut particular = None;
         let (prop, n_prop, sine_exact, max_hold, x_osc) = match &cfg.disturbance {
-            crate::config::Disturbance::Sine { amplitude, freq, phase, offset, .. } => {
+            crate::config::Disturbance::Sine {
+                amplitude,
+                freq,
+                phase,
+                offset,
+                ..
+            } => {
                 let w = 2.0 * std::f64::consts::PI * freq;
                 let sp = &design.sim_plant;
                 if let Some(pp) = Particular::new(&sp.a, &sp.d, *amplitude, w, *phase) {
                     particular = Some(pp);
-                    (Propagator::new(sp, h).context("propagator")?, n, Some(*offset), f64::INFINITY, None)
+                    (
+                        Propagator::new(sp, h).context("propagator")?,
+                        n,
+                        Some(*offset),
+                        f64::INFINITY,
+                        None,
+                    )
                 } else if n + 2 <= MAX_STATES {
                     let m = n + 2;
                     let mut a = DMatrix::zeros(m, m);
@@ -322,12 +370,30 @@ impl Simulation {
                     c.columns_mut(0, n).copy_from(&sp.c);
                     let aug = StateSpace::new(a, b, c, dd).context("augmented plant")?;
                     let prop = Propagator::new(&aug, h).context("propagator")?;
-                    (prop, m, Some(*offset), f64::INFINITY, Some((phase.cos(), phase.sin())))
+                    (
+                        prop,
+                        m,
+                        Some(*offset),
+                        f64::INFINITY,
+                        Some((phase.cos(), phase.sin())),
+                    )
                 } else {
-                    (Propagator::new(sp, h).context("propagator")?, n, None, dist.max_hold(h), None)
+                    (
+                        Propagator::new(sp, h).context("propagator")?,
+                        n,
+                        None,
+                        dist.max_hold(h),
+                        None,
+                    )
                 }
             }
-            _ => (Propagator::new(&design.sim_plant, h).context("propagator")?, n, None, dist.max_hold(h), None),
+            _ => (
+                Propagator::new(&design.sim_plant, h).context("propagator")?,
+                n,
+                None,
+                dist.max_hold(h),
+                None,
+            ),
         };
         let mut c = [0.0; MAX_STATES];
         c[..n].copy_from_slice(design.plant.c.as_slice());
@@ -341,10 +407,17 @@ impl Simulation {
         let packets = cfg.network.packets;
         let mean_or = |l: &Link| l.delay.mean().filter(|m| m.is_finite()).unwrap_or(0.0);
         let split = cfg.network.split;
-        let total_mean = total.as_ref().and_then(|t| t.mean()).filter(|m| m.is_finite());
+        let total_mean = total
+            .as_ref()
+            .and_then(|t| t.mean())
+            .filter(|m| m.is_finite());
         let tau_ca_known = total_mean.map_or_else(|| mean_or(&ca), |m| (1.0 - split) * m);
         let tau_sc_known = total_mean.map_or_else(|| mean_or(&sc), |m| split * m);
-        let empty_frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau: 0.0 };
+        let empty_frame = Frame {
+            x: [0.0; MAX_LAMBDA],
+            lost: [false; MAX_STATES],
+            tau: 0.0,
+        };
         let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
         let mut sim = Simulation {
             design,
@@ -377,7 +450,15 @@ impl Simulation {
             seq: 0,
             heap: BinaryHeap::with_capacity(4 * RING + 16),
             frames: vec![empty_frame; RING].into_boxed_slice(),
-            cmds: vec![Command { u: 0.0, tau: 0.0, lost: true }; RING].into_boxed_slice(),
+            cmds: vec![
+                Command {
+                    u: 0.0,
+                    tau: 0.0,
+                    lost: true
+                };
+                RING
+            ]
+            .into_boxed_slice(),
             rows: vec![TraceRow::empty(0, 0.0); RING].into_boxed_slice(),
             done: vec![false; RING].into_boxed_slice(),
             ystack: [0.0; MAX_LAMBDA],
@@ -414,7 +495,12 @@ impl Simulation {
 
     fn push(&mut self, t: f64, k: u64, kind: Kind) {
         self.seq += 1;
-        self.heap.push(Reverse(Event { t, seq: self.seq, k, kind }));
+        self.heap.push(Reverse(Event {
+            t,
+            seq: self.seq,
+            k,
+            kind,
+        }));
     }
 
     /// Run to the end, handing every finished row (in order of k) to `sink`.
@@ -470,7 +556,11 @@ impl Simulation {
             let i = (self.next_emit as usize) % RING;
             if !self.done[i] {
                 if self.created - self.next_emit >= RING as u64 {
-                    bail!("internal: period {} still open after {} periods (delays too long for the ring)", self.next_emit, RING);
+                    bail!(
+                        "internal: period {} still open after {} periods (delays too long for the ring)",
+                        self.next_emit,
+                        RING
+                    );
                 }
                 break;
             }
@@ -483,14 +573,20 @@ impl Simulation {
     /// Exact propagation from self.t to `t` with the held u_a and d.
     fn advance_to(&mut self, t: f64) {
         while self.t < t {
-            let end = t.min(self.t + self.max_hold).min(self.dist.next_break(self.t));
+            let end = t
+                .min(self.t + self.max_hold)
+                .min(self.dist.next_break(self.t));
             let end = if end <= self.t { t } else { end };
             let d = match self.sine_exact {
                 Some(offset) => offset,
                 None => self.dist.at(0.5 * (self.t + end)),
             };
             // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
-            if self.prop.advance(&mut self.x[..self.n_prop], self.u_a, d, end - self.t).is_err() {
+            if self
+                .prop
+                .advance(&mut self.x[..self.n_prop], self.u_a, d, end - self.t)
+                .is_err()
+            {
                 self.mark_diverged();
                 return;
             }
@@ -525,7 +621,10 @@ impl Simulation {
         self.advance_to(tk);
         let n = self.n;
         self.read_state();
-        if self.xs[..n].iter().any(|v| !v.is_finite() || v.abs() > self.diverge_limit) {
+        if self.xs[..n]
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > self.diverge_limit)
+        {
             self.mark_diverged();
             return Ok(());
         }
@@ -553,7 +652,11 @@ impl Simulation {
         if late {
             self.stats.sensor_late += 1;
         }
-        let mut frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau };
+        let mut frame = Frame {
+            x: [0.0; MAX_LAMBDA],
+            lost: [false; MAX_STATES],
+            tau,
+        };
         let mut lost_count = 0u32;
         for p in 0..self.packets {
             let l = self.sc.loss.next_lost() || (late && self.late_lost) || hopeless;
@@ -589,7 +692,11 @@ impl Simulation {
         self.rows[i] = row;
         self.done[i] = false;
         self.created = k + 1;
-        let arrive = if (late && self.late_lost) || hopeless { tk + self.h } else { tk + tau };
+        let arrive = if (late && self.late_lost) || hopeless {
+            tk + self.h
+        } else {
+            tk + tau
+        };
         self.push(arrive, k, Kind::SensorArrive);
         if k + 1 < self.periods {
             self.push((k + 1) as f64 * self.h, k + 1, Kind::Sample);
@@ -614,9 +721,20 @@ impl Simulation {
             self.tau_sc_known = frame.tau;
         }
         let lost1 = [all_lost];
-        let lost: &[bool] = if self.packets > 1 { &frame.lost[..self.packets] } else { &lost1 };
+        let lost: &[bool] = if self.packets > 1 {
+            &frame.lost[..self.packets]
+        } else {
+            &lost1
+        };
         let len = if self.lambda > 0 { self.lambda } else { self.n };
-        let obs = Observation { k, x: &frame.x[..len], u_prev: None, tau_sc: self.tau_sc_known, tau_ca: self.tau_ca_known, lost };
+        let obs = Observation {
+            k,
+            x: &frame.x[..len],
+            u_prev: None,
+            tau_sc: self.tau_sc_known,
+            tau_ca: self.tau_ca_known,
+            lost,
+        };
         let out = match self.law.step(&obs) {
             Ok(o) => o,
             Err(e) => {
@@ -637,7 +755,11 @@ impl Simulation {
             self.stats.saturated += 1;
         }
         let t_send = t + self.compute_time;
-        let tau = if self.total.is_some() { self.tau_ca_pending[i] } else { self.ca.delay.next_delay()? };
+        let tau = if self.total.is_some() {
+            self.tau_ca_pending[i]
+        } else {
+            self.ca.delay.next_delay()?
+        };
         // Late (Assumption 4): the command would act after the next sampling instant.
         let late = t_send + tau - k as f64 * self.h >= self.h;
         let hopeless = tau >= crate::control::law::MAX_DELAY_PERIODS * self.h;
@@ -647,7 +769,11 @@ impl Simulation {
         let lost = self.ca.loss.next_lost() || (late && self.late_lost) || hopeless;
         self.cmds[i] = Command { u, tau, lost };
         row.tau_ca = tau;
-        let arrive = if (late && self.late_lost) || hopeless { t_send.max(k as f64 * self.h + self.h) } else { t_send + tau };
+        let arrive = if (late && self.late_lost) || hopeless {
+            t_send.max(k as f64 * self.h + self.h)
+        } else {
+            t_send + tau
+        };
         self.push(arrive, k, Kind::CommandArrive);
         Ok(())
     }
@@ -669,7 +795,9 @@ impl Simulation {
             self.tau_ca_known = cmd.tau;
             self.last_applied = Some(k);
         }
-        let out = self.act.apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
+        let out = self
+            .act
+            .apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
         if out.u_a.is_finite() {
             self.u_a = out.u_a;
         } else {
@@ -697,7 +825,13 @@ pub struct SimResult {
 pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResult> {
     let mut sim = Simulation::new(cfg, base)?;
     let (rows, stats) = sim.run_collect()?;
-    Ok(SimResult { n: sim.n, rows, stats, cs: sim.design.cs.iter().copied().collect(), cs_rule: sim.design.cs_rule.clone() })
+    Ok(SimResult {
+        n: sim.n,
+        rows,
+        stats,
+        cs: sim.design.cs.iter().copied().collect(),
+        cs_rule: sim.design.cs_rule.clone(),
+    })
 }
 
 /// Periodic particular solution x_p(t) = X_r sin(ωt+φ) + X_i cos(ωt+φ) of
@@ -736,7 +870,13 @@ impl Particular {
             return None;
         }
         let sol = m.lu().solve(&rhs)?;
-        let mut p = Particular { xr: [0.0; MAX_STATES], xi: [0.0; MAX_STATES], n, w, phase };
+        let mut p = Particular {
+            xr: [0.0; MAX_STATES],
+            xi: [0.0; MAX_STATES],
+            n,
+            w,
+            phase,
+        };
         p.xr[..n].copy_from_slice(&sol.as_slice()[..n]);
         p.xi[..n].copy_from_slice(&sol.as_slice()[n..]);
         Some(p)

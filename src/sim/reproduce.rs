@@ -38,7 +38,9 @@ pub enum Expect {
     /// |s| band after reaching ≤ this.
     SBandWithin(f64),
     /// Steady-state chattering index smaller than that of case `than`.
-    ChatterLessThan { than: usize },
+    ChatterLessThan {
+        than: usize,
+    },
 }
 
 /// A check: case index and expectation.
@@ -104,16 +106,31 @@ impl Verdict {
 pub fn check_holds(e: Expect, o: &Outcome, all: &[Outcome]) -> (bool, String) {
     let f = |v: Option<f64>| v.map_or("undefined".to_string(), |v| format!("{v:.3}"));
     match e {
-        Expect::Stable => (o.stable_fraction >= 0.8, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
-        Expect::Unstable => (o.stable_fraction <= 0.2, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
+        Expect::Stable => (
+            o.stable_fraction >= 0.8,
+            format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction),
+        ),
+        Expect::Unstable => (
+            o.stable_fraction <= 0.2,
+            format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction),
+        ),
         Expect::SettlesBy(t) => (
             o.settling.is_some_and(|s| s <= t),
-            o.settling.map_or("never settles into the 2 % band within the run".to_string(), |s| format!("settling {s:.3} s")),
+            o.settling.map_or(
+                "never settles into the 2 % band within the run".to_string(),
+                |s| format!("settling {s:.3} s"),
+            ),
         ),
-        Expect::SBandWithin(b) => (o.s_band.is_some_and(|s| s <= b), format!("|s| band {}", f(o.s_band))),
+        Expect::SBandWithin(b) => (
+            o.s_band.is_some_and(|s| s <= b),
+            format!("|s| band {}", f(o.s_band)),
+        ),
         Expect::ChatterLessThan { than } => {
             let other = all.get(than).and_then(|x| x.chattering);
-            (matches!((o.chattering, other), (Some(a), Some(b)) if a < b), format!("chattering {} vs {}", f(o.chattering), f(other)))
+            (
+                matches!((o.chattering, other), (Some(a), Some(b)) if a < b),
+                format!("chattering {} vs {}", f(o.chattering), f(other)),
+            )
         }
     }
 }
@@ -136,7 +153,10 @@ fn expect_text(e: Expect, cases: &[Case]) -> String {
         Expect::Unstable => "unstable".into(),
         Expect::SettlesBy(t) => format!("settles (2 %) by {t} s"),
         Expect::SBandWithin(b) => format!("|s| <= {b}"),
-        Expect::ChatterLessThan { than } => format!("less chattering than '{}'", cases.get(than).map_or("?", |c| c.label)),
+        Expect::ChatterLessThan { than } => format!(
+            "less chattering than '{}'",
+            cases.get(than).map_or("?", |c| c.label)
+        ),
     }
 }
 
@@ -151,9 +171,18 @@ fn median(mut v: Vec<f64>, of: usize) -> Option<f64> {
 fn is_random(cfg: &LoopConfig) -> bool {
     use crate::net::{DelaySpec, LossSpec};
     let rd = |d: &DelaySpec| !matches!(d, DelaySpec::Constant { .. } | DelaySpec::Trace { .. });
-    let rl = |l: &LossSpec| !matches!(l, LossSpec::None | LossSpec::Pattern { .. } | LossSpec::LostIndices { .. });
+    let rl = |l: &LossSpec| {
+        !matches!(
+            l,
+            LossSpec::None | LossSpec::Pattern { .. } | LossSpec::LostIndices { .. }
+        )
+    };
     let n = &cfg.network;
-    rd(&n.sc.delay) || rd(&n.ca.delay) || n.total.as_ref().is_some_and(rd) || rl(&n.sc.loss) || rl(&n.ca.loss)
+    rd(&n.sc.delay)
+        || rd(&n.ca.delay)
+        || n.total.as_ref().is_some_and(rd)
+        || rl(&n.sc.loss)
+        || rl(&n.ca.loss)
         || matches!(cfg.disturbance, crate::config::Disturbance::Noise { .. })
 }
 
@@ -162,7 +191,8 @@ type RunSummary = (bool, [Option<f64>; 5], f64, f64);
 
 /// Run one case over its seeds.
 pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
-    let base = LoopConfig::parse_with(config, None, &case.overrides).map_err(|e| anyhow::anyhow!("case {}: {e}", case.label))?;
+    let base = LoopConfig::parse_with(config, None, &case.overrides)
+        .map_err(|e| anyhow::anyhow!("case {}: {e}", case.label))?;
     let seeds = if is_random(&base) { SEEDS } else { 1 };
     let runs: Vec<anyhow::Result<RunSummary>> = (0..seeds)
         .into_par_iter()
@@ -174,7 +204,13 @@ pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
             let p = r.stats.periods.max(1) as f64;
             Ok((
                 m.verdict.stable,
-                [m.settling_time, m.iae, m.s_band, m.chattering_steady, m.max_abs_u],
+                [
+                    m.settling_time,
+                    m.iae,
+                    m.s_band,
+                    m.chattering_steady,
+                    m.max_abs_u,
+                ],
                 r.stats.sensor_samples_lost as f64 / p,
                 r.stats.commands_lost as f64 / p,
             ))
@@ -182,7 +218,15 @@ pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
         .collect();
     let runs: Vec<_> = runs.into_iter().collect::<anyhow::Result<_>>()?;
     let n = runs.len();
-    let col = |j: usize| median(runs.iter().filter_map(|r| r.1[j]).filter(|v| v.is_finite()).collect(), n);
+    let col = |j: usize| {
+        median(
+            runs.iter()
+                .filter_map(|r| r.1[j])
+                .filter(|v| v.is_finite())
+                .collect(),
+            n,
+        )
+    };
     Ok(Outcome {
         label: case.label.to_string(),
         seeds: n as u64,
@@ -199,20 +243,61 @@ pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
 
 /// Alternative compensators shown beside each claim: (label, overrides).
 pub fn alternatives_for(config: &str) -> Vec<(&'static str, Vec<String>)> {
-    let law_kind = LoopConfig::parse_with(config, None, &[]).map(|c| c.law.kind()).unwrap_or("");
+    let law_kind = LoopConfig::parse_with(config, None, &[])
+        .map(|c| c.law.kind())
+        .unwrap_or("");
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<String>>();
     match law_kind {
         "random-delay" => vec![
-            ("bartoszewicz, thesis Thiran 1-alpha z^-1 + (3.33)", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thesis-thiran\"}", "actuator={kind=\"thesis-3.33\"}"])),
-            ("bartoszewicz, Thiran allpass", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thiran-allpass\"}", "actuator={kind=\"none\"}"])),
-            ("bartoszewicz, model predictor", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"predictor\"}", "actuator={kind=\"none\"}"])),
-            ("bartoszewicz, no compensation", s(&["law={kind=\"bartoszewicz\",psi=10.0,compensator=\"none\"}", "actuator={kind=\"none\"}"])),
+            (
+                "bartoszewicz, thesis Thiran 1-alpha z^-1 + (3.33)",
+                s(&[
+                    "law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thesis-thiran\"}",
+                    "actuator={kind=\"thesis-3.33\"}",
+                ]),
+            ),
+            (
+                "bartoszewicz, Thiran allpass",
+                s(&[
+                    "law={kind=\"bartoszewicz\",psi=10.0,compensator=\"thiran-allpass\"}",
+                    "actuator={kind=\"none\"}",
+                ]),
+            ),
+            (
+                "bartoszewicz, model predictor",
+                s(&[
+                    "law={kind=\"bartoszewicz\",psi=10.0,compensator=\"predictor\"}",
+                    "actuator={kind=\"none\"}",
+                ]),
+            ),
+            (
+                "bartoszewicz, no compensation",
+                s(&[
+                    "law={kind=\"bartoszewicz\",psi=10.0,compensator=\"none\"}",
+                    "actuator={kind=\"none\"}",
+                ]),
+            ),
         ],
         _ => vec![
-            ("thesis surface, no actuator compensation", s(&["actuator={kind=\"none\"}"])),
-            ("Thiran allpass surface", s(&["law.compensator=\"thiran-allpass\"", "actuator={kind=\"none\"}"])),
-            ("model predictor", s(&["law.compensator=\"predictor\"", "actuator={kind=\"none\"}"])),
-            ("no compensation", s(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"])),
+            (
+                "thesis surface, no actuator compensation",
+                s(&["actuator={kind=\"none\"}"]),
+            ),
+            (
+                "Thiran allpass surface",
+                s(&[
+                    "law.compensator=\"thiran-allpass\"",
+                    "actuator={kind=\"none\"}",
+                ]),
+            ),
+            (
+                "model predictor",
+                s(&["law.compensator=\"predictor\"", "actuator={kind=\"none\"}"]),
+            ),
+            (
+                "no compensation",
+                s(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"]),
+            ),
         ],
     }
 }
@@ -231,7 +316,11 @@ pub struct ClaimResult {
 
 /// Run one claim.
 pub fn run_claim(claim: &Claim) -> anyhow::Result<ClaimResult> {
-    let outcomes: Vec<Outcome> = claim.cases.iter().map(|c| run_case(claim.config, c)).collect::<anyhow::Result<_>>()?;
+    let outcomes: Vec<Outcome> = claim
+        .cases
+        .iter()
+        .map(|c| run_case(claim.config, c))
+        .collect::<anyhow::Result<_>>()?;
     let checks: Vec<(Check, bool, String)> = claim
         .checks
         .iter()
@@ -247,11 +336,23 @@ pub fn run_claim(claim: &Claim) -> anyhow::Result<ClaimResult> {
         for (label, extra) in alternatives_for(claim.config) {
             let mut o = case.overrides.clone();
             o.extend(extra);
-            let out = run_case(claim.config, &Case { label, overrides: o })?;
+            let out = run_case(
+                claim.config,
+                &Case {
+                    label,
+                    overrides: o,
+                },
+            )?;
             alternatives.push((case.label.to_string(), label.to_string(), out));
         }
     }
-    Ok(ClaimResult { claim: claim.clone(), outcomes, checks, verdict, alternatives })
+    Ok(ClaimResult {
+        claim: claim.clone(),
+        outcomes,
+        checks,
+        verdict,
+        alternatives,
+    })
 }
 
 /// Run every claim (claims in parallel).
@@ -261,13 +362,22 @@ pub fn run_all(claims: &[Claim]) -> anyhow::Result<Vec<ClaimResult>> {
 
 fn fmt_opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("–".into(), |v| {
-        if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-3) { format!("{v:.2e}") } else { format!("{v:.digits$}") }
+        if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-3) {
+            format!("{v:.2e}")
+        } else {
+            format!("{v:.digits$}")
+        }
     })
 }
 
 fn outcome_row(label: &str, o: &Outcome) -> String {
     let stable = if o.seeds == 1 {
-        (if o.stable_fraction > 0.5 { "yes" } else { "**no**" }).to_string()
+        (if o.stable_fraction > 0.5 {
+            "yes"
+        } else {
+            "**no**"
+        })
+        .to_string()
     } else {
         format!("{:.0} % of {}", 100.0 * o.stable_fraction, o.seeds)
     };
@@ -305,7 +415,13 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
     );
     md.push_str("## Summary\n\n| claim | source | verdict |\n|---|---|---|\n");
     for r in results {
-        md.push_str(&format!("| [{}](#{}) | {} | {} |\n", r.claim.id, anchor(r.claim.id), r.claim.source, r.verdict.as_str()));
+        md.push_str(&format!(
+            "| [{}](#{}) | {} | {} |\n",
+            r.claim.id,
+            anchor(r.claim.id),
+            r.claim.source,
+            r.verdict.as_str()
+        ));
     }
     md.push('\n');
     md.push_str("## Checks that fail\n\n");
@@ -337,7 +453,13 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
         let cases: Vec<String> = c
             .cases
             .iter()
-            .map(|k| if k.overrides.is_empty() { format!("*{}* (as is)", k.label) } else { format!("*{}* (`{}`)", k.label, k.overrides.join(" ")) })
+            .map(|k| {
+                if k.overrides.is_empty() {
+                    format!("*{}* (as is)", k.label)
+                } else {
+                    format!("*{}* (`{}`)", k.label, k.overrides.join(" "))
+                }
+            })
             .collect();
         md.push_str(&cases.join("; "));
         md.push_str(".\n\n");
@@ -357,9 +479,16 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
                 if *holds { "yes" } else { "**no**" }
             ));
         }
-        md.push_str(&format!("\n**Verdict: {}** ({} of {} checks hold).\n\n", r.verdict.as_str(), r.checks.iter().filter(|c| c.1).count(), r.checks.len()));
+        md.push_str(&format!(
+            "\n**Verdict: {}** ({} of {} checks hold).\n\n",
+            r.verdict.as_str(),
+            r.checks.iter().filter(|c| c.1).count(),
+            r.checks.len()
+        ));
         if !r.alternatives.is_empty() {
-            md.push_str("Alternative compensators on the same cases (not part of the verdict):\n\n");
+            md.push_str(
+                "Alternative compensators on the same cases (not part of the verdict):\n\n",
+            );
             md.push_str(TABLE_HEAD);
             md.push('\n');
             for (case, alt, o) in &r.alternatives {
@@ -377,7 +506,7 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
 
 /// Computed facts about the thesis's compensators (control::thiran, control::band).
 fn compensator_facts() -> String {
-    use crate::control::thiran::{alpha, allpass_group_delay_dc, fir_group_delay_dc, thiran};
+    use crate::control::thiran::{allpass_group_delay_dc, alpha, fir_group_delay_dc, thiran};
     let mut md = String::from(
         "## What 1 − αz⁻¹ and (6.23) are\n\n\
          The thesis's Thiran term (3.15) is the FIR 1 − αz⁻¹ with α = τ′/(1 + τ′). It is not a delay z^−τ′: its DC gain is\n\
@@ -390,8 +519,14 @@ fn compensator_facts() -> String {
     for tp in [0.213, 0.4, 0.466, 0.8] {
         let a = alpha(tp).unwrap_or(f64::NAN);
         let fir = [1.0, -a];
-        let ap = thiran(tp, 1).map(|d| allpass_group_delay_dc(&d)).unwrap_or(f64::NAN);
-        md.push_str(&format!("| {tp} | {a:.4} | {:.4} | {:.4} | {ap:.4} |\n", 1.0 - a, fir_group_delay_dc(&fir)));
+        let ap = thiran(tp, 1)
+            .map(|d| allpass_group_delay_dc(&d))
+            .unwrap_or(f64::NAN);
+        md.push_str(&format!(
+            "| {tp} | {a:.4} | {:.4} | {:.4} | {ap:.4} |\n",
+            1.0 - a,
+            fir_group_delay_dc(&fir)
+        ));
     }
     md.push_str(
         "\nThe ch.6 surface (6.23) s = (1 − ᾱ)x′c(k) + ᾱx′c(k − 1) is a filter of x′c with root −ᾱ/(1 − ᾱ): driving s into its band\n\
@@ -408,7 +543,15 @@ fn compensator_facts() -> String {
 fn anchor(id: &str) -> String {
     id.to_lowercase()
         .chars()
-        .filter_map(|c| if c.is_alphanumeric() { Some(c) } else if c == ' ' || c == '-' { Some('-') } else { None })
+        .filter_map(|c| {
+            if c.is_alphanumeric() {
+                Some(c)
+            } else if c == ' ' || c == '-' {
+                Some('-')
+            } else {
+                None
+            }
+        })
         .collect()
 }
 
@@ -418,7 +561,10 @@ fn sets(v: &[&str]) -> Vec<String> {
 
 fn tau_split(tau_ms: f64) -> Vec<String> {
     let half = tau_ms / 2000.0;
-    vec![format!("network.sc.delay.value={half}"), format!("network.ca.delay.value={half}")]
+    vec![
+        format!("network.sc.delay.value={half}"),
+        format!("network.ca.delay.value={half}"),
+    ]
 }
 
 fn case(label: &'static str, overrides: Vec<String>) -> Case {
@@ -430,7 +576,10 @@ fn chk(case: usize, expect: Expect) -> Check {
 }
 
 fn loss_both(p: f64, law_alpha: bool) -> Vec<String> {
-    let mut v = vec![format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}"), format!("network.ca.loss={{kind=\"bernoulli\",p={p}}}")];
+    let mut v = vec![
+        format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}"),
+        format!("network.ca.loss={{kind=\"bernoulli\",p={p}}}"),
+    ];
     if law_alpha {
         // the law refuses alpha_bar >= 0.5 (surface root -a/(1-a) on the unit circle)
         let a = if p >= 0.5 { 0.49 } else { p };
@@ -452,7 +601,12 @@ pub fn thesis_claims() -> Vec<Claim> {
     let ch6 = include_str!("../../examples/ch6_random_delay_loss.toml");
     let ch6r = include_str!("../../examples/ch6_reversed_probability.toml");
     let ch7 = include_str!("../../examples/ch7_multi_packet.toml");
-    let conventional = |q: f64, e: f64| sets(&[&format!("law={{kind=\"conventional\",q={q},epsilon={e}}}"), "actuator={kind=\"none\"}"]);
+    let conventional = |q: f64, e: f64| {
+        sets(&[
+            &format!("law={{kind=\"conventional\",q={q},epsilon={e}}}"),
+            "actuator={kind=\"none\"}",
+        ])
+    };
     let uncompensated = || sets(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"]);
     let tt_loss = |p: f64| vec![format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}")];
     vec![
@@ -462,8 +616,19 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band (3.21), |s(k)| ≤ εh/(2 − qh) (the text prints the band as |s(k)| ≤ 5; (3.21) gives 54.5).",
             config_name: "ch3_dc_motor_gao.toml",
             config: ch3,
-            cases: vec![case("τ = 12.8 ms", tau_split(12.8)), case("τ = 24 ms", tau_split(24.0)), case("τ = 28 ms", tau_split(28.0))],
-            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(GAO_BAND)), chk(1, SBandWithin(GAO_BAND)), chk(2, SBandWithin(GAO_BAND))],
+            cases: vec![
+                case("τ = 12.8 ms", tau_split(12.8)),
+                case("τ = 24 ms", tau_split(24.0)),
+                case("τ = 28 ms", tau_split(28.0)),
+            ],
+            checks: vec![
+                chk(0, Stable),
+                chk(1, Stable),
+                chk(2, Stable),
+                chk(0, SBandWithin(GAO_BAND)),
+                chk(1, SBandWithin(GAO_BAND)),
+                chk(2, SBandWithin(GAO_BAND)),
+            ],
             alternatives: vec![2],
             notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band); we check against 54.5. Gao's law makes s(k) alternate around 0 by design (the two-cycle of amplitude εh/(2 − qh) without disturbance); with CsG = 0.0164 the switching term εh/(CsG) ≈ 3650 V makes u swing by thousands of volts and the position ripple exceeds our 5 % final-error rule at 24 and 28 ms, where the delay lengthens the cycle. That is what 'unstable' means in these rows: a bounded limit cycle, not divergence.",
         },
@@ -473,7 +638,10 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "At τ = 12.8 ms the conventional SMC (surface Cs x(k − τ'), no compensation) is unstable with high chattering, while the proposed switching DSMC is stable with settling time 1 s.",
             config_name: "ch3_dc_motor_gao.toml",
             config: ch3,
-            cases: vec![case("conventional SMC", conventional(30.0, 2000.0)), case("proposed (Gao + Thiran)", vec![])],
+            cases: vec![
+                case("conventional SMC", conventional(30.0, 2000.0)),
+                case("proposed (Gao + Thiran)", vec![]),
+            ],
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0))],
             alternatives: vec![],
             notes: "We cannot reproduce the instability of the conventional SMC (Fig. 3.11): on the printed DC-motor model the velocity mode e^{−201 t} decays to 0.28 within τsc = 6.4 ms and the position moves little, so the uncompensated sample is close to x(k), and the Gao limit cycle (amplitude set by ε) dominates both laws. Neither law settles into a 2 % band: both keep the Gao two-cycle, of ±εh/(CsG) ≈ ±3650 V in u.",
@@ -484,8 +652,19 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "The non-switching DSMC (Bartoszewicz law, ψ = 1500) controls the DC motor for total delays 10, 18 and 28 ms, with s(k) within |s(k)| ≤ 0.2.",
             config_name: "ch4_dc_motor_bartoszewicz.toml",
             config: ch4,
-            cases: vec![case("τ = 10 ms", tau_split(10.0)), case("τ = 18 ms", tau_split(18.0)), case("τ = 28 ms", tau_split(28.0))],
-            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(0.2)), chk(1, SBandWithin(0.2)), chk(2, SBandWithin(0.2))],
+            cases: vec![
+                case("τ = 10 ms", tau_split(10.0)),
+                case("τ = 18 ms", tau_split(18.0)),
+                case("τ = 28 ms", tau_split(28.0)),
+            ],
+            checks: vec![
+                chk(0, Stable),
+                chk(1, Stable),
+                chk(2, Stable),
+                chk(0, SBandWithin(0.2)),
+                chk(1, SBandWithin(0.2)),
+                chk(2, SBandWithin(0.2)),
+            ],
             alternatives: vec![2],
             notes: "1 − αz⁻¹ is not a delay operator: its DC gain is 1 − α = 1/(1 + τ'), and for τ' ∈ (0, 1) it is a scaled first-order predictor of x(k − τ'), which the reaching law then treats as the current state. What keeps the loop stable is the Bartoszewicz law's low gain near s = 0, not the compensation; the alternative rows show how each compensator changes the numbers.",
         },
@@ -497,10 +676,20 @@ pub fn thesis_claims() -> Vec<Claim> {
             config: ch4,
             cases: vec![
                 case("conventional SMC", conventional(30.0, 2000.0)),
-                case("switching DSMC", sets(&["law={kind=\"gao\",q=30.0,epsilon=2000.0}"])),
+                case(
+                    "switching DSMC",
+                    sets(&["law={kind=\"gao\",q=30.0,epsilon=2000.0}"]),
+                ),
                 case("non-switching DSMC", vec![]),
             ],
-            checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0)), chk(2, Stable), chk(2, SettlesBy(0.3)), chk(2, ChatterLessThan { than: 1 })],
+            checks: vec![
+                chk(0, Unstable),
+                chk(1, Stable),
+                chk(1, SettlesBy(1.0)),
+                chk(2, Stable),
+                chk(2, SettlesBy(0.3)),
+                chk(2, ChatterLessThan { than: 1 }),
+            ],
             alternatives: vec![2],
             notes: "The non-switching law's far lower chattering reproduces clearly. Its settling time is set by the sliding dynamics of the printed Cs (the invariant zero of (F, G, Cs)) and by the (3.33) actuator scaling: the alternative rows without actuator compensation settle faster. The conventional SMC remark of Table 3.2 applies here too.",
         },
@@ -526,10 +715,23 @@ pub fn thesis_claims() -> Vec<Claim> {
                 case("10 % loss", tt_loss(0.1)),
                 case("30 % loss", tt_loss(0.3)),
                 case("50 % loss", tt_loss(0.5)),
-                case("uncompensated (conventional surface, same law)", uncompensated()),
-                case("conventional Gao SMC, ch.3 q and ε", conventional(30.0, 2000.0)),
+                case(
+                    "uncompensated (conventional surface, same law)",
+                    uncompensated(),
+                ),
+                case(
+                    "conventional Gao SMC, ch.3 q and ε",
+                    conventional(30.0, 2000.0),
+                ),
             ],
-            checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
+            checks: vec![
+                chk(0, Stable),
+                chk(0, SettlesBy(1.0)),
+                chk(1, Stable),
+                chk(2, Stable),
+                chk(3, Unstable),
+                chk(4, Unstable),
+            ],
             alternatives: vec![0],
             notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives. Loss on the sensor link only makes the law reuse the last sample; on this slow plant (poles −0.7, −1.5 s⁻¹) holding a sample for a period or two changes little, so we see no instability at 50 % loss; the text does not say what TrueTime's loss did beyond dropping frames.",
         },
@@ -544,10 +746,23 @@ pub fn thesis_claims() -> Vec<Claim> {
                 case("10 % loss", tt_loss(0.1)),
                 case("30 % loss", tt_loss(0.3)),
                 case("50 % loss", tt_loss(0.5)),
-                case("uncompensated (conventional surface, same law)", uncompensated()),
-                case("conventional Gao SMC, ch.3 q and ε", conventional(30.0, 2000.0)),
+                case(
+                    "uncompensated (conventional surface, same law)",
+                    uncompensated(),
+                ),
+                case(
+                    "conventional Gao SMC, ch.3 q and ε",
+                    conventional(30.0, 2000.0),
+                ),
             ],
-            checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
+            checks: vec![
+                chk(0, Stable),
+                chk(0, SettlesBy(1.0)),
+                chk(1, Stable),
+                chk(2, Stable),
+                chk(3, Unstable),
+                chk(4, Unstable),
+            ],
             alternatives: vec![0],
             notes: "Same remarks as for CAN; with τ′ca = 0.443 the (3.33) gain deficit 1 − α′ = 0.69 is larger, and the settling time with thesis compensation grows accordingly.",
         },
@@ -557,7 +772,10 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "The multirate output-feedback DSMC (Λ = 3) drives the Wu–Chen states from x0 = [0.5, 0.5] to zero for total delays 12.8 and 25.6 ms.",
             config_name: "ch5_multirate.toml",
             config: ch5,
-            cases: vec![case("τ = 12.8 ms", vec![]), case("τ = 25.6 ms", tau_split(25.6))],
+            cases: vec![
+                case("τ = 12.8 ms", vec![]),
+                case("τ = 25.6 ms", tau_split(25.6)),
+            ],
             checks: vec![chk(0, Stable), chk(1, Stable)],
             alternatives: vec![1],
             notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms). The estimator (5.6) reconstructs x from the output stack and the input the law sent, but the (3.33) actuator applies u − α′u(k−1) instead, so the estimate is biased by an amount that grows with τca; compare the alternative rows at 25.6 ms without actuator compensation.",
@@ -574,7 +792,13 @@ pub fn thesis_claims() -> Vec<Claim> {
                 case("30 % loss", vec![]),
                 case("50 % loss", loss_both(0.5, true)),
             ],
-            checks: vec![chk(0, Stable), chk(0, SBandWithin(0.1)), chk(1, Stable), chk(2, Stable), chk(3, Unstable)],
+            checks: vec![
+                chk(0, Stable),
+                chk(0, SBandWithin(0.1)),
+                chk(1, Stable),
+                chk(2, Stable),
+                chk(3, Unstable),
+            ],
             alternatives: vec![0, 2],
             notes: "Under Assumption 4 a sample whose delay exceeds h is lost, so the delay model alone loses 37 % of the periods' commands before any Bernoulli loss. The surface (6.23) is a filter of x'c with root −ᾱ/(1 − ᾱ) (control::band): holding s in its band makes x'c(k+1) ≈ −ᾱ/(1 − ᾱ)·x'c(k), an alternating mode that is stable only for ᾱ < 1/2 and decays slowly near it, which matches the thesis's high-frequency oscillations at 50 %. At ᾱ = 0.5 the root is on the unit circle and our law refuses to build, so the 50 % case runs with design value ᾱ = 0.49 against a real loss of 50 %.",
         },
@@ -584,7 +808,10 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "With the delay probabilities reversed (P(τ < h) = 0.37) the technique cannot compensate the delay and the response becomes unstable with high-frequency oscillations.",
             config_name: "ch6_reversed_probability.toml",
             config: ch6r,
-            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![]), case("P(τ < h) = 0.37, no loss", loss_both(0.0, true))],
+            cases: vec![
+                case("P(τ < h) = 0.37, 30 % loss", vec![]),
+                case("P(τ < h) = 0.37, no loss", loss_both(0.0, true)),
+            ],
             checks: vec![chk(0, Unstable), chk(1, Unstable)],
             alternatives: vec![],
             notes: "The text attributes the failure to the reversed delay probabilities and does not say which loss was active; we run it with the 30 % loss of the base case and without loss. Under Assumption 4, P(τ ≥ h) = 0.63 loses 63 % of the commands; the actuator holds, the plant is slow, and without packet loss the loop still converges. With 30 % loss on top (76 % of commands lost) it does not.",
@@ -595,7 +822,11 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "With the state sent as two packets, random delay 3–55 ms (P(τ < h) = 0.67) and x0 = [5, −5], the DSMC converges with 10 % and 20 % multiple packet loss; at 30 % the delay is no longer compensated.",
             config_name: "ch7_multi_packet.toml",
             config: ch7,
-            cases: vec![case("10 % loss", vec![]), case("20 % loss", loss_both(0.2, false)), case("30 % loss", loss_both(0.3, false))],
+            cases: vec![
+                case("10 % loss", vec![]),
+                case("20 % loss", loss_both(0.2, false)),
+                case("30 % loss", loss_both(0.3, false)),
+            ],
             checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Unstable)],
             alternatives: vec![],
             notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule. Each state packet is held separately when lost (7.3–7.6), so a 30 % per-packet loss still delivers most of the state each period; the |s| band grows with the loss but the loop stays stable over all seeds.",

@@ -25,7 +25,8 @@ pub struct Profile {
 
 impl Profile {
     pub fn load(path: &Path) -> anyhow::Result<Profile> {
-        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read profile {}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("cannot read profile {}: {e}", path.display()))?;
         Self::parse(&text, &path.display().to_string())
     }
 
@@ -77,9 +78,24 @@ impl Profile {
 pub enum DisturbanceGen {
     Zero,
     Constant(f64),
-    Step { at: f64, value: f64 },
-    Sine { a: f64, w: f64, phase: f64, offset: f64 },
-    Noise { dt: f64, coef: f64, innov: f64, cell: u64, w: f64, rng: Box<ChaCha8Rng> },
+    Step {
+        at: f64,
+        value: f64,
+    },
+    Sine {
+        a: f64,
+        w: f64,
+        phase: f64,
+        offset: f64,
+    },
+    Noise {
+        dt: f64,
+        coef: f64,
+        innov: f64,
+        cell: u64,
+        w: f64,
+        rng: Box<ChaCha8Rng>,
+    },
     Profile(Profile),
 }
 
@@ -90,19 +106,42 @@ impl DisturbanceGen {
         Ok(match spec {
             Disturbance::None => DisturbanceGen::Zero,
             Disturbance::Constant { value, .. } => DisturbanceGen::Constant(*value),
-            Disturbance::Step { at, value, .. } => DisturbanceGen::Step { at: *at, value: *value },
-            Disturbance::Sine { amplitude, freq, phase, offset, .. } => {
-                DisturbanceGen::Sine { a: *amplitude, w: 2.0 * std::f64::consts::PI * freq, phase: *phase, offset: *offset }
-            }
-            Disturbance::Noise { std, bandwidth, dt, .. } => {
+            Disturbance::Step { at, value, .. } => DisturbanceGen::Step {
+                at: *at,
+                value: *value,
+            },
+            Disturbance::Sine {
+                amplitude,
+                freq,
+                phase,
+                offset,
+                ..
+            } => DisturbanceGen::Sine {
+                a: *amplitude,
+                w: 2.0 * std::f64::consts::PI * freq,
+                phase: *phase,
+                offset: *offset,
+            },
+            Disturbance::Noise {
+                std, bandwidth, dt, ..
+            } => {
                 let dt = dt.unwrap_or(h / 10.0);
                 let coef = (-2.0 * std::f64::consts::PI * bandwidth * dt).exp();
                 let innov = std * (1.0 - coef * coef).sqrt();
                 let mut rng = Box::new(crate::net::stream_rng(seed, "disturbance.noise"));
                 let z: f64 = StandardNormal.sample(&mut *rng);
-                DisturbanceGen::Noise { dt, coef, innov, cell: 0, w: std * z, rng }
+                DisturbanceGen::Noise {
+                    dt,
+                    coef,
+                    innov,
+                    cell: 0,
+                    w: std * z,
+                    rng,
+                }
             }
-            Disturbance::Csv { path, .. } => DisturbanceGen::Profile(Profile::load(&resolve(path, base))?),
+            Disturbance::Csv { path, .. } => {
+                DisturbanceGen::Profile(Profile::load(&resolve(path, base))?)
+            }
         })
     }
 
@@ -118,8 +157,20 @@ impl DisturbanceGen {
                     0.0
                 }
             }
-            DisturbanceGen::Sine { a, w, phase, offset } => *a * (*w * t + *phase).sin() + *offset,
-            DisturbanceGen::Noise { dt, coef, innov, cell, w, rng } => {
+            DisturbanceGen::Sine {
+                a,
+                w,
+                phase,
+                offset,
+            } => *a * (*w * t + *phase).sin() + *offset,
+            DisturbanceGen::Noise {
+                dt,
+                coef,
+                innov,
+                cell,
+                w,
+                rng,
+            } => {
                 let target = (t / *dt).floor().max(0.0) as u64;
                 while *cell < target {
                     let z: f64 = StandardNormal.sample(&mut **rng);
@@ -135,7 +186,10 @@ impl DisturbanceGen {
     /// Longest sub-interval over which d may be held (∞ = exact when held).
     pub fn max_hold(&self, h: f64) -> f64 {
         match self {
-            DisturbanceGen::Zero | DisturbanceGen::Constant(_) | DisturbanceGen::Step { .. } | DisturbanceGen::Noise { .. } => f64::INFINITY,
+            DisturbanceGen::Zero
+            | DisturbanceGen::Constant(_)
+            | DisturbanceGen::Step { .. }
+            | DisturbanceGen::Noise { .. } => f64::INFINITY,
             DisturbanceGen::Sine { w, .. } => {
                 if *w > 0.0 {
                     (2.0 * std::f64::consts::PI / w / 32.0).min(h / 4.0)
@@ -177,9 +231,28 @@ impl ReferenceGen {
     pub fn new(spec: &Reference, base: Option<&Path>) -> anyhow::Result<Self> {
         Ok(match spec {
             Reference::None => ReferenceGen::Zero,
-            Reference::Step { at, value } => ReferenceGen::Step { at: *at, value: *value },
-            Reference::Square { amplitude, period, offset } => ReferenceGen::Square { a: *amplitude, period: *period, offset: *offset },
-            Reference::Sine { amplitude, freq, offset } => ReferenceGen::Sine { a: *amplitude, w: 2.0 * std::f64::consts::PI * freq, offset: *offset },
+            Reference::Step { at, value } => ReferenceGen::Step {
+                at: *at,
+                value: *value,
+            },
+            Reference::Square {
+                amplitude,
+                period,
+                offset,
+            } => ReferenceGen::Square {
+                a: *amplitude,
+                period: *period,
+                offset: *offset,
+            },
+            Reference::Sine {
+                amplitude,
+                freq,
+                offset,
+            } => ReferenceGen::Sine {
+                a: *amplitude,
+                w: 2.0 * std::f64::consts::PI * freq,
+                offset: *offset,
+            },
             Reference::Csv { path } => ReferenceGen::Profile(Profile::load(&resolve(path, base))?),
         })
     }

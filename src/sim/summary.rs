@@ -47,7 +47,9 @@ pub fn disturbance_bound(d: &Disturbance) -> Option<f64> {
     match d {
         Disturbance::None => Some(0.0),
         Disturbance::Constant { value, .. } | Disturbance::Step { value, .. } => Some(value.abs()),
-        Disturbance::Sine { amplitude, offset, .. } => Some(amplitude.abs() + offset.abs()),
+        Disturbance::Sine {
+            amplitude, offset, ..
+        } => Some(amplitude.abs() + offset.abs()),
         Disturbance::Noise { std, .. } => Some(3.0 * std),
         Disturbance::Csv { .. } => None,
     }
@@ -86,27 +88,53 @@ pub fn metrics_of(rows: &[TraceRow], opts: &MetricsOptions) -> anyhow::Result<Me
     };
     let u = hold(|r| r.u);
     let s = hold(|r| r.s);
-    Ok(Metrics::from_signals(&Signals { t: &t, e: &e, u: &u, s: &s }, opts)?)
+    Ok(Metrics::from_signals(
+        &Signals {
+            t: &t,
+            e: &e,
+            u: &u,
+            s: &s,
+        },
+        opts,
+    )?)
 }
 
 /// The theoretical band for the configured law.
 pub fn theory_band(cfg: &LoopConfig, d2_s: f64) -> TheoryBand {
     let h = cfg.timing.h;
     match &cfg.law {
-        LawSpec::Conventional { q, epsilon, .. } | LawSpec::Gao { q, epsilon, .. } => match band::gao(*q, *epsilon, h, d2_s) {
-            Ok(b) => TheoryBand {
-                thesis: Some(b.thesis),
-                guaranteed: Some(b.guaranteed),
-                rule: format!("Gao: thesis (3.21) eps*h/(2-qh) = {:.4}; with |delta| <= {d2_s:.4}: eps*h + delta = {:.4}", b.thesis, b.guaranteed),
-            },
-            Err(e) => TheoryBand { thesis: Some(epsilon * h / (2.0 - q * h)), guaranteed: None, rule: format!("Gao: {e}") },
-        },
-        LawSpec::Bartoszewicz { psi, .. } | LawSpec::MultiPacket { psi, .. } | LawSpec::Multirate { psi, .. } | LawSpec::RandomDelay { psi, .. } => {
-            match band::bartoszewicz(*psi, d2_s) {
-                Ok(b) => TheoryBand { thesis: Some(b), guaranteed: Some(b), rule: format!("Bartoszewicz (4.4): psi*d2/(psi-d2) with d2 = {d2_s:.4} (s units)") },
-                Err(e) => TheoryBand { thesis: None, guaranteed: None, rule: format!("Bartoszewicz: {e}") },
+        LawSpec::Conventional { q, epsilon, .. } | LawSpec::Gao { q, epsilon, .. } => {
+            match band::gao(*q, *epsilon, h, d2_s) {
+                Ok(b) => TheoryBand {
+                    thesis: Some(b.thesis),
+                    guaranteed: Some(b.guaranteed),
+                    rule: format!(
+                        "Gao: thesis (3.21) eps*h/(2-qh) = {:.4}; with |delta| <= {d2_s:.4}: eps*h + delta = {:.4}",
+                        b.thesis, b.guaranteed
+                    ),
+                },
+                Err(e) => TheoryBand {
+                    thesis: Some(epsilon * h / (2.0 - q * h)),
+                    guaranteed: None,
+                    rule: format!("Gao: {e}"),
+                },
             }
         }
+        LawSpec::Bartoszewicz { psi, .. }
+        | LawSpec::MultiPacket { psi, .. }
+        | LawSpec::Multirate { psi, .. }
+        | LawSpec::RandomDelay { psi, .. } => match band::bartoszewicz(*psi, d2_s) {
+            Ok(b) => TheoryBand {
+                thesis: Some(b),
+                guaranteed: Some(b),
+                rule: format!("Bartoszewicz (4.4): psi*d2/(psi-d2) with d2 = {d2_s:.4} (s units)"),
+            },
+            Err(e) => TheoryBand {
+                thesis: None,
+                guaranteed: None,
+                rule: format!("Bartoszewicz: {e}"),
+            },
+        },
     }
 }
 
@@ -118,7 +146,8 @@ pub fn summarize(cfg: &LoopConfig, res: &SimResult) -> anyhow::Result<Summary> {
     let cs_g = (&design.cs * &design.disc.g)[0];
     let mut warnings = Vec::new();
     let d_max = disturbance_bound(&cfg.disturbance).unwrap_or_else(|| {
-        warnings.push("disturbance bound unknown (CSV profile): band computed with d_max = 0".into());
+        warnings
+            .push("disturbance bound unknown (CSV profile): band computed with d_max = 0".into());
         0.0
     });
     let d2_s = band::disturbance_in_s(cs_g, d_max);
@@ -127,7 +156,10 @@ pub fn summarize(cfg: &LoopConfig, res: &SimResult) -> anyhow::Result<Summary> {
         warnings.push(format!("no guaranteed band: {}", band.rule));
     }
     if res.stats.diverged {
-        warnings.push(format!("run diverged at period {:?}", res.stats.diverged_at));
+        warnings.push(format!(
+            "run diverged at period {:?}",
+            res.stats.diverged_at
+        ));
     }
     Ok(Summary {
         title: cfg.title.clone(),

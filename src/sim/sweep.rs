@@ -29,13 +29,18 @@ pub struct Axis {
 
 /// Parse `name=start:stop:step` or `name=v1,v2,...`.
 pub fn parse_axis(s: &str) -> anyhow::Result<Axis> {
-    let (name, spec) = s.split_once('=').ok_or_else(|| anyhow::anyhow!("--grid {s:?}: expected name=start:stop:step or name=v1,v2,..."))?;
+    let (name, spec) = s.split_once('=').ok_or_else(|| {
+        anyhow::anyhow!("--grid {s:?}: expected name=start:stop:step or name=v1,v2,...")
+    })?;
     let name = name.trim().to_string();
     if name.is_empty() {
         anyhow::bail!("--grid {s:?}: empty parameter name");
     }
     let num = |t: &str| -> anyhow::Result<f64> {
-        let v: f64 = t.trim().parse().map_err(|_| anyhow::anyhow!("--grid {s:?}: {t:?} is not a number"))?;
+        let v: f64 = t
+            .trim()
+            .parse()
+            .map_err(|_| anyhow::anyhow!("--grid {s:?}: {t:?} is not a number"))?;
         if !v.is_finite() {
             anyhow::bail!("--grid {s:?}: {t:?} is not finite");
         }
@@ -56,7 +61,9 @@ pub fn parse_axis(s: &str) -> anyhow::Result<Axis> {
         }
         (0..n).map(|i| a + i as f64 * st).collect()
     } else {
-        spec.split(',').map(num).collect::<anyhow::Result<Vec<f64>>>()?
+        spec.split(',')
+            .map(num)
+            .collect::<anyhow::Result<Vec<f64>>>()?
     };
     if values.is_empty() {
         anyhow::bail!("--grid {s:?}: no values");
@@ -75,14 +82,22 @@ pub struct LawVariant {
 pub fn parse_law(entry: &str, base: &LoopConfig) -> anyhow::Result<LawVariant> {
     let entry = entry.trim();
     if let Some((label, table)) = entry.split_once('=') {
-        return Ok(LawVariant { label: label.trim().into(), overrides: vec![format!("law={}", table.trim())] });
+        return Ok(LawVariant {
+            label: label.trim().into(),
+            overrides: vec![format!("law={}", table.trim())],
+        });
     }
     let (kind, comp) = match entry.split_once('+') {
         Some((k, c)) => (k.trim(), Some(c.trim())),
         None => (entry, None),
     };
     let (q, eps, psi, u_max) = match &base.law {
-        LawSpec::Conventional { q, epsilon, u_max, .. } | LawSpec::Gao { q, epsilon, u_max, .. } => (*q, *epsilon, 100.0, *u_max),
+        LawSpec::Conventional {
+            q, epsilon, u_max, ..
+        }
+        | LawSpec::Gao {
+            q, epsilon, u_max, ..
+        } => (*q, *epsilon, 100.0, *u_max),
         LawSpec::Bartoszewicz { psi, u_max, .. }
         | LawSpec::RandomDelay { psi, u_max, .. }
         | LawSpec::MultiPacket { psi, u_max, .. }
@@ -112,7 +127,9 @@ pub fn parse_law(entry: &str, base: &LoopConfig) -> anyhow::Result<LawVariant> {
             let n = base.state_dim().unwrap_or(2).max(3);
             format!("{{kind=\"multirate\",psi={psi},lambda={n}{umax}{compk}}}")
         }
-        other => anyhow::bail!("--laws: unknown law {other:?} (conventional, gao, bartoszewicz, random-delay, multi-packet, multirate, or label=<TOML table>)"),
+        other => anyhow::bail!(
+            "--laws: unknown law {other:?} (conventional, gao, bartoszewicz, random-delay, multi-packet, multirate, or label=<TOML table>)"
+        ),
     };
     let mut overrides = vec![format!("law={table}")];
     if kind == "multi-packet" {
@@ -120,7 +137,10 @@ pub fn parse_law(entry: &str, base: &LoopConfig) -> anyhow::Result<LawVariant> {
     } else if base.network.packets > 1 {
         overrides.push("network.packets=1".into());
     }
-    Ok(LawVariant { label: entry.to_string(), overrides })
+    Ok(LawVariant {
+        label: entry.to_string(),
+        overrides,
+    })
 }
 
 /// Overrides for one grid point.
@@ -132,8 +152,14 @@ pub fn point_overrides(base: &LoopConfig, axes: &[Axis], point: &[f64]) -> Vec<S
                 if base.network.total.is_some() {
                     o.push(format!("network.total={{kind=\"constant\",value={v}}}"));
                 } else {
-                    o.push(format!("network.sc.delay={{kind=\"constant\",value={}}}", v / 2.0));
-                    o.push(format!("network.ca.delay={{kind=\"constant\",value={}}}", v / 2.0));
+                    o.push(format!(
+                        "network.sc.delay={{kind=\"constant\",value={}}}",
+                        v / 2.0
+                    ));
+                    o.push(format!(
+                        "network.ca.delay={{kind=\"constant\",value={}}}",
+                        v / 2.0
+                    ));
                 }
             }
             "loss" => {
@@ -205,7 +231,15 @@ pub fn grid_points(axes: &[Axis]) -> Vec<Vec<f64>> {
 }
 
 /// Run one (law, point, seed). Invalid combinations are rows with an error, not failures.
-pub fn run_one(src: &str, base_dir: Option<&std::path::Path>, base_overrides: &[String], law: &LawVariant, axes: &[Axis], point: &[f64], seed: u64) -> SweepRow {
+pub fn run_one(
+    src: &str,
+    base_dir: Option<&std::path::Path>,
+    base_overrides: &[String],
+    law: &LawVariant,
+    axes: &[Axis],
+    point: &[f64],
+    seed: u64,
+) -> SweepRow {
     let mut row = SweepRow {
         law: law.label.clone(),
         point: point.to_vec(),
@@ -221,16 +255,25 @@ pub fn run_one(src: &str, base_dir: Option<&std::path::Path>, base_overrides: &[
         error: None,
     };
     let result = (|| -> anyhow::Result<()> {
-        let base = LoopConfig::parse_with(src, None, base_overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let base = LoopConfig::parse_with(src, None, base_overrides)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut o = base_overrides.to_vec();
         o.extend(law.overrides.iter().cloned());
         o.extend(point_overrides(&base, axes, point));
-        let is_rd = o.iter().rev().find(|s| s.starts_with("law=")).is_some_and(|s| s.contains("random-delay"))
-            || (matches!(base.law, LawSpec::RandomDelay { .. }) && !o.iter().any(|s| s.starts_with("law=")));
+        let is_rd = o
+            .iter()
+            .rev()
+            .find(|s| s.starts_with("law="))
+            .is_some_and(|s| s.contains("random-delay"))
+            || (matches!(base.law, LawSpec::RandomDelay { .. })
+                && !o.iter().any(|s| s.starts_with("law=")));
         if is_rd && let Some(i) = axes.iter().position(|a| a.name == "loss") {
             let a = point[i].min(0.49);
             o.push(format!("law.alpha_bar={a}"));
-            if matches!(base.actuator, crate::control::actuator::ActuatorSpec::Thesis632 { .. }) {
+            if matches!(
+                base.actuator,
+                crate::control::actuator::ActuatorSpec::Thesis632 { .. }
+            ) {
                 o.push(format!("actuator.beta_bar={a}"));
             }
         }
@@ -308,7 +351,11 @@ pub fn to_csv(rows: &[SweepRow], axes: &[Axis]) -> String {
 }
 
 fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
 }
 
 /// Per law and grid point: (stable fraction, median IAE) over seeds; NaN when no valid run.
@@ -316,14 +363,26 @@ pub fn aggregate(rows: &[SweepRow], law: &str, points: &[Vec<f64>]) -> Vec<(f64,
     points
         .iter()
         .map(|p| {
-            let sel: Vec<&SweepRow> = rows.iter().filter(|r| r.law == law && &r.point == p && r.stable.is_some()).collect();
+            let sel: Vec<&SweepRow> = rows
+                .iter()
+                .filter(|r| r.law == law && &r.point == p && r.stable.is_some())
+                .collect();
             if sel.is_empty() {
                 return (f64::NAN, f64::NAN);
             }
-            let frac = sel.iter().filter(|r| r.stable == Some(true)).count() as f64 / sel.len() as f64;
-            let mut iae: Vec<f64> = sel.iter().filter_map(|r| r.iae).filter(|v| v.is_finite()).collect();
+            let frac =
+                sel.iter().filter(|r| r.stable == Some(true)).count() as f64 / sel.len() as f64;
+            let mut iae: Vec<f64> = sel
+                .iter()
+                .filter_map(|r| r.iae)
+                .filter(|v| v.is_finite())
+                .collect();
             iae.sort_by(f64::total_cmp);
-            let med = if iae.len() * 2 > sel.len() { iae[iae.len() / 2] } else { f64::NAN };
+            let med = if iae.len() * 2 > sel.len() {
+                iae[iae.len() / 2]
+            } else {
+                f64::NAN
+            };
             (frac, med)
         })
         .collect()

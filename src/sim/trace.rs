@@ -84,9 +84,23 @@ pub fn columns(n: usize) -> Vec<String> {
     let mut c: Vec<String> = ["k", "t", "r"].iter().map(|s| s.to_string()).collect();
     c.extend((0..n).map(|i| format!("x{i}")));
     c.extend(
-        ["y", "e", "s", "u", "u_a", "d", "tau_sc", "tau_ca", "alpha", "alpha_p", "lost_sc", "lost_ca", "saturated"]
-            .iter()
-            .map(|s| s.to_string()),
+        [
+            "y",
+            "e",
+            "s",
+            "u",
+            "u_a",
+            "d",
+            "tau_sc",
+            "tau_ca",
+            "alpha",
+            "alpha_p",
+            "lost_sc",
+            "lost_ca",
+            "saturated",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
     );
     c
 }
@@ -102,7 +116,10 @@ impl<W: Write> TraceWriter<W> {
     /// Write the header for state dimension `n` (1 ..= MAX_STATES).
     pub fn new(mut out: W, n: usize) -> std::io::Result<Self> {
         if n == 0 || n > MAX_STATES {
-            return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("state dimension {n} not in 1..={MAX_STATES}")));
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("state dimension {n} not in 1..={MAX_STATES}"),
+            ));
         }
         writeln!(out, "{}", columns(n).join(","))?;
         Ok(TraceWriter { out, n })
@@ -157,13 +174,24 @@ pub fn read_trace<R: BufRead>(input: R) -> Result<(usize, Vec<TraceRow>), TraceR
     let mut lines = input.lines();
     let header = match lines.next() {
         Some(h) => h?,
-        None => return Err(TraceReadError::Format { line: 1, msg: "empty file (no header)".into() }),
+        None => {
+            return Err(TraceReadError::Format {
+                line: 1,
+                msg: "empty file (no header)".into(),
+            });
+        }
     };
     let names: Vec<&str> = header.trim().split(',').collect();
-    let n = names.iter().filter(|c| c.starts_with('x') && c[1..].parse::<usize>().is_ok()).count();
+    let n = names
+        .iter()
+        .filter(|c| c.starts_with('x') && c[1..].parse::<usize>().is_ok())
+        .count();
     let expect = columns(n);
     if n == 0 || n > MAX_STATES || names != expect.iter().map(String::as_str).collect::<Vec<_>>() {
-        return Err(TraceReadError::Format { line: 1, msg: format!("header {header:?} is not {:?}", expect.join(",")) });
+        return Err(TraceReadError::Format {
+            line: 1,
+            msg: format!("header {header:?} is not {:?}", expect.join(",")),
+        });
     }
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -174,13 +202,25 @@ pub fn read_trace<R: BufRead>(input: R) -> Result<(usize, Vec<TraceRow>), TraceR
         }
         let f: Vec<&str> = line.trim().split(',').collect();
         if f.len() != expect.len() {
-            return Err(TraceReadError::Format { line: lno, msg: format!("{} fields, expected {}", f.len(), expect.len()) });
+            return Err(TraceReadError::Format {
+                line: lno,
+                msg: format!("{} fields, expected {}", f.len(), expect.len()),
+            });
         }
         let num = |j: usize| -> Result<f64, TraceReadError> {
-            f[j].parse::<f64>().map_err(|_| TraceReadError::Format { line: lno, msg: format!("column {} = {:?} is not a number", expect[j], f[j]) })
+            f[j].parse::<f64>().map_err(|_| TraceReadError::Format {
+                line: lno,
+                msg: format!("column {} = {:?} is not a number", expect[j], f[j]),
+            })
         };
         let int = |j: usize| -> Result<u64, TraceReadError> {
-            f[j].parse::<u64>().map_err(|_| TraceReadError::Format { line: lno, msg: format!("column {} = {:?} is not a non-negative integer", expect[j], f[j]) })
+            f[j].parse::<u64>().map_err(|_| TraceReadError::Format {
+                line: lno,
+                msg: format!(
+                    "column {} = {:?} is not a non-negative integer",
+                    expect[j], f[j]
+                ),
+            })
         };
         let mut row = TraceRow::empty(int(0)?, num(1)?);
         row.r = num(2)?;
@@ -198,7 +238,10 @@ pub fn read_trace<R: BufRead>(input: R) -> Result<(usize, Vec<TraceRow>), TraceR
         row.tau_ca = num(b + 7)?;
         row.alpha = num(b + 8)?;
         row.alpha_p = num(b + 9)?;
-        row.lost_sc = u32::try_from(int(b + 10)?).map_err(|_| TraceReadError::Format { line: lno, msg: "lost_sc too large".into() })?;
+        row.lost_sc = u32::try_from(int(b + 10)?).map_err(|_| TraceReadError::Format {
+            line: lno,
+            msg: "lost_sc too large".into(),
+        })?;
         row.lost_ca = int(b + 11)? != 0;
         row.saturated = int(b + 12)? != 0;
         rows.push(row);
