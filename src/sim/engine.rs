@@ -274,6 +274,7 @@ pub struct Simulation {
     tau_sc_known: f64,
     stats: RunStats,
     diverge_limit: f64,
+    ran: bool,
 }
 
 impl std::fmt::Debug for Simulation {
@@ -470,6 +471,7 @@ impl Simulation {
             tau_sc_known,
             stats: RunStats::default(),
             diverge_limit: scale.max(1e12),
+            ran: false,
         };
         sim.x[..n].copy_from_slice(&cfg.plant.x0);
         if let Some(p) = &sim.particular {
@@ -508,6 +510,10 @@ impl Simulation {
     /// state and `stats.diverged = true`. Errors only on internal faults
     /// (e.g. a delay trace that ran out with `on_end = "error"`).
     pub fn run<F: FnMut(&TraceRow)>(&mut self, mut sink: F) -> anyhow::Result<RunStats> {
+        if self.ran {
+            bail!("a Simulation runs once; build a new one (Simulation::new) for another run");
+        }
+        self.ran = true;
         self.push(0.0, 0, Kind::Sample);
         while let Some(Reverse(ev)) = self.heap.pop() {
             if self.stats.diverged {
