@@ -99,12 +99,12 @@ impl Design {
                 };
                 let cs =
                     sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
-                let rule = format!(
-                    "{m:?} with Q = {:?}, R = {}",
-                    cfg.design.q.as_ref().map(|w| w.to_rows()),
-                    cfg.design.r
-                )
-                .to_lowercase();
+                let q_text = match &cfg.design.q {
+                    Some(crate::config::Weight::Diag(d)) => format!("diag({d:?})"),
+                    Some(crate::config::Weight::Full(r)) => format!("{r:?}"),
+                    None => "identity".to_string(),
+                };
+                let rule = format!("{} with Q = {q_text}, R = {}", format!("{m:?}").to_lowercase(), cfg.design.r);
                 (cs, rule)
             }
         };
