@@ -66,6 +66,8 @@ pub struct Claim {
     pub alternatives: Vec<usize>,
     /// Our explanation of what we see (mechanisms, not numbers).
     pub notes: &'static str,
+    /// The design the text says produced its printed Cs (run as an extra alternative).
+    pub stated_design: Option<&'static str>,
 }
 
 /// Measured outcome of one case (over its seeds).
@@ -333,7 +335,14 @@ pub fn run_claim(claim: &Claim) -> anyhow::Result<ClaimResult> {
     let mut alternatives = Vec::new();
     for &ci in &claim.alternatives {
         let case = &claim.cases[ci];
-        for (label, extra) in alternatives_for(claim.config) {
+        let mut alts = alternatives_for(claim.config);
+        if let Some(d) = claim.stated_design {
+            alts.push((
+                "thesis law, Cs from the design the text states",
+                vec![d.to_string()],
+            ));
+        }
+        for (label, extra) in alts {
             let mut o = case.overrides.clone();
             o.extend(extra);
             let out = run_case(
@@ -411,7 +420,10 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
          \x20 over the last 10 % of the run, not growing); settling is the 2 % band; the |s| band is max |s| in steady state;\n\
          \x20 chattering is Σ|Δu| per second in steady state.\n\
          - Parameters the thesis leaves open (disturbance size, delay variation, which link loses) are chosen and\n\
-         \x20 stated in each example config (examples/*.toml).\n\n",
+         \x20 stated in each example config (examples/*.toml).\n\
+         - The cases use the sliding gains Cs *printed* in the thesis. The alternative row \"Cs from the design the text\n\
+         \x20 states\" recomputes Cs by discrete LQR with the printed Q and R (docs/thesis-notes.md: the printed gains come\n\
+         \x20 from other designs); it is shown, not checked.\n\n",
     );
     md.push_str("## Summary\n\n| claim | source | verdict |\n|---|---|---|\n");
     for r in results {
@@ -631,6 +643,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![2],
             notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band); we check against 54.5. Gao's law makes s(k) alternate around 0 by design (the two-cycle of amplitude εh/(2 − qh) without disturbance); with CsG = 0.0164 the switching term εh/(CsG) ≈ 3650 V makes u swing by thousands of volts and the position ripple exceeds our 5 % final-error rule at 24 and 28 ms, where the delay lengthens the cycle. That is what 'unstable' means in these rows: a bounded limit cycle, not divergence.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch3 Table 3.2",
@@ -645,6 +658,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0))],
             alternatives: vec![],
             notes: "We cannot reproduce the instability of the conventional SMC (Fig. 3.11): on the printed DC-motor model the velocity mode e^{−201 t} decays to 0.28 within τsc = 6.4 ms and the position moves little, so the uncompensated sample is close to x(k), and the Gao limit cycle (amplitude set by ε) dominates both laws. Neither law settles into a 2 % band: both keep the Gao two-cycle, of ±εh/(CsG) ≈ ±3650 V in u.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch4 DC motor",
@@ -667,6 +681,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![2],
             notes: "1 − αz⁻¹ is not a delay operator: its DC gain is 1 − α = 1/(1 + τ'), and for τ' ∈ (0, 1) it is a scaled first-order predictor of x(k − τ'), which the reaching law then treats as the current state. What keeps the loop stable is the Bartoszewicz law's low gain near s = 0, not the compensation; the alternative rows show how each compensator changes the numbers.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch4 Table 4.1",
@@ -692,6 +707,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![2],
             notes: "The non-switching law's far lower chattering reproduces clearly. Its settling time is set by the sliding dynamics of the printed Cs (the invariant zero of (F, G, Cs)) and by the (3.33) actuator scaling: the alternative rows without actuator compensation settle faster. The conventional SMC remark of Table 3.2 applies here too.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch4 Wu-Chen",
@@ -703,6 +719,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             checks: vec![chk(0, Stable), chk(0, SBandWithin(0.2))],
             alternatives: vec![0],
             notes: "",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch4 TrueTime CAN",
@@ -734,6 +751,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![0],
             notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives. Loss on the sensor link only makes the law reuse the last sample; on this slow plant (poles −0.7, −1.5 s⁻¹) holding a sample for a period or two changes little, so we see no instability at 50 % loss; the text does not say what TrueTime's loss did beyond dropping frames.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch4 TrueTime Ethernet",
@@ -765,6 +783,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![0],
             notes: "Same remarks as for CAN; with τ′ca = 0.443 the (3.33) gain deficit 1 − α′ = 0.69 is larger, and the settling time with thesis compensation grows accordingly.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch5 multirate",
@@ -779,6 +798,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             checks: vec![chk(0, Stable), chk(1, Stable)],
             alternatives: vec![1],
             notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms). The estimator (5.6) reconstructs x from the output stack and the input the law sent, but the (3.33) actuator applies u − α′u(k−1) instead, so the estimate is biased by an amount that grows with τca; compare the alternative rows at 25.6 ms without actuator compensation.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch6 random delay and loss",
@@ -801,6 +821,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             alternatives: vec![0, 2],
             notes: "Under Assumption 4 a sample whose delay exceeds h is lost, so the delay model alone loses 37 % of the periods' commands before any Bernoulli loss. The surface (6.23) is a filter of x'c with root −ᾱ/(1 − ᾱ) (control::band): holding s in its band makes x'c(k+1) ≈ −ᾱ/(1 − ᾱ)·x'c(k), an alternating mode that is stable only for ᾱ < 1/2 and decays slowly near it, which matches the thesis's high-frequency oscillations at 50 %. At ᾱ = 0.5 the root is on the unit circle and our law refuses to build, so the 50 % case runs with design value ᾱ = 0.49 against a real loss of 50 %.",
+            stated_design: Some("design={method=\"dlqr\",q=[1500.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch6 reversed probabilities",
@@ -815,6 +836,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             checks: vec![chk(0, Unstable), chk(1, Unstable)],
             alternatives: vec![],
             notes: "The text attributes the failure to the reversed delay probabilities and does not say which loss was active; we run it with the 30 % loss of the base case and without loss. Under Assumption 4, P(τ ≥ h) = 0.63 loses 63 % of the commands; the actuator holds, the plant is slow, and without packet loss the loop still converges. With 30 % loss on top (76 % of commands lost) it does not.",
+            stated_design: Some("design={method=\"dlqr\",q=[1500.0,1000.0],r=1.0}"),
         },
         Claim {
             id: "ch7 multiple packet loss",
@@ -830,6 +852,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Unstable)],
             alternatives: vec![],
             notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule. Each state packet is held separately when lost (7.3–7.6), so a 30 % per-packet loss still delivers most of the state each period; the |s| band grows with the loss but the loop stays stable over all seeds.",
+            stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
         },
     ]
 }
