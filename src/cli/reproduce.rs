@@ -59,7 +59,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         say!("wrote {}", args.results.display());
     }
     if let Some(out) = &args.out {
-        for c in &claims {
+        use rayon::prelude::*;
+        claims.par_iter().try_for_each(|c| -> anyhow::Result<()> {
             let dir = out.join(c.id.replace([' ', '.'], "_"));
             std::fs::create_dir_all(&dir)?;
             let cfg = crate::config::LoopConfig::parse_with(c.config, None, &c.cases[0].overrides)
@@ -78,8 +79,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 cfg.timing.h,
                 summary.band.guaranteed,
             )?;
-        }
-        say!("wrote plots under {}", out.display());
+            std::fs::write(dir.join("trace.csv"), {
+                let mut w = crate::sim::TraceWriter::new(Vec::new(), res.n)?;
+                for r in &res.rows {
+                    w.write(r)?;
+                }
+                w.into_inner()
+            })?;
+            Ok(())
+        })?;
+        say!("wrote trace, summary and plots per claim under {}", out.display());
     }
     say!("reproduce took {:.2} s", start.elapsed().as_secs_f64());
     Ok(())
