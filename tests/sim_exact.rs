@@ -42,7 +42,11 @@ fn max_dev(preset: Preset, c: &LoopConfig, tau: f64) -> (f64, usize) {
     assert!(!r.stats.diverged);
     let sys = preset.state_space();
     let d = c2d(&sys, 0.03).unwrap();
-    let split = if tau > 0.0 { Some(split_input(&sys, 0.03, tau).unwrap()) } else { None };
+    let split = if tau > 0.0 {
+        Some(split_input(&sys, 0.03, tau).unwrap())
+    } else {
+        None
+    };
     let n = sys.n();
     let mut worst = 0.0f64;
     let mut x = DVector::from_column_slice(&r.rows[0].x[..n]);
@@ -65,7 +69,10 @@ fn max_dev(preset: Preset, c: &LoopConfig, tau: f64) -> (f64, usize) {
 
 #[test]
 fn zero_delay_equals_discrete_recursion() {
-    for (p, name, x0) in [(Preset::DcMotor, "dc-motor", "[0.5, -1.0]"), (Preset::WuChen, "wu-chen", "[1.0, 1.0]")] {
+    for (p, name, x0) in [
+        (Preset::DcMotor, "dc-motor", "[0.5, -1.0]"),
+        (Preset::WuChen, "wu-chen", "[1.0, 1.0]"),
+    ] {
         let c = cfg(name, x0, 0.0, 0.0, &[]);
         let (dev, rows) = max_dev(p, &c, 0.0);
         assert_eq!(rows, 100);
@@ -75,11 +82,17 @@ fn zero_delay_equals_discrete_recursion() {
 
 #[test]
 fn constant_delay_equals_split_recursion() {
-    for (p, name, x0) in [(Preset::DcMotor, "dc-motor", "[0.5, -1.0]"), (Preset::WuChen, "wu-chen", "[1.0, 1.0]")] {
+    for (p, name, x0) in [
+        (Preset::DcMotor, "dc-motor", "[0.5, -1.0]"),
+        (Preset::WuChen, "wu-chen", "[1.0, 1.0]"),
+    ] {
         for (sc, ca) in [(0.0064, 0.0064), (0.0, 0.021), (0.014, 0.0)] {
             let c = cfg(name, x0, sc, ca, &["actuator={kind=\"thesis-3.33\"}"]);
             let (dev, _) = max_dev(p, &c, sc + ca);
-            assert!(dev < 1e-12, "{name} tau_sc={sc} tau_ca={ca}: max deviation {dev:e}");
+            assert!(
+                dev < 1e-12,
+                "{name} tau_sc={sc} tau_ca={ca}: max deviation {dev:e}"
+            );
         }
     }
 }
@@ -90,4 +103,40 @@ fn the_check_can_fail() {
     let c = cfg("dc-motor", "[0.5, -1.0]", 0.0064, 0.0064, &[]);
     let (dev, _) = max_dev(Preset::DcMotor, &c, 0.010);
     assert!(dev > 1e-6, "wrong split not detected ({dev:e})");
+}
+
+#[test]
+fn sine_disturbance_is_exact() {
+    // zero delay, d = 0.7 sin(2π·1.3 t + 0.4) + 0.1: the simulator (superposition with the
+    // periodic particular solution) against a fine midpoint recursion with 2000 sub-steps.
+    let c = cfg(
+        "wu-chen",
+        "[1.0, 1.0]",
+        0.0,
+        0.0,
+        &[
+            "disturbance={kind=\"sine\",amplitude=0.7,freq=1.3,phase=0.4,offset=0.1}",
+            "sim.duration=1.5",
+        ],
+    );
+    let r = simulate(&c, None).unwrap();
+    let sys = Preset::WuChen.state_space();
+    let m = 2000;
+    let dt = 0.03 / m as f64;
+    let fine = c2d(&sys, dt).unwrap();
+    let mut worst = 0.0f64;
+    for k in 0..r.rows.len() - 1 {
+        let mut x = DVector::from_column_slice(&r.rows[k].x[..2]);
+        let u = r.rows[k].u_a;
+        for j in 0..m {
+            let t = k as f64 * 0.03 + (j as f64 + 0.5) * dt;
+            let d = 0.7 * (2.0 * std::f64::consts::PI * 1.3 * t + 0.4).sin() + 0.1;
+            x = &fine.f * &x + &fine.g * u + &fine.gd * d;
+        }
+        let sim = DVector::from_column_slice(&r.rows[k + 1].x[..2]);
+        worst = worst.max((&x - &sim).amax());
+    }
+    assert!(worst < 1e-9, "max deviation {worst:e}");
+    // and the held-midpoint alternative would be visibly worse: d matters here
+    assert!(r.rows.iter().map(|x| x.d.abs()).fold(0.0, f64::max) > 0.5);
 }

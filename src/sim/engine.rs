@@ -80,10 +80,14 @@ impl Design {
             Channel::B => plant.b.clone(),
             Channel::D => plant.d.clone(),
         };
-        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol).context("plant")?;
+        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol)
+            .context("plant")?;
         let disc = c2d(&plant, h).context("discretising the plant")?;
         let (cs, cs_rule) = match (&cfg.design.cs, cfg.design.method) {
-            (Some(cs), _) => (RowDVector::from_row_slice(cs), format!("explicit design.cs = {cs:?}")),
+            (Some(cs), _) => (
+                RowDVector::from_row_slice(cs),
+                format!("explicit design.cs = {cs:?}"),
+            ),
             (None, m) => {
                 let m = m.unwrap_or(GainMethod::Dlqr);
                 let q = match &cfg.design.q {
@@ -93,17 +97,34 @@ impl Design {
                     }
                     None => q_diag(&vec![1.0; n]),
                 };
-                let cs = sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
-                let rule = format!("{m:?} with Q = {:?}, R = {}", cfg.design.q.as_ref().map(|w| w.to_rows()), cfg.design.r).to_lowercase();
+                let cs =
+                    sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
+                let q_text = match &cfg.design.q {
+                    Some(crate::config::Weight::Diag(d)) => format!("diag({d:?})"),
+                    Some(crate::config::Weight::Full(r)) => format!("{r:?}"),
+                    None => "identity".to_string(),
+                };
+                let rule = format!("{} with Q = {q_text}, R = {}", format!("{m:?}").to_lowercase(), cfg.design.r);
                 (cs, rule)
             }
         };
         let (x_ref, u_ref) = if matches!(cfg.reference, crate::config::Reference::None) {
             ([0.0; MAX_STATES], 0.0)
         } else {
-            steady_state(&plant).context("reference: no steady state with C x = r (the plant cannot hold a constant output)")?
+            steady_state(&plant).context(
+                "reference: no steady state with C x = r (the plant cannot hold a constant output)",
+            )?
         };
-        Ok(Design { plant, sim_plant, disc, cs, cs_rule, x_ref, u_ref, h })
+        Ok(Design {
+            plant,
+            sim_plant,
+            disc,
+            cs,
+            cs_rule,
+            x_ref,
+            u_ref,
+            h,
+        })
     }
 
     /// The context a law is built for.
@@ -129,7 +150,10 @@ fn steady_state(p: &StateSpace) -> anyhow::Result<([f64; MAX_STATES], f64)> {
     m.view_mut((n, 0), (1, n)).copy_from(&p.c);
     let mut rhs = DVector::zeros(n + 1);
     rhs[n] = 1.0;
-    let sol = m.lu().solve(&rhs).ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
+    let sol = m
+        .lu()
+        .solve(&rhs)
+        .ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
     let mut x = [0.0; MAX_STATES];
     x[..n].copy_from_slice(&sol.as_slice()[..n]);
     Ok((x, sol[n]))
@@ -222,6 +246,14 @@ pub struct Simulation {
     tau_ca_pending: Box<[f64]>,
     dist: DisturbanceGen,
     max_hold: f64,
+    /// Propagated dimension: n, or n + 2 with the sine oscillator states.
+    n_prop: usize,
+    /// Sine disturbance inside the propagator: the held `d` is then its offset only.
+    sine_exact: Option<f64>,
+    /// Periodic particular solution of the sine disturbance (x = z + x_p).
+    particular: Option<Particular>,
+    /// Scratch: the true state x at the last read.
+    xs: [f64; MAX_STATES],
     reference: ReferenceGen,
     // dynamic state
     t: f64,
@@ -242,11 +274,16 @@ pub struct Simulation {
     tau_sc_known: f64,
     stats: RunStats,
     diverge_limit: f64,
+    ran: bool,
 }
 
 impl std::fmt::Debug for Simulation {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Simulation").field("n", &self.n).field("h", &self.h).field("periods", &self.periods).finish_non_exhaustive()
+        f.debug_struct("Simulation")
+            .field("n", &self.n)
+            .field("h", &self.h)
+            .field("periods", &self.periods)
+            .finish_non_exhaustive()
     }
 }
 
@@ -260,7 +297,11 @@ impl Simulation {
     }
 
     /// As [`new`](Self::new) with a precomputed [`Design`] (sweeps reuse it).
-    pub fn with_design(cfg: &LoopConfig, design: Design, base: Option<&Path>) -> anyhow::Result<Simulation> {
+    pub fn with_design(
+        cfg: &LoopConfig,
+        design: Design,
+        base: Option<&Path>,
+    ) -> anyhow::Result<Simulation> {
         let n = design.plant.n();
         let h = cfg.timing.h;
         let law = cfg.law.build(&design.law_context()).context("law")?;
@@ -268,7 +309,8 @@ impl Simulation {
         let seed = cfg.sim.seed;
         let resolve_trace = |l: &crate::net::LinkSpec| -> crate::net::LinkSpec {
             let mut l = l.clone();
-            if let (crate::net::DelaySpec::Trace { path: Some(p), .. }, Some(b)) = (&mut l.delay, base)
+            if let (crate::net::DelaySpec::Trace { path: Some(p), .. }, Some(b)) =
+                (&mut l.delay, base)
                 && p.is_relative()
             {
                 *p = b.join(&*p);
@@ -278,14 +320,82 @@ impl Simulation {
         let sc = resolve_trace(&cfg.network.sc).build(seed, STREAM_SC, "network.sc")?;
         let ca = resolve_trace(&cfg.network.ca).build(seed, STREAM_CA, "network.ca")?;
         let total = match &cfg.network.total {
-            Some(t) => Some(t.build_at(crate::net::substream_seed(seed, "total.delay"), "network.total")?),
+            Some(t) => Some(t.build_at(
+                crate::net::substream_seed(seed, "total.delay"),
+                "network.total",
+            )?),
             None => None,
         };
         let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
-        let max_hold = dist.max_hold(h);
-        // One table lookup per sub-interval: max_dt = h covers every interval.
-        let prop = Propagator::new(&design.sim_plant, h).context("propagator")?;
+        // A sine disturbance a·sin(ωt + φ) + c is handled exactly. Preferred:
+        // superposition x = z + x_p(t) with the periodic particular solution
+        // x_p = X_r sin θ + X_i cos θ, (iωI − A)(X_r + iX_i) = a D, θ = ωt + φ;
+        // z obeys the plant with constant disturbance c, propagated in n dims.
+        // If iω is (nearly) an eigenvalue of A, two oscillator states
+        // [cos θ, sin θ] join the plant instead (n + 2 ≤ MAX_STATES).
+        let mut particular = None;
+        let (prop, n_prop, sine_exact, max_hold, x_osc) = match &cfg.disturbance {
+            crate::config::Disturbance::Sine {
+                amplitude,
+                freq,
+                phase,
+                offset,
+                ..
+            } => {
+                let w = 2.0 * std::f64::consts::PI * freq;
+                let sp = &design.sim_plant;
+                if let Some(pp) = Particular::new(&sp.a, &sp.d, *amplitude, w, *phase) {
+                    particular = Some(pp);
+                    (
+                        Propagator::new(sp, h).context("propagator")?,
+                        n,
+                        Some(*offset),
+                        f64::INFINITY,
+                        None,
+                    )
+                } else if n + 2 <= MAX_STATES {
+                    let m = n + 2;
+                    let mut a = DMatrix::zeros(m, m);
+                    a.view_mut((0, 0), (n, n)).copy_from(&sp.a);
+                    for i in 0..n {
+                        a[(i, n + 1)] = amplitude * sp.d[i];
+                    }
+                    a[(n, n + 1)] = -w;
+                    a[(n + 1, n)] = w;
+                    let mut b = DVector::zeros(m);
+                    b.rows_mut(0, n).copy_from(&sp.b);
+                    let mut dd = DVector::zeros(m);
+                    dd.rows_mut(0, n).copy_from(&sp.d);
+                    let mut c = RowDVector::zeros(m);
+                    c.columns_mut(0, n).copy_from(&sp.c);
+                    let aug = StateSpace::new(a, b, c, dd).context("augmented plant")?;
+                    let prop = Propagator::new(&aug, h).context("propagator")?;
+                    (
+                        prop,
+                        m,
+                        Some(*offset),
+                        f64::INFINITY,
+                        Some((phase.cos(), phase.sin())),
+                    )
+                } else {
+                    (
+                        Propagator::new(sp, h).context("propagator")?,
+                        n,
+                        None,
+                        dist.max_hold(h),
+                        None,
+                    )
+                }
+            }
+            _ => (
+                Propagator::new(&design.sim_plant, h).context("propagator")?,
+                n,
+                None,
+                dist.max_hold(h),
+                None,
+            ),
+        };
         let mut c = [0.0; MAX_STATES];
         c[..n].copy_from_slice(design.plant.c.as_slice());
         let lambda = match &cfg.law {
@@ -298,10 +408,17 @@ impl Simulation {
         let packets = cfg.network.packets;
         let mean_or = |l: &Link| l.delay.mean().filter(|m| m.is_finite()).unwrap_or(0.0);
         let split = cfg.network.split;
-        let total_mean = total.as_ref().and_then(|t| t.mean()).filter(|m| m.is_finite());
+        let total_mean = total
+            .as_ref()
+            .and_then(|t| t.mean())
+            .filter(|m| m.is_finite());
         let tau_ca_known = total_mean.map_or_else(|| mean_or(&ca), |m| (1.0 - split) * m);
         let tau_sc_known = total_mean.map_or_else(|| mean_or(&sc), |m| split * m);
-        let empty_frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau: 0.0 };
+        let empty_frame = Frame {
+            x: [0.0; MAX_LAMBDA],
+            lost: [false; MAX_STATES],
+            tau: 0.0,
+        };
         let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
         let mut sim = Simulation {
             design,
@@ -323,6 +440,10 @@ impl Simulation {
             tau_ca_pending: vec![0.0; RING].into_boxed_slice(),
             dist,
             max_hold,
+            n_prop,
+            sine_exact,
+            particular,
+            xs: [0.0; MAX_STATES],
             reference,
             t: 0.0,
             x: [0.0; MAX_STATES],
@@ -330,7 +451,15 @@ impl Simulation {
             seq: 0,
             heap: BinaryHeap::with_capacity(4 * RING + 16),
             frames: vec![empty_frame; RING].into_boxed_slice(),
-            cmds: vec![Command { u: 0.0, tau: 0.0, lost: true }; RING].into_boxed_slice(),
+            cmds: vec![
+                Command {
+                    u: 0.0,
+                    tau: 0.0,
+                    lost: true
+                };
+                RING
+            ]
+            .into_boxed_slice(),
             rows: vec![TraceRow::empty(0, 0.0); RING].into_boxed_slice(),
             done: vec![false; RING].into_boxed_slice(),
             ystack: [0.0; MAX_LAMBDA],
@@ -342,8 +471,17 @@ impl Simulation {
             tau_sc_known,
             stats: RunStats::default(),
             diverge_limit: scale.max(1e12),
+            ran: false,
         };
         sim.x[..n].copy_from_slice(&cfg.plant.x0);
+        if let Some(p) = &sim.particular {
+            // z(0) = x0 − x_p(0)
+            p.add(0.0, &mut sim.x[..n], -1.0);
+        }
+        if let Some((c, sn)) = x_osc {
+            sim.x[n] = c;
+            sim.x[n + 1] = sn;
+        }
         Ok(sim)
     }
 
@@ -359,7 +497,12 @@ impl Simulation {
 
     fn push(&mut self, t: f64, k: u64, kind: Kind) {
         self.seq += 1;
-        self.heap.push(Reverse(Event { t, seq: self.seq, k, kind }));
+        self.heap.push(Reverse(Event {
+            t,
+            seq: self.seq,
+            k,
+            kind,
+        }));
     }
 
     /// Run to the end, handing every finished row (in order of k) to `sink`.
@@ -367,6 +510,10 @@ impl Simulation {
     /// state and `stats.diverged = true`. Errors only on internal faults
     /// (e.g. a delay trace that ran out with `on_end = "error"`).
     pub fn run<F: FnMut(&TraceRow)>(&mut self, mut sink: F) -> anyhow::Result<RunStats> {
+        if self.ran {
+            bail!("a Simulation runs once; build a new one (Simulation::new) for another run");
+        }
+        self.ran = true;
         self.push(0.0, 0, Kind::Sample);
         while let Some(Reverse(ev)) = self.heap.pop() {
             if self.stats.diverged {
@@ -415,7 +562,11 @@ impl Simulation {
             let i = (self.next_emit as usize) % RING;
             if !self.done[i] {
                 if self.created - self.next_emit >= RING as u64 {
-                    bail!("internal: period {} still open after {} periods (delays too long for the ring)", self.next_emit, RING);
+                    bail!(
+                        "internal: period {} still open after {} periods (delays too long for the ring)",
+                        self.next_emit,
+                        RING
+                    );
                 }
                 break;
             }
@@ -428,11 +579,20 @@ impl Simulation {
     /// Exact propagation from self.t to `t` with the held u_a and d.
     fn advance_to(&mut self, t: f64) {
         while self.t < t {
-            let end = t.min(self.t + self.max_hold).min(self.dist.next_break(self.t));
+            let end = t
+                .min(self.t + self.max_hold)
+                .min(self.dist.next_break(self.t));
             let end = if end <= self.t { t } else { end };
-            let d = self.dist.at(0.5 * (self.t + end));
+            let d = match self.sine_exact {
+                Some(offset) => offset,
+                None => self.dist.at(0.5 * (self.t + end)),
+            };
             // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
-            if self.prop.advance(&mut self.x[..self.n], self.u_a, d, end - self.t).is_err() {
+            if self
+                .prop
+                .advance(&mut self.x[..self.n_prop], self.u_a, d, end - self.t)
+                .is_err()
+            {
                 self.mark_diverged();
                 return;
             }
@@ -447,8 +607,18 @@ impl Simulation {
         }
     }
 
-    fn output_error(&self, t: f64) -> f64 {
-        let y: f64 = (0..self.n).map(|i| self.c[i] * self.x[i]).sum();
+    /// The true plant state at the current time self.t into self.xs.
+    fn read_state(&mut self) {
+        let n = self.n;
+        self.xs[..n].copy_from_slice(&self.x[..n]);
+        if let Some(p) = &self.particular {
+            p.add(self.t, &mut self.xs[..n], 1.0);
+        }
+    }
+
+    fn output_error(&mut self, t: f64) -> f64 {
+        self.read_state();
+        let y: f64 = (0..self.n).map(|i| self.c[i] * self.xs[i]).sum();
         y - self.reference.at(t)
     }
 
@@ -456,16 +626,20 @@ impl Simulation {
         let tk = k as f64 * self.h;
         self.advance_to(tk);
         let n = self.n;
-        if self.x[..n].iter().any(|v| !v.is_finite() || v.abs() > self.diverge_limit) {
+        self.read_state();
+        if self.xs[..n]
+            .iter()
+            .any(|v| !v.is_finite() || v.abs() > self.diverge_limit)
+        {
             self.mark_diverged();
             return Ok(());
         }
         let r = self.reference.at(tk);
-        let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
+        let y: f64 = (0..n).map(|i| self.c[i] * self.xs[i]).sum();
         let i = (k as usize) % RING;
         let mut row = TraceRow::empty(k, tk);
         row.r = r;
-        row.x[..n].copy_from_slice(&self.x[..n]);
+        row.x[..n].copy_from_slice(&self.xs[..n]);
         row.y = y;
         row.e = r - y;
         row.d = self.dist.at(tk);
@@ -478,14 +652,20 @@ impl Simulation {
             }
             None => self.sc.delay.next_delay()?,
         };
+        // ≥ 16 h is lost whatever the policy (the laws refuse such delays)
         let late = tau >= self.h;
+        let hopeless = tau >= crate::control::law::MAX_DELAY_PERIODS * self.h;
         if late {
             self.stats.sensor_late += 1;
         }
-        let mut frame = Frame { x: [0.0; MAX_LAMBDA], lost: [false; MAX_STATES], tau };
+        let mut frame = Frame {
+            x: [0.0; MAX_LAMBDA],
+            lost: [false; MAX_STATES],
+            tau,
+        };
         let mut lost_count = 0u32;
         for p in 0..self.packets {
-            let l = self.sc.loss.next_lost() || (late && self.late_lost);
+            let l = self.sc.loss.next_lost() || (late && self.late_lost) || hopeless;
             frame.lost[p] = l;
             lost_count += u32::from(l);
         }
@@ -509,7 +689,7 @@ impl Simulation {
             }
         } else {
             for j in 0..n {
-                frame.x[j] = self.x[j] - self.design.x_ref[j] * r;
+                frame.x[j] = self.xs[j] - self.design.x_ref[j] * r;
             }
         }
         row.tau_sc = tau;
@@ -518,7 +698,11 @@ impl Simulation {
         self.rows[i] = row;
         self.done[i] = false;
         self.created = k + 1;
-        let arrive = if late && self.late_lost { tk + self.h } else { tk + tau };
+        let arrive = if (late && self.late_lost) || hopeless {
+            tk + self.h
+        } else {
+            tk + tau
+        };
         self.push(arrive, k, Kind::SensorArrive);
         if k + 1 < self.periods {
             self.push((k + 1) as f64 * self.h, k + 1, Kind::Sample);
@@ -543,9 +727,20 @@ impl Simulation {
             self.tau_sc_known = frame.tau;
         }
         let lost1 = [all_lost];
-        let lost: &[bool] = if self.packets > 1 { &frame.lost[..self.packets] } else { &lost1 };
+        let lost: &[bool] = if self.packets > 1 {
+            &frame.lost[..self.packets]
+        } else {
+            &lost1
+        };
         let len = if self.lambda > 0 { self.lambda } else { self.n };
-        let obs = Observation { k, x: &frame.x[..len], u_prev: None, tau_sc: self.tau_sc_known, tau_ca: self.tau_ca_known, lost };
+        let obs = Observation {
+            k,
+            x: &frame.x[..len],
+            u_prev: None,
+            tau_sc: self.tau_sc_known,
+            tau_ca: self.tau_ca_known,
+            lost,
+        };
         let out = match self.law.step(&obs) {
             Ok(o) => o,
             Err(e) => {
@@ -566,16 +761,25 @@ impl Simulation {
             self.stats.saturated += 1;
         }
         let t_send = t + self.compute_time;
-        let tau = if self.total.is_some() { self.tau_ca_pending[i] } else { self.ca.delay.next_delay()? };
+        let tau = if self.total.is_some() {
+            self.tau_ca_pending[i]
+        } else {
+            self.ca.delay.next_delay()?
+        };
         // Late (Assumption 4): the command would act after the next sampling instant.
         let late = t_send + tau - k as f64 * self.h >= self.h;
+        let hopeless = tau >= crate::control::law::MAX_DELAY_PERIODS * self.h;
         if late {
             self.stats.commands_late += 1;
         }
-        let lost = self.ca.loss.next_lost() || (late && self.late_lost);
+        let lost = self.ca.loss.next_lost() || (late && self.late_lost) || hopeless;
         self.cmds[i] = Command { u, tau, lost };
         row.tau_ca = tau;
-        let arrive = if late && self.late_lost { t_send.max(k as f64 * self.h + self.h) } else { t_send + tau };
+        let arrive = if (late && self.late_lost) || hopeless {
+            t_send.max(k as f64 * self.h + self.h)
+        } else {
+            t_send + tau
+        };
         self.push(arrive, k, Kind::CommandArrive);
         Ok(())
     }
@@ -597,7 +801,9 @@ impl Simulation {
             self.tau_ca_known = cmd.tau;
             self.last_applied = Some(k);
         }
-        let out = self.act.apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
+        let out = self
+            .act
+            .apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
         if out.u_a.is_finite() {
             self.u_a = out.u_a;
         } else {
@@ -625,5 +831,68 @@ pub struct SimResult {
 pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResult> {
     let mut sim = Simulation::new(cfg, base)?;
     let (rows, stats) = sim.run_collect()?;
-    Ok(SimResult { n: sim.n, rows, stats, cs: sim.design.cs.iter().copied().collect(), cs_rule: sim.design.cs_rule.clone() })
+    Ok(SimResult {
+        n: sim.n,
+        rows,
+        stats,
+        cs: sim.design.cs.iter().copied().collect(),
+        cs_rule: sim.design.cs_rule.clone(),
+    })
+}
+
+/// Periodic particular solution x_p(t) = X_r sin(ωt+φ) + X_i cos(ωt+φ) of
+/// dx/dt = A x + D a sin(ωt + φ).
+#[derive(Debug, Clone)]
+struct Particular {
+    xr: [f64; MAX_STATES],
+    xi: [f64; MAX_STATES],
+    n: usize,
+    w: f64,
+    phase: f64,
+}
+
+impl Particular {
+    /// None if (iωI − A) is (nearly) singular.
+    fn new(a: &DMatrix<f64>, d: &DVector<f64>, amp: f64, w: f64, phase: f64) -> Option<Particular> {
+        let n = a.nrows();
+        let mut m = DMatrix::zeros(2 * n, 2 * n);
+        // [−A, −ωI; ωI, −A] [Xr; Xi] = [a D; 0]
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] = -a[(i, j)];
+                m[(n + i, n + j)] = -a[(i, j)];
+            }
+            m[(i, n + i)] = -w;
+            m[(n + i, i)] = w;
+        }
+        let mut rhs = DVector::zeros(2 * n);
+        for i in 0..n {
+            rhs[i] = amp * d[i];
+        }
+        let svd = m.clone().svd(false, false);
+        let smin = svd.singular_values.min();
+        let smax = svd.singular_values.max();
+        if smin.is_nan() || smin <= 1e-9 * smax.max(1.0) {
+            return None;
+        }
+        let sol = m.lu().solve(&rhs)?;
+        let mut p = Particular {
+            xr: [0.0; MAX_STATES],
+            xi: [0.0; MAX_STATES],
+            n,
+            w,
+            phase,
+        };
+        p.xr[..n].copy_from_slice(&sol.as_slice()[..n]);
+        p.xi[..n].copy_from_slice(&sol.as_slice()[n..]);
+        Some(p)
+    }
+
+    /// x += sign · x_p(t)
+    fn add(&self, t: f64, x: &mut [f64], sign: f64) {
+        let (s, c) = (self.w * t + self.phase).sin_cos();
+        for ((xi, r), im) in x.iter_mut().zip(&self.xr[..self.n]).zip(&self.xi[..self.n]) {
+            *xi += sign * (r * s + im * c);
+        }
+    }
 }
