@@ -1,0 +1,579 @@
+//! The CANopen config file: a `[canopen]` section (bus side: node id, mode,
+//! scaling, PDOs, heartbeat, the emulator's own settings) and, until the
+//! project-wide `LoopConfig` is used, a `[loop]` section with the plant, the
+//! period h, the sliding gain design and the law. Unknown keys are rejected;
+//! [`CanopenFile::validate`] names the offending key. docs/canopen.md lists
+//! every key; examples/canopen-drive.toml is a complete file.
+
+use std::path::Path;
+
+use nalgebra::RowDVector;
+use serde::Deserialize;
+
+use super::cia402::{Mode, obj};
+use super::cob;
+use super::pdo::{MapEntry, PdoMap};
+use crate::control::law::LawSpec;
+use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
+use crate::control::model::{PlantSpec, StateSpace};
+
+/// A config error naming the key.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{file}{key}: {msg}")]
+pub struct ConfigError {
+    /// "FILE: " or empty.
+    pub file: String,
+    /// Dotted key, e.g. `canopen.node_id`.
+    pub key: String,
+    pub msg: String,
+}
+
+fn err(key: impl Into<String>, msg: impl Into<String>) -> ConfigError {
+    ConfigError { file: String::new(), key: key.into(), msg: msg.into() }
+}
+
+/// The whole file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanopenFile {
+    pub canopen: CanopenSection,
+    /// Plant, h, design and law (temporary home until `LoopConfig`).
+    #[serde(default, rename = "loop")]
+    pub loop_: Option<LoopSection>,
+}
+
+/// Operating mode name in the file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModeName {
+    /// Cyclic synchronous torque (10): the law's u is the motor input.
+    Cst,
+    /// Cyclic synchronous velocity (9): the law's u is a velocity set-point.
+    Csv,
+}
+
+impl ModeName {
+    pub fn mode(self) -> Mode {
+        match self {
+            ModeName::Cst => Mode::Cst,
+            ModeName::Csv => Mode::Csv,
+        }
+    }
+}
+
+/// What a state component x[i] is on the drive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StateSource {
+    /// 0x6064 position actual value / `position_counts_per_rad`.
+    Position,
+    /// 0x606C velocity actual value / `velocity_units_per_rad_s`.
+    Velocity,
+}
+
+/// `[canopen]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanopenSection {
+    /// CAN interface (the `--canopen-iface` flag overrides it).
+    #[serde(default = "d_iface")]
+    pub iface: String,
+    /// Node id of the drive, 1..=127.
+    pub node_id: u8,
+    #[serde(default = "d_mode")]
+    pub mode: ModeName,
+    /// Drive's heartbeat producer time (0x1017), written by the master; 0 = off.
+    #[serde(default = "d_hb")]
+    pub heartbeat_ms: u16,
+    /// Master: fail-safe when no heartbeat for this long; 0 = no heartbeat monitoring.
+    #[serde(default = "d_hb_timeout")]
+    pub heartbeat_timeout_ms: u32,
+    /// SYNC counter overflow value (0x1019): 0 = no counter byte, else 2..=240.
+    #[serde(default)]
+    pub sync_counter: u8,
+    /// Master: configure the drive by SDO at start (mode, PDOs, heartbeat, max torque).
+    #[serde(default = "d_true")]
+    pub configure: bool,
+    /// Master: SDO response timeout.
+    #[serde(default = "d_sdo_timeout")]
+    pub sdo_timeout_ms: u32,
+    /// Master: fail-safe after this many SYNC periods without a complete set of TPDOs.
+    #[serde(default = "d_tpdo_periods")]
+    pub tpdo_timeout_periods: u32,
+    /// Master: time allowed for the drive to reach Operation enabled.
+    #[serde(default = "d_enable_timeout")]
+    pub enable_timeout_ms: u32,
+    /// Master: reset drive faults automatically (rising edge of controlword bit 7).
+    #[serde(default = "d_true")]
+    pub auto_fault_reset: bool,
+    /// Master: give up (error) after this many fault resets.
+    #[serde(default = "d_resets")]
+    pub max_fault_resets: u32,
+    /// CSV mode: gain of the drive's velocity loop, u = k (ω_ref − ω), in the
+    /// plant's input units per rad/s (the emulator uses it; the master's model too).
+    #[serde(default = "d_kv")]
+    pub velocity_loop_gain: f64,
+    pub scaling: Scaling,
+    /// TPDOs the drive sends on SYNC (default: 1 = statusword + position, 2 = velocity + torque).
+    #[serde(default = "d_tpdos")]
+    pub tpdo: Vec<PdoSpec>,
+    /// RPDOs the master sends (default: 1 = controlword + target torque or velocity).
+    #[serde(default)]
+    pub rpdo: Vec<PdoSpec>,
+    /// Settings only the emulated drive uses.
+    #[serde(default)]
+    pub emulator: EmulatorSection,
+}
+
+/// `[canopen.scaling]`: SI (the law's units) ↔ drive units.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scaling {
+    /// Encoder counts per radian of 0x6064 (e.g. 2^17 counts/rev → 131072 / 2π).
+    pub position_counts_per_rad: f64,
+    /// Units of 0x606C / 0x60FF per rad/s (counts/s: same as position_counts_per_rad).
+    pub velocity_units_per_rad_s: f64,
+    /// Plant input u (the law's unit) that corresponds to rated torque (1000 ‰ in 0x6071).
+    pub rated_torque: f64,
+    /// Max torque 0x6072 in ‰ of rated torque, written at start; the drive clamps to it.
+    #[serde(default = "d_max_torque")]
+    pub max_torque_permille: u16,
+    /// What each state component is, in the plant's state order (DC motor: velocity, position).
+    pub state: Vec<StateSource>,
+}
+
+/// `[[canopen.tpdo]]` / `[[canopen.rpdo]]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PdoSpec {
+    /// PDO number 1..=4.
+    pub num: u8,
+    /// COB-ID; default from the pre-defined connection set (0x180/0x200 + 0x100 (num−1) + node).
+    #[serde(default)]
+    pub cob_id: Option<u16>,
+    /// Transmission type: TPDO 1..=240 (every n-th SYNC, default 1); RPDO 255
+    /// (apply on arrival, default) or 0..=240 (apply at the next SYNC: adds up to one period).
+    #[serde(default)]
+    pub transmission: Option<u8>,
+    /// Mapped objects by name (see [`object_by_name`]) or `"0xIIII:SS:BITS"`.
+    pub map: Vec<String>,
+}
+
+/// `[canopen.emulator]`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmulatorSection {
+    /// Initial plant state (default zeros).
+    #[serde(default)]
+    pub x0: Option<Vec<f64>>,
+    /// Fault (EMCY 0x8100) when Operation enabled and no SYNC for this long; 0 = off.
+    #[serde(default = "d_fault_timeout")]
+    pub sync_timeout_ms: u32,
+    /// Fault (EMCY 0x8250) when Operation enabled and no RPDO for this long; 0 = off.
+    #[serde(default = "d_fault_timeout")]
+    pub rpdo_timeout_ms: u32,
+    /// Heartbeat at power-on (0x1017) before a master changes it.
+    #[serde(default = "d_hb")]
+    pub heartbeat_ms: u16,
+    #[serde(default = "d_vendor")]
+    pub vendor_id: u32,
+    #[serde(default = "d_product")]
+    pub product_code: u32,
+    #[serde(default = "d_revision")]
+    pub revision: u32,
+    #[serde(default)]
+    pub serial: u32,
+    #[serde(default = "d_name")]
+    pub device_name: String,
+}
+
+impl Default for EmulatorSection {
+    fn default() -> Self {
+        EmulatorSection {
+            x0: None,
+            sync_timeout_ms: d_fault_timeout(),
+            rpdo_timeout_ms: d_fault_timeout(),
+            heartbeat_ms: d_hb(),
+            vendor_id: d_vendor(),
+            product_code: d_product(),
+            revision: d_revision(),
+            serial: 0,
+            device_name: d_name(),
+        }
+    }
+}
+
+/// `[loop]`: the plant and law, same keys as the simulator's LoopConfig where they overlap.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoopSection {
+    /// Sampling period = SYNC period, seconds.
+    pub h: f64,
+    pub plant: PlantSpec,
+    #[serde(default)]
+    pub design: DesignSection,
+    pub law: LawSpec,
+    /// Set-point of the state (SI); the law sees x − reference. Default zeros.
+    #[serde(default)]
+    pub reference: Option<Vec<f64>>,
+    /// Controller→actuator delay given to the law (its predictor), seconds.
+    #[serde(default)]
+    pub tau_ca: f64,
+}
+
+/// `[loop.design]`: Cs given, or from LQR weights.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DesignSection {
+    #[serde(default)]
+    pub method: Option<GainMethod>,
+    #[serde(default)]
+    pub q: Option<Vec<f64>>,
+    #[serde(default = "d_r")]
+    pub r: f64,
+    #[serde(default)]
+    pub cs: Option<Vec<f64>>,
+}
+
+impl Default for DesignSection {
+    fn default() -> Self {
+        DesignSection { method: None, q: None, r: 1.0, cs: None }
+    }
+}
+
+fn d_iface() -> String {
+    "vcan0".into()
+}
+fn d_mode() -> ModeName {
+    ModeName::Cst
+}
+fn d_hb() -> u16 {
+    100
+}
+fn d_hb_timeout() -> u32 {
+    350
+}
+fn d_true() -> bool {
+    true
+}
+fn d_sdo_timeout() -> u32 {
+    500
+}
+fn d_tpdo_periods() -> u32 {
+    3
+}
+fn d_enable_timeout() -> u32 {
+    3000
+}
+fn d_resets() -> u32 {
+    3
+}
+fn d_kv() -> f64 {
+    50.0
+}
+fn d_max_torque() -> u16 {
+    1000
+}
+fn d_fault_timeout() -> u32 {
+    200
+}
+fn d_vendor() -> u32 {
+    0x0000_0D5C
+}
+fn d_product() -> u32 {
+    0x0000_0402
+}
+fn d_revision() -> u32 {
+    0x0001_0000
+}
+fn d_name() -> String {
+    "dsmc emulated CiA 402 drive".into()
+}
+fn d_r() -> f64 {
+    1.0
+}
+fn d_tpdos() -> Vec<PdoSpec> {
+    vec![
+        PdoSpec { num: 1, cob_id: None, transmission: None, map: vec!["statusword".into(), "position-actual".into()] },
+        PdoSpec { num: 2, cob_id: None, transmission: None, map: vec!["velocity-actual".into(), "torque-actual".into()] },
+    ]
+}
+
+/// Mappable CiA 402 objects by name: (name, index, sub, bits).
+pub const OBJECTS: [(&str, u16, u8, u8); 11] = [
+    ("controlword", obj::CONTROLWORD, 0, 16),
+    ("statusword", obj::STATUSWORD, 0, 16),
+    ("modes-of-operation", obj::MODES_OF_OPERATION, 0, 8),
+    ("modes-display", obj::MODES_DISPLAY, 0, 8),
+    ("position-actual", obj::POSITION_ACTUAL, 0, 32),
+    ("velocity-actual", obj::VELOCITY_ACTUAL, 0, 32),
+    ("target-torque", obj::TARGET_TORQUE, 0, 16),
+    ("max-torque", obj::MAX_TORQUE, 0, 16),
+    ("torque-actual", obj::TORQUE_ACTUAL, 0, 16),
+    ("target-velocity", obj::TARGET_VELOCITY, 0, 32),
+    ("error-code", obj::ERROR_CODE, 0, 16),
+];
+
+/// Resolve a mapping name (`statusword`, …) or `0xIIII:SS:BITS`.
+pub fn object_by_name(name: &str) -> Option<MapEntry> {
+    if let Some((_, i, s, b)) = OBJECTS.iter().find(|(n, ..)| *n == name) {
+        return Some(MapEntry::new(*i, *s, *b));
+    }
+    let mut it = name.trim_start_matches("0x").split(':');
+    let index = u16::from_str_radix(it.next()?, 16).ok()?;
+    let sub = u8::from_str_radix(it.next()?, 16).ok()?;
+    let bits: u8 = it.next()?.parse().ok()?;
+    if it.next().is_some() {
+        return None;
+    }
+    Some(MapEntry::new(index, sub, bits))
+}
+
+/// A PDO with everything resolved.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PdoConfig {
+    pub num: u8,
+    pub cob_id: u16,
+    pub transmission: u8,
+    pub map: PdoMap,
+}
+
+impl CanopenFile {
+    /// Read, parse and validate a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let file = format!("{}: ", path.display());
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError { file: file.clone(), key: String::new(), msg: format!("cannot read: {e}") })?;
+        Self::parse(&text).map_err(|mut e| {
+            e.file = file;
+            e
+        })
+    }
+
+    /// Parse and validate TOML text.
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let f: CanopenFile = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let at = line.map_or(String::new(), |l| format!(" (line {l})"));
+            err("toml", format!("{}{at}", e.message()))
+        })?;
+        f.validate()?;
+        Ok(f)
+    }
+
+    /// Range and consistency checks; errors name the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.canopen;
+        if !super::valid_node_id(c.node_id) {
+            return Err(err("canopen.node_id", format!("{} is out of range: must be 1..=127", c.node_id)));
+        }
+        if c.iface.is_empty() {
+            return Err(err("canopen.iface", "must not be empty"));
+        }
+        if c.sync_counter == 1 || c.sync_counter > 240 {
+            return Err(err("canopen.sync_counter", format!("{} is out of range: 0 (no counter) or 2..=240", c.sync_counter)));
+        }
+        if c.heartbeat_timeout_ms > 0 && c.heartbeat_ms > 0 && c.heartbeat_timeout_ms <= u32::from(c.heartbeat_ms) {
+            return Err(err(
+                "canopen.heartbeat_timeout_ms",
+                format!("{} must be longer than canopen.heartbeat_ms = {}", c.heartbeat_timeout_ms, c.heartbeat_ms),
+            ));
+        }
+        if c.heartbeat_timeout_ms > 0 && c.heartbeat_ms == 0 {
+            return Err(err("canopen.heartbeat_ms", "is 0 (off) but canopen.heartbeat_timeout_ms expects heartbeats; set both or neither"));
+        }
+        if c.sdo_timeout_ms == 0 {
+            return Err(err("canopen.sdo_timeout_ms", "must be > 0"));
+        }
+        if c.tpdo_timeout_periods == 0 {
+            return Err(err("canopen.tpdo_timeout_periods", "must be >= 1"));
+        }
+        if !(c.velocity_loop_gain.is_finite() && c.velocity_loop_gain > 0.0) {
+            return Err(err("canopen.velocity_loop_gain", format!("{} must be finite and > 0", c.velocity_loop_gain)));
+        }
+        let s = &c.scaling;
+        for (k, v) in [
+            ("position_counts_per_rad", s.position_counts_per_rad),
+            ("velocity_units_per_rad_s", s.velocity_units_per_rad_s),
+            ("rated_torque", s.rated_torque),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(format!("canopen.scaling.{k}"), format!("{v} must be finite and > 0")));
+            }
+        }
+        if s.max_torque_permille == 0 || s.max_torque_permille > 32767 {
+            return Err(err("canopen.scaling.max_torque_permille", format!("{} must be 1..=32767", s.max_torque_permille)));
+        }
+        if s.state.is_empty() {
+            return Err(err("canopen.scaling.state", "must list what each state is (\"position\" / \"velocity\")"));
+        }
+        let tpdos = self.tpdos()?;
+        let rpdos = self.rpdos()?;
+        let tpdo_has = |e: MapEntry| tpdos.iter().any(|p| p.map.entries.iter().any(|m| (m.index, m.sub) == (e.index, e.sub)));
+        let need = |name: &str| object_by_name(name).unwrap_or(MapEntry::new(0, 0, 0));
+        if !tpdo_has(need("statusword")) {
+            return Err(err("canopen.tpdo", "no TPDO maps the statusword (0x6041)"));
+        }
+        for (i, src) in s.state.iter().enumerate() {
+            let name = match src {
+                StateSource::Position => "position-actual",
+                StateSource::Velocity => "velocity-actual",
+            };
+            if !tpdo_has(need(name)) {
+                return Err(err(format!("canopen.scaling.state[{i}]"), format!("is {src:?} but no TPDO maps {name}")));
+            }
+        }
+        let target = match c.mode {
+            ModeName::Cst => "target-torque",
+            ModeName::Csv => "target-velocity",
+        };
+        let r1 = rpdos.iter().flat_map(|p| p.map.entries.iter()).copied().collect::<Vec<_>>();
+        for name in ["controlword", target] {
+            let e = need(name);
+            if !r1.iter().any(|m| (m.index, m.sub) == (e.index, e.sub)) {
+                return Err(err("canopen.rpdo", format!("no RPDO maps {name} (needed in mode {:?})", c.mode)));
+            }
+        }
+        let em = &c.emulator;
+        if em.device_name.len() > 200 {
+            return Err(err("canopen.emulator.device_name", "longer than 200 bytes"));
+        }
+        if let Some(l) = &self.loop_ {
+            let plant = l.plant.build().map_err(|e| err("loop.plant", e.to_string()))?;
+            let n = plant.n();
+            if s.state.len() != n {
+                return Err(err("canopen.scaling.state", format!("has {} entries, the plant has n = {n} states", s.state.len())));
+            }
+            if let Some(x0) = &em.x0
+                && (x0.len() != n || x0.iter().any(|v| !v.is_finite()))
+            {
+                return Err(err("canopen.emulator.x0", format!("must be {n} finite numbers")));
+            }
+            if let Some(r) = &l.reference
+                && (r.len() != n || r.iter().any(|v| !v.is_finite()))
+            {
+                return Err(err("loop.reference", format!("must be {n} finite numbers")));
+            }
+            if !(l.h.is_finite() && l.h >= 0.001 && l.h <= 10.0) {
+                return Err(err("loop.h", format!("{} is out of range: 0.001..=10 s", l.h)));
+            }
+            if !(l.tau_ca.is_finite() && l.tau_ca >= 0.0 && l.tau_ca < 16.0 * l.h) {
+                return Err(err("loop.tau_ca", format!("{} must be >= 0 and < 16 h", l.tau_ca)));
+            }
+            self.sliding_gain(&plant)?;
+        }
+        Ok(())
+    }
+
+    fn pdos(&self, list: &[PdoSpec], key: &str, tpdo: bool) -> Result<Vec<PdoConfig>, ConfigError> {
+        let node = self.canopen.node_id;
+        let mut out: Vec<PdoConfig> = Vec::new();
+        for (i, p) in list.iter().enumerate() {
+            let k = format!("canopen.{key}[{i}]");
+            if !(1..=4).contains(&p.num) {
+                return Err(err(format!("{k}.num"), format!("{} is out of range: 1..=4", p.num)));
+            }
+            if out.iter().any(|o| o.num == p.num) {
+                return Err(err(format!("{k}.num"), format!("PDO {} is listed twice", p.num)));
+            }
+            let cob_id = p.cob_id.unwrap_or(if tpdo { cob::tpdo(p.num, node) } else { cob::rpdo(p.num, node) });
+            if cob_id == 0 || cob_id > 0x7FF || matches!(super::service(cob_id), super::Service::Nmt | super::Service::Sync)
+            {
+                return Err(err(format!("{k}.cob_id"), format!("0x{cob_id:X} is not a usable 11-bit COB-ID")));
+            }
+            let transmission = p.transmission.unwrap_or(if tpdo { 1 } else { 255 });
+            let ok = if tpdo { (1..=240).contains(&transmission) } else { transmission <= 240 || transmission >= 254 };
+            if !ok {
+                let allowed = if tpdo { "1..=240 (every n-th SYNC)" } else { "0..=240 (at next SYNC) or 254/255 (on arrival)" };
+                return Err(err(format!("{k}.transmission"), format!("{transmission} is not allowed: {allowed}")));
+            }
+            let mut entries = Vec::new();
+            for (j, name) in p.map.iter().enumerate() {
+                let e = object_by_name(name).ok_or_else(|| {
+                    let names: Vec<_> = OBJECTS.iter().map(|o| o.0).collect();
+                    err(format!("{k}.map[{j}]"), format!("unknown object `{name}`; use one of {} or 0xIIII:SS:BITS", names.join(", ")))
+                })?;
+                if e.bits == 0 || e.bits % 8 != 0 {
+                    return Err(err(format!("{k}.map[{j}]"), format!("`{name}`: bits must be 8, 16 or 32")));
+                }
+                entries.push(e);
+            }
+            let map = PdoMap::new(&entries);
+            if map.len_bytes() > 8 || entries.len() > 8 {
+                return Err(err(format!("{k}.map"), format!("{} bytes mapped, a PDO carries at most 8", map.len_bytes())));
+            }
+            out.push(PdoConfig { num: p.num, cob_id, transmission, map });
+        }
+        if out.iter().enumerate().any(|(i, a)| out[..i].iter().any(|b| b.cob_id == a.cob_id)) {
+            return Err(err(format!("canopen.{key}"), "two PDOs use the same COB-ID"));
+        }
+        Ok(out)
+    }
+
+    /// Resolved TPDOs (drive → master).
+    pub fn tpdos(&self) -> Result<Vec<PdoConfig>, ConfigError> {
+        self.pdos(&self.canopen.tpdo, "tpdo", true)
+    }
+
+    /// Resolved RPDOs (master → drive); default RPDO 1 = controlword + the mode's target.
+    pub fn rpdos(&self) -> Result<Vec<PdoConfig>, ConfigError> {
+        if self.canopen.rpdo.is_empty() {
+            let target = match self.canopen.mode {
+                ModeName::Cst => "target-torque",
+                ModeName::Csv => "target-velocity",
+            };
+            let d = [PdoSpec { num: 1, cob_id: None, transmission: None, map: vec!["controlword".into(), target.into()] }];
+            return self.pdos(&d, "rpdo", false);
+        }
+        self.pdos(&self.canopen.rpdo, "rpdo", false)
+    }
+
+    /// The `[loop]` section, required by the master and the emulator.
+    pub fn loop_section(&self) -> Result<&LoopSection, ConfigError> {
+        self.loop_.as_ref().ok_or_else(|| err("loop", "missing: the plant, h and law are needed (add a [loop] section)"))
+    }
+
+    /// Cs: given, or from LQR on the model the law controls.
+    pub fn sliding_gain(&self, plant: &StateSpace) -> Result<RowDVector<f64>, ConfigError> {
+        let l = self.loop_section()?;
+        let n = plant.n();
+        if let Some(cs) = &l.design.cs {
+            if cs.len() != n || cs.iter().any(|v| !v.is_finite()) {
+                return Err(err("loop.design.cs", format!("must be {n} finite numbers")));
+            }
+            return Ok(RowDVector::from_row_slice(cs));
+        }
+        let q = l.design.q.clone().unwrap_or_else(|| vec![1.0; n]);
+        if q.len() != n || q.iter().any(|v| !v.is_finite() || *v < 0.0) {
+            return Err(err("loop.design.q", format!("must be {n} finite numbers >= 0 (the diagonal of Q)")));
+        }
+        if !(l.design.r.is_finite() && l.design.r > 0.0) {
+            return Err(err("loop.design.r", format!("{} must be > 0", l.design.r)));
+        }
+        let model = self.controlled_model(plant);
+        sliding_gain(&model, l.h, &q_diag(&q), l.design.r, l.design.method.unwrap_or(GainMethod::Dlqr))
+            .map_err(|e| err("loop.design", e.to_string()))
+    }
+
+    /// The model from the law's u to the state: the plant in CST (u = motor
+    /// input), the plant with the drive's velocity loop closed in CSV
+    /// (u = velocity set-point in rad/s).
+    pub fn controlled_model(&self, plant: &StateSpace) -> StateSpace {
+        match self.canopen.mode {
+            ModeName::Cst => plant.clone(),
+            ModeName::Csv => {
+                let vel = self.canopen.scaling.state.iter().position(|s| *s == StateSource::Velocity);
+                velocity_loop_model(plant, vel.unwrap_or(0), self.canopen.velocity_loop_gain)
+            }
+        }
+    }
+}
+
+/// Plant with u = k (ω_ref − x[vel]): A' = A − k B e_velᵀ, B' = k B (input ω_ref).
+pub fn velocity_loop_model(plant: &StateSpace, vel: usize, k: f64) -> StateSpace {
+    let mut a = plant.a.clone();
+    for i in 0..plant.n() {
+        a[(i, vel)] -= k * plant.b[i];
+    }
+    StateSpace { a, b: &plant.b * k, c: plant.c.clone(), d: plant.d.clone() }
+}

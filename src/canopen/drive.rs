@@ -1,0 +1,887 @@
+//! The emulated CiA 402 drive: object dictionary, NMT slave, SDO server,
+//! heartbeat producer, SYNC-driven TPDOs, RPDOs applying torque (CST) or a
+//! velocity set-point (CSV) to the plant, the power state machine, and a
+//! fault reaction when SYNC or RPDOs stop. Pure: frames in, frames out,
+//! times given as CLOCK_REALTIME ns (the kernel's CAN RX stamps).
+//!
+//! Physics: the plant state is propagated exactly between events
+//! ([`Propagator`], zero-order hold on the applied input): it is sampled at
+//! the SYNC's receive instant and each RPDO takes effect at its receive
+//! instant (transmission type 254/255) or at the next SYNC (0..=240).
+//! CST: motor input u = clamp(0x6071, ±0x6072) / 1000 · rated_torque.
+//! CSV: u = k_v (ω_ref − ω) with ω_ref = 0x60FF / velocity scale, simulated
+//! as the closed-loop model of [`velocity_loop_model`]. Outside Operation
+//! enabled the input is 0 (the motor coasts); a quick stop also removes torque.
+
+use super::cia402::{self, Mode, State, StateMachine, Transition, obj};
+use super::config::{CanopenFile, ConfigError, StateSource, velocity_loop_model};
+use super::nmt::{self, HeartbeatProducer, NmtCommand, NmtEffect, NmtState};
+use super::od::{Access, DataType, ObjectDictionary};
+use super::pdo::{COB_INVALID, COB_NO_RTR, MapEntry, PdoMap, Transmission};
+use super::sdo::{AbortCode, ObjectAccess, SdoServer};
+use super::{CoFrame, Service, cob, emcy_code, emcy_frame, service};
+use crate::control::discretize::Propagator;
+use crate::control::model::StateSpace;
+
+/// Device type 0x1000: CiA 402 drive (profile 0x0192 = 402), servo (0x0002 in the
+/// upper half).
+pub const DEVICE_TYPE: u32 = 0x0002_0192;
+
+/// Factory TPDO mappings (before any master reconfigures them).
+pub const FACTORY_TPDO: [&[MapEntry]; 4] = [
+    &[MapEntry::new(obj::STATUSWORD, 0, 16)],
+    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::POSITION_ACTUAL, 0, 32)],
+    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::VELOCITY_ACTUAL, 0, 32)],
+    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::MODES_DISPLAY, 0, 8)],
+];
+/// Factory RPDO mappings.
+pub const FACTORY_RPDO: [&[MapEntry]; 4] = [
+    &[MapEntry::new(obj::CONTROLWORD, 0, 16)],
+    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::TARGET_TORQUE, 0, 16)],
+    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::TARGET_VELOCITY, 0, 32)],
+    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::MODES_OF_OPERATION, 0, 8)],
+];
+
+/// Identity written into 0x1018 and 0x1008.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Identity {
+    pub vendor_id: u32,
+    pub product_code: u32,
+    pub revision: u32,
+    pub serial: u32,
+    pub device_name: String,
+}
+
+/// The factory object dictionary of the emulated drive for `node`
+/// (also the source of dbc/dsmc-drive.eds, see [`eds`]).
+pub fn factory_od(node: u8, id: &Identity, heartbeat_ms: u16) -> ObjectDictionary {
+    use Access::*;
+    use DataType::*;
+    let mut od = ObjectDictionary::new();
+    od.add(0x1000, 0, "Device type", Unsigned32, Ro, false, i64::from(DEVICE_TYPE));
+    od.add(0x1001, 0, "Error register", Unsigned8, Ro, true, 0);
+    od.add_string(0x1008, 0, "Manufacturer device name", &id.device_name);
+    od.add(0x1017, 0, "Producer heartbeat time", Unsigned16, Rw, false, i64::from(heartbeat_ms));
+    od.add(0x1018, 0, "Highest sub-index supported", Unsigned8, Const, false, 4);
+    od.add(0x1018, 1, "Vendor-ID", Unsigned32, Ro, false, i64::from(id.vendor_id));
+    od.add(0x1018, 2, "Product code", Unsigned32, Ro, false, i64::from(id.product_code));
+    od.add(0x1018, 3, "Revision number", Unsigned32, Ro, false, i64::from(id.revision));
+    od.add(0x1018, 4, "Serial number", Unsigned32, Ro, false, i64::from(id.serial));
+    for n in 0..4u8 {
+        let (ri, ti) = (0x1400 + u16::from(n), 0x1800 + u16::from(n));
+        let enabled = n < 2;
+        let flag = if enabled { 0 } else { COB_INVALID };
+        od.add(ri, 0, "Highest sub-index supported", Unsigned8, Const, false, 2);
+        od.add(ri, 1, "COB-ID used by RPDO", Unsigned32, Rw, false, i64::from(u32::from(cob::rpdo(n + 1, node)) | flag));
+        od.add(ri, 2, "Transmission type", Unsigned8, Rw, false, 255);
+        od.add(ti, 0, "Highest sub-index supported", Unsigned8, Const, false, 5);
+        od.add(ti, 1, "COB-ID used by TPDO", Unsigned32, Rw, false, i64::from(u32::from(cob::tpdo(n + 1, node)) | flag | COB_NO_RTR));
+        od.add(ti, 2, "Transmission type", Unsigned8, Rw, false, 1);
+        od.add(ti, 3, "Inhibit time", Unsigned16, Rw, false, 0);
+        od.add(ti, 5, "Event timer", Unsigned16, Rw, false, 0);
+        for (base, map) in [(0x1600 + u16::from(n), FACTORY_RPDO[usize::from(n)]), (0x1A00 + u16::from(n), FACTORY_TPDO[usize::from(n)])] {
+            od.add(base, 0, "Number of mapped objects", Unsigned8, Rw, false, map.len() as i64);
+            for s in 1..=8u8 {
+                let v = map.get(usize::from(s) - 1).map_or(0, |e| e.to_u32());
+                od.add(base, s, MAP_NAMES[usize::from(s) - 1], Unsigned32, Rw, false, i64::from(v));
+            }
+        }
+    }
+    od.add(obj::ERROR_CODE, 0, "Error code", Unsigned16, Ro, true, 0);
+    od.add(obj::CONTROLWORD, 0, "Controlword", Unsigned16, Rw, true, 0);
+    od.add(obj::STATUSWORD, 0, "Statusword", Unsigned16, Ro, true, 0);
+    od.add(obj::ABORT_CONNECTION, 0, "Abort connection option code", Integer16, Rw, false, 2);
+    od.limit(obj::ABORT_CONNECTION, 0, 0, 3);
+    od.add(obj::MODES_OF_OPERATION, 0, "Modes of operation", Integer8, Rw, true, i64::from(Mode::Cst as i8));
+    od.add(obj::MODES_DISPLAY, 0, "Modes of operation display", Integer8, Ro, true, i64::from(Mode::Cst as i8));
+    od.add(obj::POSITION_ACTUAL, 0, "Position actual value", Integer32, Ro, true, 0);
+    od.add(obj::VELOCITY_ACTUAL, 0, "Velocity actual value", Integer32, Ro, true, 0);
+    od.add(obj::TARGET_TORQUE, 0, "Target torque", Integer16, Rw, true, 0);
+    od.add(obj::MAX_TORQUE, 0, "Max torque", Unsigned16, Rw, true, 1000);
+    od.add(obj::TORQUE_ACTUAL, 0, "Torque actual value", Integer16, Ro, true, 0);
+    od.add(obj::TARGET_VELOCITY, 0, "Target velocity", Integer32, Rw, true, 0);
+    // bit 8 = CST, bit 7 = CSV (CiA 402 0x6502 layout)
+    od.add(obj::SUPPORTED_MODES, 0, "Supported drive modes", Unsigned32, Ro, false, (1 << 7) | (1 << 8));
+    od
+}
+
+const MAP_NAMES: [&str; 8] = [
+    "Application object 1",
+    "Application object 2",
+    "Application object 3",
+    "Application object 4",
+    "Application object 5",
+    "Application object 6",
+    "Application object 7",
+    "Application object 8",
+];
+
+/// Something the drive did, for the daemon's log.
+#[derive(Clone, Debug, PartialEq)]
+pub enum DriveEvent {
+    Nmt { from: NmtState, to: NmtState },
+    Reset(NmtCommand),
+    Transition(Transition),
+    Fault { code: u16 },
+    ModeChanged(i8),
+    /// A frame that was rejected (counted), with the reason.
+    Rejected(String),
+    /// An SDO request was aborted.
+    SdoAbort { index: u16, sub: u8, code: AbortCode },
+}
+
+/// Counters for the summary.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DriveStats {
+    pub syncs: u64,
+    pub tpdos: u64,
+    pub rpdos: u64,
+    pub rejected: u64,
+    pub sdo_requests: u64,
+    pub sdo_aborts: u64,
+    pub nmt: u64,
+    pub faults: u64,
+    pub heartbeats: u64,
+}
+
+#[derive(Clone, Debug)]
+struct PdoChannel {
+    valid: bool,
+    cob_id: u16,
+    transmission: u8,
+    map: PdoMap,
+}
+
+/// The drive.
+#[derive(Debug)]
+pub struct DriveCore {
+    node: u8,
+    identity: Identity,
+    factory_heartbeat: u16,
+    od: ObjectDictionary,
+    nmt: NmtState,
+    sm: StateMachine,
+    sdo: SdoServer,
+    hb: HeartbeatProducer,
+    rpdo: Vec<PdoChannel>,
+    tpdo: Vec<PdoChannel>,
+    // physics
+    open: Propagator,
+    closed: Propagator,
+    x: Vec<f64>,
+    t_x: Option<i64>,
+    /// Input of the active model: u (open loop) or ω_ref (closed velocity loop).
+    input: f64,
+    closed_active: bool,
+    limited: bool,
+    pos: Option<usize>,
+    vel: Option<usize>,
+    counts_per_rad: f64,
+    vel_units: f64,
+    rated: f64,
+    kv: f64,
+    // monitoring
+    pending_rpdo: Vec<(usize, [u8; 8], usize)>,
+    last_sync: Option<i64>,
+    last_rpdo: Option<i64>,
+    enabled_at: i64,
+    sync_timeout_ns: i64,
+    rpdo_timeout_ns: i64,
+    sync_count: u64,
+    pub stats: DriveStats,
+}
+
+impl DriveCore {
+    /// Build from a validated config (`[canopen]` + `[loop].plant`).
+    pub fn from_config(cfg: &CanopenFile) -> Result<Self, ConfigError> {
+        let l = cfg.loop_section()?;
+        let plant = l.plant.build().map_err(|e| ConfigError { file: String::new(), key: "loop.plant".into(), msg: e.to_string() })?;
+        let c = &cfg.canopen;
+        let em = &c.emulator;
+        let identity = Identity {
+            vendor_id: em.vendor_id,
+            product_code: em.product_code,
+            revision: em.revision,
+            serial: em.serial,
+            device_name: em.device_name.clone(),
+        };
+        let src = &c.scaling.state;
+        let params = DriveParams {
+            node: c.node_id,
+            identity,
+            heartbeat_ms: em.heartbeat_ms,
+            x0: em.x0.clone().unwrap_or_else(|| vec![0.0; plant.n()]),
+            pos: src.iter().position(|s| *s == StateSource::Position),
+            vel: src.iter().position(|s| *s == StateSource::Velocity),
+            counts_per_rad: c.scaling.position_counts_per_rad,
+            vel_units: c.scaling.velocity_units_per_rad_s,
+            rated_torque: c.scaling.rated_torque,
+            velocity_loop_gain: c.velocity_loop_gain,
+            sync_timeout_ms: em.sync_timeout_ms,
+            rpdo_timeout_ms: em.rpdo_timeout_ms,
+            max_dt: l.h,
+        };
+        DriveCore::new(&plant, params).map_err(|e| ConfigError { file: String::new(), key: "loop.plant".into(), msg: e })
+    }
+
+    pub fn new(plant: &StateSpace, p: DriveParams) -> Result<Self, String> {
+        if p.x0.len() != plant.n() {
+            return Err(format!("x0 has {} entries, plant has {}", p.x0.len(), plant.n()));
+        }
+        let open = Propagator::new(plant, p.max_dt).map_err(|e| e.to_string())?;
+        let closed_model = velocity_loop_model(plant, p.vel.unwrap_or(0), p.velocity_loop_gain);
+        let closed = Propagator::new(&closed_model, p.max_dt).map_err(|e| e.to_string())?;
+        let od = factory_od(p.node, &p.identity, p.heartbeat_ms);
+        let mut d = DriveCore {
+            node: p.node,
+            identity: p.identity,
+            factory_heartbeat: p.heartbeat_ms,
+            od,
+            nmt: NmtState::Initialising,
+            sm: StateMachine::new(),
+            sdo: SdoServer::new(),
+            hb: HeartbeatProducer::new(p.heartbeat_ms),
+            rpdo: Vec::new(),
+            tpdo: Vec::new(),
+            open,
+            closed,
+            x: p.x0,
+            t_x: None,
+            input: 0.0,
+            closed_active: false,
+            limited: false,
+            pos: p.pos,
+            vel: p.vel,
+            counts_per_rad: p.counts_per_rad,
+            vel_units: p.vel_units,
+            rated: p.rated_torque,
+            kv: p.velocity_loop_gain,
+            pending_rpdo: Vec::new(),
+            last_sync: None,
+            last_rpdo: None,
+            enabled_at: 0,
+            sync_timeout_ns: i64::from(p.sync_timeout_ms) * 1_000_000,
+            rpdo_timeout_ns: i64::from(p.rpdo_timeout_ms) * 1_000_000,
+            sync_count: 0,
+            stats: DriveStats::default(),
+        };
+        d.reload_pdos();
+        Ok(d)
+    }
+
+    pub fn node(&self) -> u8 {
+        self.node
+    }
+    pub fn nmt_state(&self) -> NmtState {
+        self.nmt
+    }
+    pub fn state(&self) -> State {
+        self.sm.state()
+    }
+    pub fn od(&self) -> &ObjectDictionary {
+        &self.od
+    }
+    /// Plant state at [`state_time`](Self::state_time).
+    pub fn x(&self) -> &[f64] {
+        &self.x
+    }
+    pub fn state_time(&self) -> Option<i64> {
+        self.t_x
+    }
+    /// Motor input currently applied (plant units): in CSV the velocity loop's output at the last sample.
+    pub fn applied_input(&self) -> f64 {
+        if self.closed_active {
+            let w = self.vel.map_or(0.0, |v| self.x[v]);
+            self.kv * (self.input - w)
+        } else {
+            self.input
+        }
+    }
+    pub fn statusword(&self) -> u16 {
+        self.od.value_or_zero(obj::STATUSWORD, 0) as u16
+    }
+
+    /// Power-on: boot-up message, then pre-operational (NMT) and Switch on disabled (CiA 402).
+    pub fn boot(&mut self, now: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        self.t_x.get_or_insert(now);
+        out.push(nmt::heartbeat_frame(self.node, NmtState::Initialising));
+        self.set_nmt(NmtState::PreOperational, ev);
+        if let Some(t) = self.sm.initialised() {
+            ev.push(DriveEvent::Transition(t));
+        }
+        self.refresh_status();
+        self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, now);
+    }
+
+    fn set_nmt(&mut self, to: NmtState, ev: &mut Vec<DriveEvent>) {
+        let from = self.nmt;
+        if from == to {
+            return;
+        }
+        self.nmt = to;
+        ev.push(DriveEvent::Nmt { from, to });
+    }
+
+    /// The next instant `poll` has something to do (heartbeat, timeouts).
+    pub fn next_deadline(&self) -> Option<i64> {
+        let mut d = self.hb.next_deadline();
+        if self.sm.state() == State::OperationEnabled {
+            let mut add = |t: i64| d = Some(d.map_or(t, |x: i64| x.min(t)));
+            if self.sync_timeout_ns > 0 {
+                add(self.last_sync.unwrap_or(self.enabled_at).max(self.enabled_at) + self.sync_timeout_ns);
+            }
+            if self.rpdo_timeout_ns > 0 {
+                add(self.last_rpdo.unwrap_or(self.enabled_at).max(self.enabled_at) + self.rpdo_timeout_ns);
+            }
+        }
+        d
+    }
+
+    /// Time-driven work at `now`: heartbeat, SYNC/RPDO timeouts.
+    pub fn poll(&mut self, now: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        if self.hb.due(now) {
+            out.push(nmt::heartbeat_frame(self.node, self.nmt));
+            self.stats.heartbeats += 1;
+        }
+        if self.sm.state() == State::OperationEnabled {
+            let since = |t: Option<i64>| now - t.unwrap_or(self.enabled_at).max(self.enabled_at);
+            if self.sync_timeout_ns > 0 && since(self.last_sync) > self.sync_timeout_ns {
+                self.fault(emcy_code::SYNC_TIMEOUT, now, out, ev);
+            } else if self.rpdo_timeout_ns > 0 && since(self.last_rpdo) > self.rpdo_timeout_ns {
+                self.fault(emcy_code::RPDO_TIMEOUT, now, out, ev);
+            }
+        }
+    }
+
+    /// Handle one received frame (kernel RX time `t`).
+    pub fn handle(&mut self, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        match service(f.cob_id) {
+            Service::Nmt => self.on_nmt(f, t, out, ev),
+            Service::Sync => self.on_sync(f, t, out, ev),
+            Service::SdoRx(n) if n == self.node => self.on_sdo(f, t, out, ev),
+            _ => {
+                if let Some(i) = self.rpdo.iter().position(|p| p.valid && p.cob_id == f.cob_id) {
+                    self.on_rpdo(i, f, t, out, ev);
+                }
+            }
+        }
+    }
+
+    fn reject(&mut self, ev: &mut Vec<DriveEvent>, why: String) {
+        self.stats.rejected += 1;
+        ev.push(DriveEvent::Rejected(why));
+    }
+
+    fn on_nmt(&mut self, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        let (cmd, target) = match nmt::parse_nmt(f.data()) {
+            Ok(x) => x,
+            Err(e) => return self.reject(ev, format!("NMT {}: {e}", f.candump_body())),
+        };
+        self.stats.nmt += 1;
+        match nmt::slave_apply(self.node, cmd, target) {
+            NmtEffect::NotForUs => {}
+            NmtEffect::State(s) => {
+                if self.nmt == NmtState::Operational && s != NmtState::Operational {
+                    self.connection_lost(t, out, ev);
+                }
+                if s == NmtState::Operational && self.nmt != NmtState::Operational {
+                    self.last_sync = None;
+                    self.last_rpdo = None;
+                }
+                self.set_nmt(s, ev);
+                self.hb_now(t, out);
+            }
+            NmtEffect::ResetNode | NmtEffect::ResetCommunication => {
+                ev.push(DriveEvent::Reset(cmd));
+                self.advance_to(t);
+                let whole = cmd == NmtCommand::ResetNode;
+                let fresh = factory_od(self.node, &self.identity, self.factory_heartbeat);
+                if whole {
+                    self.od = fresh;
+                    self.sm = StateMachine::new();
+                    self.sm.initialised();
+                    self.set_input(t);
+                } else {
+                    let comm: Vec<_> = fresh.iter().filter(|((i, _), _)| (0x1000..0x2000).contains(i)).map(|(k, e)| (*k, e.clone())).collect();
+                    for ((i, s), e) in comm {
+                        let _ = self.od.set(i, s, e.as_i64().unwrap_or(0));
+                    }
+                    if self.sm.state() == State::OperationEnabled {
+                        self.connection_lost(t, out, ev);
+                    }
+                }
+                self.sdo.reset();
+                self.reload_pdos();
+                self.nmt = NmtState::Initialising;
+                out.push(nmt::heartbeat_frame(self.node, NmtState::Initialising));
+                self.set_nmt(NmtState::PreOperational, ev);
+                self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
+                self.refresh_status();
+            }
+        }
+    }
+
+    /// Send a heartbeat at once after an NMT state change (many devices do; it
+    /// lets a master see the new state without waiting a whole period).
+    fn hb_now(&mut self, t: i64, out: &mut Vec<CoFrame>) {
+        if self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) > 0 {
+            out.push(nmt::heartbeat_frame(self.node, self.nmt));
+            self.stats.heartbeats += 1;
+            self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
+        }
+    }
+
+    /// 0x6007 abort connection option: 0 nothing, 1 fault, 2 disable voltage, 3 quick stop.
+    fn connection_lost(&mut self, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        let powered = matches!(self.sm.state(), State::OperationEnabled | State::SwitchedOn | State::ReadyToSwitchOn | State::QuickStopActive);
+        if !powered {
+            return;
+        }
+        self.advance_to(t);
+        let tr = match self.od.value_or_zero(obj::ABORT_CONNECTION, 0) {
+            1 => return self.fault(emcy_code::HEARTBEAT, t, out, ev),
+            2 => self.sm.disable_voltage(),
+            3 => self.sm.on_controlword(cia402::cw::QUICK_STOP_CMD),
+            _ => None,
+        };
+        if let Some(tr) = tr {
+            ev.push(DriveEvent::Transition(tr));
+        }
+        self.set_input(t);
+        self.refresh_status();
+    }
+
+    fn on_sync(&mut self, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        if f.len > 1 {
+            return self.reject(ev, format!("SYNC with {} data bytes", f.len));
+        }
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        self.stats.syncs += 1;
+        self.sync_count += 1;
+        self.last_sync = Some(t);
+        // sample at the SYNC instant, then apply inputs that were waiting for it
+        self.advance_to(t);
+        self.sample();
+        for i in 0..self.tpdo.len() {
+            let p = &self.tpdo[i];
+            if !p.valid {
+                continue;
+            }
+            let every = match Transmission::from_u8(p.transmission) {
+                Some(Transmission::SyncEvery(n)) => u64::from(n),
+                Some(Transmission::SyncAcyclic) => 1,
+                _ => continue,
+            };
+            if self.sync_count.is_multiple_of(every) {
+                let (data, n) = p.map.pack(&self.od);
+                out.push(CoFrame::new(p.cob_id, &data[..n]));
+                self.stats.tpdos += 1;
+            }
+        }
+        let pending = std::mem::take(&mut self.pending_rpdo);
+        for (i, data, n) in pending {
+            self.apply_rpdo(i, &data[..n], t, out, ev);
+        }
+    }
+
+    fn on_rpdo(&mut self, i: usize, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        if self.nmt != NmtState::Operational {
+            return;
+        }
+        let need = self.rpdo[i].map.len_bytes();
+        if f.data().len() < need {
+            let e = emcy_frame(self.node, emcy_code::PDO_LENGTH, self.od.value_or_zero(obj::ERROR_REGISTER, 0) as u8, [0; 5]);
+            out.push(e);
+            return self.reject(ev, format!("RPDO {:03X} has {} bytes, mapping needs {need}", f.cob_id, f.len));
+        }
+        self.stats.rpdos += 1;
+        self.last_rpdo = Some(t);
+        if Transmission::from_u8(self.rpdo[i].transmission).is_some_and(|m| m.is_sync()) {
+            self.pending_rpdo.retain(|(j, ..)| *j != i);
+            self.pending_rpdo.push((i, f.data, f.data().len()));
+        } else {
+            self.apply_rpdo(i, f.data(), t, out, ev);
+        }
+    }
+
+    fn apply_rpdo(&mut self, i: usize, data: &[u8], t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        let Ok(parts) = self.rpdo[i].map.unpack(data) else { return };
+        let parts: Vec<(MapEntry, Vec<u8>)> = parts.into_iter().map(|(e, b)| (e, b.to_vec())).collect();
+        self.advance_to(t);
+        for (e, bytes) in parts {
+            if let Err(code) = self.write_object(e.index, e.sub, &bytes, t, out, ev) {
+                ev.push(DriveEvent::Rejected(format!("RPDO write to {e}: {code}")));
+                self.stats.rejected += 1;
+            }
+        }
+        self.set_input(t);
+        self.refresh_status();
+    }
+
+    fn on_sdo(&mut self, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        if !matches!(self.nmt, NmtState::PreOperational | NmtState::Operational) {
+            return;
+        }
+        self.stats.sdo_requests += 1;
+        let mut sdo = std::mem::take(&mut self.sdo);
+        let resp = {
+            let mut access = Access_ { d: self, t, out: Vec::new(), ev: Vec::new() };
+            let r = sdo.handle(f.data(), &mut access);
+            let (o, e) = (access.out, access.ev);
+            out.extend(o);
+            ev.extend(e);
+            r
+        };
+        self.sdo = sdo;
+        if let Some(r) = resp {
+            if r[0] == 0x80 {
+                self.stats.sdo_aborts += 1;
+                ev.push(DriveEvent::SdoAbort {
+                    index: u16::from_le_bytes([r[1], r[2]]),
+                    sub: r[3],
+                    code: AbortCode(u32::from_le_bytes([r[4], r[5], r[6], r[7]])),
+                });
+            }
+            out.push(CoFrame::new(cob::sdo_tx(self.node), &r));
+        }
+    }
+
+    /// A write from the bus (SDO or RPDO) with the device's side effects.
+    fn write_object(&mut self, index: u16, sub: u8, data: &[u8], t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) -> Result<(), AbortCode> {
+        match index {
+            obj::MODES_OF_OPERATION => {
+                let v = data.first().map(|b| *b as i8).ok_or(AbortCode::LENGTH_TOO_LOW)?;
+                if data.len() != 1 {
+                    return Err(AbortCode::LENGTH_MISMATCH);
+                }
+                if !matches!(Mode::from_i8(v), Some(Mode::Cst | Mode::Csv)) {
+                    return Err(AbortCode::INVALID_VALUE);
+                }
+                self.od.write(index, sub, data)?;
+                if self.od.value(obj::MODES_DISPLAY, 0) != Some(i64::from(v)) {
+                    self.advance_to(t);
+                    self.od.set(obj::MODES_DISPLAY, 0, i64::from(v));
+                    ev.push(DriveEvent::ModeChanged(v));
+                    self.set_input(t);
+                }
+                Ok(())
+            }
+            obj::CONTROLWORD => {
+                self.od.write(index, sub, data)?;
+                let w = self.od.value_or_zero(obj::CONTROLWORD, 0) as u16;
+                let was = self.sm.state();
+                if let Some(tr) = self.sm.on_controlword(w) {
+                    ev.push(DriveEvent::Transition(tr));
+                    if tr.to == State::OperationEnabled && was != State::OperationEnabled {
+                        self.enabled_at = t;
+                        self.last_sync = None;
+                        self.last_rpdo = None;
+                    }
+                    if tr.number == 15 {
+                        self.od.set(obj::ERROR_CODE, 0, 0);
+                        self.od.set(obj::ERROR_REGISTER, 0, 0);
+                        out.push(emcy_frame(self.node, emcy_code::NO_ERROR, 0, [0; 5]));
+                    }
+                }
+                Ok(())
+            }
+            obj::HEARTBEAT_TIME => {
+                self.od.write(index, sub, data)?;
+                self.hb.set_period(self.od.value_or_zero(index, 0) as u16, t);
+                Ok(())
+            }
+            0x1400..=0x1403 | 0x1800..=0x1803 => self.write_comm(index, sub, data),
+            0x1600..=0x1603 | 0x1A00..=0x1A03 => self.write_mapping(index, sub, data),
+            _ => self.od.write(index, sub, data),
+        }
+    }
+
+    fn write_comm(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), AbortCode> {
+        if sub == 1 {
+            let old = self.od.value_or_zero(index, 1) as u32;
+            if data.len() != 4 {
+                return Err(AbortCode::LENGTH_MISMATCH);
+            }
+            let new = u32::from_le_bytes([data[0], data[1], data[2], data[3]]);
+            // CiA 301: the id may only change while the PDO is invalid
+            if old & COB_INVALID == 0 && new & COB_INVALID == 0 && (old & 0x7FF) != (new & 0x7FF) {
+                return Err(AbortCode::INVALID_VALUE);
+            }
+            if new & super::pdo::COB_EXTENDED != 0 {
+                return Err(AbortCode::INVALID_VALUE);
+            }
+        }
+        if sub == 2
+            && let Some(&v) = data.first()
+            && Transmission::from_u8(v).is_none()
+        {
+            return Err(AbortCode::INVALID_VALUE);
+        }
+        self.od.write(index, sub, data)?;
+        self.reload_pdos();
+        Ok(())
+    }
+
+    fn write_mapping(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), AbortCode> {
+        let comm = if index >= 0x1A00 { index - 0x1A00 + 0x1800 } else { index - 0x1600 + 0x1400 };
+        let pdo_valid = self.od.value_or_zero(comm, 1) as u32 & COB_INVALID == 0;
+        if pdo_valid {
+            return Err(AbortCode::DEVICE_STATE);
+        }
+        if sub == 0 {
+            let n = *data.first().ok_or(AbortCode::LENGTH_TOO_LOW)?;
+            if data.len() != 1 {
+                return Err(AbortCode::LENGTH_MISMATCH);
+            }
+            if n > 8 {
+                return Err(AbortCode::PDO_TOO_LONG);
+            }
+            let entries: Vec<_> = (1..=n).map(|s| MapEntry::from_u32(self.od.value_or_zero(index, s) as u32)).collect();
+            let map = PdoMap::new(&entries);
+            map.validate(&self.od).map_err(|e| e.abort_code())?;
+            let rx = index < 0x1A00;
+            for e in &entries {
+                let acc = self.od.get(e.index, e.sub).map(|o| o.access);
+                if rx && !acc.is_some_and(Access::writable) || !rx && !acc.is_some_and(Access::readable) {
+                    return Err(AbortCode::NOT_MAPPABLE);
+                }
+            }
+        } else if self.od.value_or_zero(index, 0) != 0 {
+            // mapping entries can only change while sub 0 is 0
+            return Err(AbortCode::DEVICE_STATE);
+        }
+        self.od.write(index, sub, data)?;
+        self.reload_pdos();
+        Ok(())
+    }
+
+    fn reload_pdos(&mut self) {
+        let read = |od: &ObjectDictionary, comm: u16, map: u16| {
+            let cob = od.value_or_zero(comm, 1) as u32;
+            let n = od.value_or_zero(map, 0) as u8;
+            let entries: Vec<_> = (1..=n.min(8)).map(|s| MapEntry::from_u32(od.value_or_zero(map, s) as u32)).collect();
+            PdoChannel {
+                valid: cob & COB_INVALID == 0,
+                cob_id: (cob & 0x7FF) as u16,
+                transmission: od.value_or_zero(comm, 2) as u8,
+                map: PdoMap::new(&entries),
+            }
+        };
+        self.rpdo = (0..4).map(|n| read(&self.od, 0x1400 + n, 0x1600 + n)).collect();
+        self.tpdo = (0..4).map(|n| read(&self.od, 0x1800 + n, 0x1A00 + n)).collect();
+    }
+
+    fn fault(&mut self, code: u16, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+        self.advance_to(t);
+        let Some(tr) = self.sm.raise_fault(code) else { return };
+        self.stats.faults += 1;
+        ev.push(DriveEvent::Transition(tr));
+        ev.push(DriveEvent::Fault { code });
+        self.od.set(obj::ERROR_CODE, 0, i64::from(code));
+        // error register: bit 0 generic, bit 4 communication
+        let reg = if (0x8000..0x9000).contains(&code) { 0x11 } else { 0x01 };
+        self.od.set(obj::ERROR_REGISTER, 0, reg);
+        self.set_input(t);
+        out.push(emcy_frame(self.node, code, reg as u8, [0; 5]));
+        if let Some(tr) = self.sm.fault_reaction_done() {
+            ev.push(DriveEvent::Transition(tr));
+        }
+        self.pending_rpdo.clear();
+        self.refresh_status();
+    }
+
+    /// Propagate the plant to `t` with the input held since the last event.
+    fn advance_to(&mut self, t: i64) {
+        let t0 = *self.t_x.get_or_insert(t);
+        if t > t0 {
+            let dt = (t - t0) as f64 * 1e-9;
+            let p = if self.closed_active { &self.closed } else { &self.open };
+            if p.advance(&mut self.x, self.input, 0.0, dt).is_ok() {
+                self.t_x = Some(t);
+            }
+        }
+    }
+
+    /// Recompute the input from state machine, mode and targets (call after `advance_to`).
+    fn set_input(&mut self, _t: i64) {
+        let mode = Mode::from_i8(self.od.value_or_zero(obj::MODES_DISPLAY, 0) as i8);
+        self.limited = false;
+        if !self.sm.state().follows_command() {
+            self.closed_active = false;
+            self.input = 0.0;
+            return;
+        }
+        match mode {
+            Some(Mode::Csv) => {
+                self.closed_active = true;
+                self.input = self.od.value_or_zero(obj::TARGET_VELOCITY, 0) as f64 / self.vel_units;
+            }
+            _ => {
+                self.closed_active = false;
+                let max = self.od.value_or_zero(obj::MAX_TORQUE, 0);
+                let target = self.od.value_or_zero(obj::TARGET_TORQUE, 0);
+                let clamped = target.clamp(-max, max);
+                self.limited = clamped != target;
+                self.input = clamped as f64 / 1000.0 * self.rated;
+            }
+        }
+    }
+
+    /// Update the actual values and the statusword from the plant state.
+    fn sample(&mut self) {
+        let to_i32 = |v: f64| v.round().clamp(i32::MIN as f64, i32::MAX as f64) as i64;
+        if let Some(p) = self.pos {
+            self.od.set(obj::POSITION_ACTUAL, 0, to_i32(self.x[p] * self.counts_per_rad));
+        }
+        if let Some(v) = self.vel {
+            self.od.set(obj::VELOCITY_ACTUAL, 0, to_i32(self.x[v] * self.vel_units));
+        }
+        let torque = (self.applied_input() / self.rated * 1000.0).round().clamp(-32768.0, 32767.0) as i64;
+        self.od.set(obj::TORQUE_ACTUAL, 0, torque);
+        self.refresh_status();
+    }
+
+    fn refresh_status(&mut self) {
+        let mut extra = 0;
+        if self.limited {
+            extra |= cia402::sw::INTERNAL_LIMIT;
+        }
+        if self.sm.state() == State::OperationEnabled {
+            extra |= cia402::sw::TARGET_REACHED;
+        }
+        let w = self.sm.statusword(extra);
+        self.od.set(obj::STATUSWORD, 0, i64::from(w));
+    }
+}
+
+/// Emulator parameters (what [`DriveCore::from_config`] extracts).
+#[derive(Clone, Debug)]
+pub struct DriveParams {
+    pub node: u8,
+    pub identity: Identity,
+    pub heartbeat_ms: u16,
+    pub x0: Vec<f64>,
+    pub pos: Option<usize>,
+    pub vel: Option<usize>,
+    pub counts_per_rad: f64,
+    pub vel_units: f64,
+    pub rated_torque: f64,
+    pub velocity_loop_gain: f64,
+    pub sync_timeout_ms: u32,
+    pub rpdo_timeout_ms: u32,
+    /// Longest interval per propagator lookup (the period h).
+    pub max_dt: f64,
+}
+
+/// The SDO server's view of the drive during one request.
+#[allow(non_camel_case_types)]
+struct Access_<'a> {
+    d: &'a mut DriveCore,
+    t: i64,
+    out: Vec<CoFrame>,
+    ev: Vec<DriveEvent>,
+}
+
+impl ObjectAccess for Access_<'_> {
+    fn sdo_read(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, AbortCode> {
+        self.d.od.read(index, sub).map(<[u8]>::to_vec)
+    }
+    fn sdo_write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), AbortCode> {
+        let (t, d) = (self.t, &mut *self.d);
+        let r = d.write_object(index, sub, data, t, &mut self.out, &mut self.ev);
+        if r.is_ok() {
+            d.set_input(t);
+            d.refresh_status();
+        }
+        r
+    }
+}
+
+/// The drive's EDS (CiA 306) for node-independent use: COB-IDs as `$NODEID+…`.
+pub fn eds(id: &Identity) -> String {
+    use std::fmt::Write;
+    let od = factory_od(1, id, 100);
+    let mut s = String::new();
+    let _ = writeln!(s, "; Generated by dsmc-can (src/canopen/drive.rs, eds()); do not edit.");
+    let _ = writeln!(s, "; The emulated CiA 402 drive of `dsmc plant --canopen`.\n");
+    let _ = writeln!(s, "[FileInfo]\nFileName=dsmc-drive.eds\nFileVersion=1\nFileRevision=0\nEDSVersion=4.0\nDescription=dsmc-can emulated CiA 402 drive\nCreatedBy=dsmc-can\n");
+    let _ = writeln!(
+        s,
+        "[DeviceInfo]\nVendorName=dsmc-can\nVendorNumber=0x{:08X}\nProductName={}\nProductNumber=0x{:08X}\nRevisionNumber=0x{:08X}\nOrderCode=\nBaudRate_10=1\nBaudRate_20=1\nBaudRate_50=1\nBaudRate_125=1\nBaudRate_250=1\nBaudRate_500=1\nBaudRate_800=1\nBaudRate_1000=1\nSimpleBootUpMaster=0\nSimpleBootUpSlave=1\nGranularity=8\nDynamicChannelsSupported=0\nGroupMessaging=0\nNrOfRXPDO=4\nNrOfTXPDO=4\nLSS_Supported=0\n",
+        id.vendor_id, id.device_name, id.product_code, id.revision
+    );
+    let _ = writeln!(s, "[DummyUsage]\nDummy0001=0\nDummy0002=0\nDummy0003=0\nDummy0004=0\nDummy0005=0\nDummy0006=0\nDummy0007=0\n");
+    let mut indices: Vec<u16> = od.iter().map(|((i, _), _)| *i).collect();
+    indices.dedup();
+    let mandatory = [0x1000u16, 0x1001, 0x1018];
+    let list = |s: &mut String, name: &str, items: &[u16]| {
+        let _ = writeln!(s, "[{name}]\nSupportedObjects={}", items.len());
+        for (k, i) in items.iter().enumerate() {
+            let _ = writeln!(s, "{}=0x{i:04X}", k + 1);
+        }
+        let _ = writeln!(s);
+    };
+    let opt: Vec<u16> = indices.iter().copied().filter(|i| !mandatory.contains(i)).collect();
+    list(&mut s, "MandatoryObjects", &mandatory);
+    list(&mut s, "OptionalObjects", &opt);
+    list(&mut s, "ManufacturerObjects", &[]);
+    for i in indices {
+        let subs: Vec<_> = od.iter().filter(|((j, _), _)| *j == i).collect();
+        let record = subs.len() > 1 || subs.first().is_some_and(|((_, s), _)| *s != 0);
+        let default = |idx: u16, sub: u8, e: &super::od::Entry| -> String {
+            if e.dtype == DataType::VisibleString {
+                return String::from_utf8_lossy(&e.data).into_owned();
+            }
+            let v = e.as_i64().unwrap_or(0);
+            // node-relative COB-IDs
+            if sub == 1 && ((0x1400..0x1404).contains(&idx) || (0x1800..0x1804).contains(&idx)) {
+                let flags = (v as u32) & 0xFFFF_F800;
+                let base = ((v as u32) & 0x7FF) - 1;
+                return format!("$NODEID+0x{:X}", flags | base);
+            }
+            if e.dtype.is_signed() { v.to_string() } else { format!("0x{v:X}") }
+        };
+        let entry = |s: &mut String, sec: String, e: &super::od::Entry, dflt: String| {
+            let _ = writeln!(
+                s,
+                "[{sec}]\nParameterName={}\nObjectType=0x7\nDataType=0x{:04X}\nAccessType={}\nDefaultValue={}\nPDOMapping={}\n",
+                e.name,
+                e.dtype as u16,
+                e.access.eds(),
+                dflt,
+                u8::from(e.pdo_mappable)
+            );
+        };
+        if record {
+            let name = match i {
+                0x1018 => "Identity object".to_string(),
+                0x1400..=0x1403 => format!("RPDO communication parameter {}", i - 0x1400 + 1),
+                0x1600..=0x1603 => format!("RPDO mapping parameter {}", i - 0x1600 + 1),
+                0x1800..=0x1803 => format!("TPDO communication parameter {}", i - 0x1800 + 1),
+                0x1A00..=0x1A03 => format!("TPDO mapping parameter {}", i - 0x1A00 + 1),
+                _ => format!("Object {i:04X}"),
+            };
+            let _ = writeln!(s, "[{i:04X}]\nParameterName={name}\nObjectType=0x9\nSubNumber={}\n", subs.len());
+            for ((_, sub), e) in &subs {
+                entry(&mut s, format!("{i:04X}sub{sub:X}"), e, default(i, *sub, e));
+            }
+        } else if let Some(((_, sub), e)) = subs.first() {
+            entry(&mut s, format!("{i:04X}"), e, default(i, *sub, e));
+        }
+    }
+    s
+}
+
+/// The identity the emulator uses by default (and the committed EDS describes).
+pub fn default_identity() -> Identity {
+    let em = super::config::EmulatorSection::default();
+    Identity {
+        vendor_id: em.vendor_id,
+        product_code: em.product_code,
+        revision: em.revision,
+        serial: em.serial,
+        device_name: em.device_name,
+    }
+}

@@ -1,0 +1,113 @@
+//! Host test of the CANopen loop without sockets: the emulated drive core and
+//! the master core exchange real frames (encoded bytes) with synthetic
+//! timestamps. Configuration goes through the SDO server exactly as on a bus.
+
+use dsmc_can::canopen::cia402::{Goal, State};
+use dsmc_can::canopen::config::CanopenFile;
+use dsmc_can::canopen::drive::{DriveCore, DriveEvent};
+use dsmc_can::canopen::master::{MasterCore, configuration_writes, law_from_config};
+use dsmc_can::canopen::nmt::{NmtCommand, NmtState, nmt_frame};
+use dsmc_can::canopen::sdo::{check_download_response, download_request};
+use dsmc_can::canopen::{CoFrame, cob, sync_frame};
+
+const EXAMPLE: &str = include_str!("../examples/canopen-drive.toml");
+const MS: i64 = 1_000_000;
+
+struct Bench {
+    drive: DriveCore,
+    master: MasterCore,
+    t: i64,
+    events: Vec<DriveEvent>,
+}
+
+impl Bench {
+    fn new(text: &str) -> Bench {
+        let cfg = CanopenFile::parse(text).expect("config");
+        let drive = DriveCore::from_config(&cfg).expect("drive");
+        let master = MasterCore::new(&cfg, law_from_config(&cfg).expect("law")).expect("master");
+        let mut b = Bench { drive, master, t: 1_700_000_000_000_000_000, events: Vec::new() };
+        let mut out = Vec::new();
+        b.drive.boot(b.t, &mut out, &mut b.events);
+        assert_eq!(out, vec![CoFrame::new(0x705, &[0])], "boot-up message");
+        for wr in configuration_writes(&cfg).unwrap() {
+            let req = download_request(wr.index, wr.sub, &wr.data).unwrap();
+            let resp = b.deliver(CoFrame::new(cob::sdo_rx(5), &req));
+            let sdo: Vec<_> = resp.iter().filter(|f| f.cob_id == cob::sdo_tx(5)).collect();
+            assert_eq!(sdo.len(), 1, "{}: {resp:?}", wr.what);
+            check_download_response(wr.index, wr.sub, sdo[0].data()).unwrap_or_else(|e| panic!("{}: {e}", wr.what));
+        }
+        b.deliver(nmt_frame(NmtCommand::Start, 5));
+        assert_eq!(b.drive.nmt_state(), NmtState::Operational);
+        b
+    }
+
+    fn deliver(&mut self, f: CoFrame) -> Vec<CoFrame> {
+        let mut out = Vec::new();
+        self.drive.handle(&f, self.t, &mut out, &mut self.events);
+        out
+    }
+
+    /// One period: SYNC at t, TPDOs 200 µs later, RPDOs 300 µs after that.
+    fn period(&mut self, h: i64) -> Option<dsmc_can::canopen::master::Step> {
+        let t0 = self.t;
+        let _ = self.master.on_sync(t0);
+        self.t = t0 + 100_000;
+        let tpdos = self.deliver(sync_frame(None));
+        let mut step = None;
+        self.t = t0 + 200_000;
+        for f in tpdos {
+            if let Some(i) = self.master.tpdo_index(f.cob_id)
+                && let Some((s, rpdos, _)) = self.master.on_tpdo(i, f.data(), self.t)
+            {
+                self.t = t0 + 500_000;
+                for r in rpdos {
+                    self.deliver(r);
+                }
+                step = Some(s);
+            }
+        }
+        self.t = t0 + h;
+        let mut out = Vec::new();
+        self.drive.poll(self.t, &mut out, &mut self.events);
+        step
+    }
+}
+
+#[test]
+fn master_enables_the_drive_and_the_dc_motor_converges_to_the_reference() {
+    let mut b = Bench::new(EXAMPLE);
+    let h = 10 * MS;
+    let mut states = Vec::new();
+    let mut last = None;
+    for _ in 0..300 {
+        let s = b.period(h).expect("every period completes");
+        if states.last() != Some(&s.state) {
+            states.push(s.state);
+        }
+        assert!((s.tau_sc - 200e-6).abs() < 1e-9, "tau_sc {}", s.tau_sc);
+        last = Some(s);
+    }
+    assert_eq!(
+        states,
+        vec![Some(State::SwitchOnDisabled), Some(State::ReadyToSwitchOn), Some(State::SwitchedOn), Some(State::OperationEnabled)]
+    );
+    let s = last.unwrap();
+    // true state of the emulated plant, and what the master saw, both at θ = 1 rad
+    let x = b.drive.x();
+    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    assert!((s.x[1] - 1.0).abs() < 2e-3, "master view {:?}", s.x);
+    // walk back to Switch on disabled
+    b.master.set_goal(Goal::Disabled);
+    let mut back = Vec::new();
+    for _ in 0..6 {
+        let s = b.period(h).unwrap();
+        if back.last() != Some(&s.state) {
+            back.push(s.state);
+        }
+    }
+    assert_eq!(
+        back,
+        vec![Some(State::OperationEnabled), Some(State::SwitchedOn), Some(State::ReadyToSwitchOn), Some(State::SwitchOnDisabled)]
+    );
+    assert_eq!(b.drive.state(), State::SwitchOnDisabled);
+}
