@@ -1,1 +1,345 @@
-// (to be written)
+//! CANopen CiA 402 mode on a real SocketCAN bus: the emulated drive
+//! (`run_drive`) and the master (`run_master`) run as threads of this test
+//! binary, python `canopen` is an independent peer, and the tests talk raw
+//! CAN through our own socket for the state-machine walk. Each test gets its
+//! own vcan interface so that the tests of this binary running in parallel
+//! do not see each other's SYNC/PDO traffic.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use dsmc_can::can::{BusOptions, CanBus, RxEvent, WireFrame};
+use dsmc_can::canopen::cia402::{State, decode_statusword};
+use dsmc_can::canopen::nmt::{NmtCommand, nmt_frame};
+use dsmc_can::canopen::sdo::{Upload, UploadStep, check_download_response, download_request};
+use dsmc_can::canopen::{CoFrame, cob, emcy_code, parse_emcy, sync_frame};
+use dsmc_can::daemon::canopen::{DriveArgs, DriveSummary, MasterArgs, run_drive_with, run_master_with};
+use dsmc_can::daemon::common::StopFlag;
+use socketcan::{Id, StandardId};
+
+use crate::common::*;
+
+const EXAMPLE: &str = include_str!("../../examples/canopen-drive.toml");
+const NODE: u8 = 5;
+
+/// The example config with `edits` (from, to) applied, written to `dir`.
+fn config(dir: &Path, name: &str, iface: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = EXAMPLE.replacen("iface = \"vcan0\"", &format!("iface = \"{iface}\""), 1);
+    for (from, to) in edits {
+        assert!(text.contains(from), "config edit {from:?} does not apply");
+        text = text.replacen(from, to, 1);
+    }
+    let p = dir.join(name);
+    std::fs::File::create(&p).and_then(|mut f| f.write_all(text.as_bytes())).expect("write config");
+    p
+}
+
+struct Drive {
+    stop: StopFlag,
+    handle: Option<JoinHandle<anyhow::Result<DriveSummary>>>,
+}
+
+impl Drive {
+    /// Starts the emulated drive and waits until its socket listens.
+    fn start(iface: &str, cfg: &Path, trace: Option<PathBuf>) -> Drive {
+        let before = receivers(iface);
+        let stop = StopFlag::new();
+        let args = DriveArgs { config: Some(cfg.to_path_buf()), iface: Some(iface.into()), trace, ..Default::default() };
+        let s = stop.clone();
+        let handle = std::thread::spawn(move || run_drive_with(&args, s));
+        wait_for_receivers(iface, before, "the emulated drive");
+        Drive { stop, handle: Some(handle) }
+    }
+
+    fn finish(mut self) -> DriveSummary {
+        self.stop.stop();
+        let h = self.handle.take().expect("joined twice");
+        h.join().expect("drive thread panicked").expect("run_drive failed")
+    }
+}
+
+impl Drop for Drive {
+    fn drop(&mut self) {
+        self.stop.stop();
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+fn bus(iface: &str) -> CanBus {
+    CanBus::open(iface, BusOptions { error_frames: false, ..BusOptions::default() }).expect("open test socket")
+}
+
+fn tx(b: &CanBus, f: CoFrame) {
+    let id = Id::Standard(StandardId::new(f.cob_id).expect("11-bit id"));
+    b.send(&WireFrame::new(id, false, f.data())).expect("send");
+}
+
+/// Next frame with `cob_id` (others skipped), within PATIENCE.
+fn expect(b: &CanBus, cob_id: u16, what: &str) -> CoFrame {
+    let deadline = Instant::now() + PATIENCE;
+    while Instant::now() < deadline {
+        if let Ok(Some(RxEvent::Frame(r))) = b.recv(Some(Duration::from_millis(100)))
+            && r.frame.raw_id() == u32::from(cob_id)
+        {
+            return CoFrame::new(cob_id, r.frame.data());
+        }
+    }
+    panic!("no frame 0x{cob_id:03X} ({what}) within {PATIENCE:?}");
+}
+
+fn sdo_write(b: &CanBus, index: u16, sub: u8, v: &[u8]) {
+    tx(b, CoFrame::new(cob::sdo_rx(NODE), &download_request(index, sub, v).expect("request")));
+    let r = expect(b, cob::sdo_tx(NODE), "SDO response");
+    check_download_response(index, sub, r.data()).unwrap_or_else(|e| panic!("{e}"));
+}
+
+fn sdo_read(b: &CanBus, index: u16, sub: u8) -> Vec<u8> {
+    let (mut up, mut req) = Upload::start(index, sub);
+    loop {
+        tx(b, CoFrame::new(cob::sdo_rx(NODE), &req));
+        let r = expect(b, cob::sdo_tx(NODE), "SDO response");
+        match up.on_response(r.data()).unwrap_or_else(|e| panic!("{e}")) {
+            UploadStep::Done(v) => return v,
+            UploadStep::Send(n) => req = n,
+        }
+    }
+}
+
+const PY_PEER: &str = r#"
+import json, sys, time
+import canopen
+iface, eds, node_id = sys.argv[1], sys.argv[2], int(sys.argv[3])
+net = canopen.Network()
+net.connect(interface="socketcan", channel=iface)
+node = net.add_node(node_id, eds)
+r = {}
+ident = node.sdo["Identity object"]
+r["vendor"] = ident["Vendor-ID"].raw
+r["product"] = ident["Product code"].raw
+r["revision"] = ident["Revision number"].raw
+r["serial"] = ident["Serial number"].raw
+r["device_type"] = node.sdo[0x1000].raw
+r["name"] = node.sdo["Manufacturer device name"].raw
+r["mode_display"] = node.sdo["Modes of operation display"].raw
+node.sdo["Modes of operation"].raw = 9
+r["mode_after_write"] = node.sdo["Modes of operation display"].raw
+try:
+    node.sdo["Modes of operation"].raw = 1
+    r["abort_mode_1"] = None
+except canopen.SdoAbortedError as e:
+    r["abort_mode_1"] = e.code
+node.sdo["Modes of operation"].raw = 10
+# CiA 402 walk through SDO: decode the statusword with the standard's masks
+states = []
+for cw in (0x06, 0x07, 0x0F, 0x07, 0x06, 0x00):
+    node.sdo["Controlword"].raw = cw
+    sw = node.sdo["Statusword"].raw
+    states.append({0x21: "RTSO", 0x23: "SO", 0x27: "OE", 0x07: "QSA"}.get(sw & 0x6F) or {0x40: "SOD", 0x08: "FAULT", 0x00: "NRTSO"}.get(sw & 0x4F, "?"))
+r["walk"] = states
+# TPDO configuration read back by SDO
+node.tpdo.read()
+r["tpdo1"] = [[v.index, v.subindex, v.length] for v in node.tpdo[1].map]
+r["tpdo1_cob"] = node.tpdo[1].cob_id
+# NMT: start, stop, pre-operational, each confirmed by the heartbeat
+hb = []
+for st in ("OPERATIONAL", "STOPPED", "PRE-OPERATIONAL"):
+    node.nmt.state = st
+    deadline = time.time() + 5
+    node.nmt.wait_for_heartbeat(2)
+    while node.nmt.state != st and time.time() < deadline:
+        node.nmt.wait_for_heartbeat(2)
+    hb.append(node.nmt.state)
+    if st == "OPERATIONAL":
+        # SYNC -> TPDO 1 (statusword) from python's own SYNC
+        net.sync.transmit()
+        node.tpdo[1].wait_for_reception(2)
+        r["tpdo1_statusword"] = node.tpdo[1]["Statusword"].raw
+    if st == "STOPPED":
+        try:
+            node.sdo[0x1000].raw
+            r["sdo_when_stopped"] = "answered"
+        except canopen.SdoCommunicationError:
+            r["sdo_when_stopped"] = "no answer"
+r["nmt"] = hb
+net.disconnect()
+print(json.dumps(r), flush=True)
+"#;
+
+#[test]
+fn python_canopen_reads_identity_mode_and_drives_nmt_on_our_drive() {
+    let vcan = TempVcan::new();
+    let iface = vcan.name.as_str();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "drive.toml", iface, &[]);
+    let drive = Drive::start(iface, &cfg, None);
+    let eds = project_dir().join("dbc/dsmc-drive.eds");
+    let out = Command::new(python3())
+        .args(["-c", PY_PEER, iface, eds.to_str().expect("utf-8 path"), &NODE.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run python3");
+    let summary = drive.finish();
+    assert!(out.status.success(), "python canopen peer failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("python output {e}: {}", String::from_utf8_lossy(&out.stdout)));
+    let id = dsmc_can::canopen::drive::default_identity();
+    assert_eq!(r["vendor"], id.vendor_id);
+    assert_eq!(r["product"], id.product_code);
+    assert_eq!(r["revision"], id.revision);
+    assert_eq!(r["serial"], id.serial);
+    assert_eq!(r["device_type"], 0x0002_0192);
+    assert_eq!(r["name"], id.device_name.as_str(), "0x1008 needs the segmented upload");
+    assert_eq!(r["mode_display"], 10);
+    assert_eq!(r["mode_after_write"], 9);
+    assert_eq!(r["abort_mode_1"], 0x0609_0030, "profile position (1) is not supported: invalid value");
+    assert_eq!(r["walk"], serde_json::json!(["RTSO", "SO", "OE", "SO", "RTSO", "SOD"]));
+    assert_eq!(r["tpdo1"], serde_json::json!([[0x6041, 0, 16]]), "factory TPDO 1 = statusword");
+    assert_eq!(r["tpdo1_cob"], 0x185);
+    let sw = r["tpdo1_statusword"].as_u64().expect("TPDO 1 statusword") as u16;
+    assert_eq!(sw & 0x4F, 0x40, "Switch on disabled in the TPDO: {sw:#06X}");
+    assert_eq!(r["nmt"], serde_json::json!(["OPERATIONAL", "STOPPED", "PRE-OPERATIONAL"]));
+    assert_eq!(r["sdo_when_stopped"], "no answer");
+    assert!(summary.stats.sdo_requests >= 20, "{:?}", summary.stats);
+    assert_eq!(summary.stats.syncs, 1);
+    assert_eq!(summary.stats.tpdos, 2, "TPDO 1 and 2 on the SYNC: {:?}", summary.stats);
+}
+
+#[test]
+fn master_and_emulated_drive_close_the_dc_motor_loop() {
+    let vcan = TempVcan::new();
+    let iface = vcan.name.as_str();
+    let dir = tempfile::tempdir().expect("tempdir");
+    // generous fault timeouts: the VM's single CPU is shared with the other bus tests
+    let cfg = config(dir.path(), "loop.toml", iface, &[("sync_timeout_ms = 200", "sync_timeout_ms = 1000"), ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 1000")]);
+    let drive_trace = dir.path().join("drive.csv");
+    let master_trace = dir.path().join("master.csv");
+    let dump = candump(iface, &[]);
+    let drive = Drive::start(iface, &cfg, Some(drive_trace.clone()));
+    let args = MasterArgs {
+        config: Some(cfg.clone()),
+        iface: Some(iface.into()),
+        duration: Some(4.0),
+        trace: Some(master_trace.clone()),
+        ..Default::default()
+    };
+    let m = run_master_with(&args, StopFlag::new()).expect("run_master");
+    let d = drive.finish();
+    let (log, _) = dump.finish(Duration::from_millis(100));
+    let frames = parse_log(&log.stdout);
+    // identity read by SDO, segmented device name
+    let id = dsmc_can::canopen::drive::default_identity();
+    assert_eq!(m.identity, [id.vendor_id, id.product_code, id.revision, id.serial]);
+    assert_eq!(m.device_name, id.device_name);
+    // the state machine was walked up and, at shutdown, back down
+    let up = [State::SwitchOnDisabled, State::ReadyToSwitchOn, State::SwitchedOn, State::OperationEnabled];
+    let seen: Vec<State> = m.states.iter().flatten().copied().collect();
+    assert!(seen.starts_with(&up), "master saw {seen:?}");
+    let numbers: Vec<u8> = d.transitions.iter().map(|t| t.2).collect();
+    assert_eq!(&numbers[..4], &[1, 2, 3, 4], "drive transitions {:?}", d.transitions);
+    assert!(numbers.ends_with(&[5, 6, 7]), "shutdown walk 5, 6, 7 expected: {:?}", d.transitions);
+    assert_eq!(d.final_state, Some(State::SwitchOnDisabled));
+    assert!(d.faults.is_empty(), "faults {:?}, transitions {:?}", d.faults, d.transitions);
+    // the loop converged: θ → 1 rad, ω → 0 (true plant state and the master's view)
+    assert!((d.final_x[1] - 1.0).abs() < 0.01 && d.final_x[0].abs() < 0.1, "plant {:?}", d.final_x);
+    assert!((m.final_x[1] - 1.0).abs() < 0.01, "master {:?}", m.final_x);
+    // the SYNC-relative delay: positive, and within the period
+    let h = 0.01;
+    assert!(m.stats.steps > 100, "{:?}", m.stats);
+    assert!(m.stats.tau_min > 0.0 && m.stats.tau_mean() < h, "tau_sc {:?}", m.stats);
+    let trace = std::fs::read_to_string(&master_trace).expect("master trace");
+    let taus: Vec<f64> = trace.lines().skip(1).filter_map(|l| l.split(',').nth(2)?.parse().ok()).collect();
+    assert_eq!(taus.len() as u64, m.stats.steps);
+    assert!(taus.iter().all(|t| *t > 0.0), "every tau_sc positive");
+    // the trace of the drive has one row per SYNC in operational
+    let drive_rows = std::fs::read_to_string(&drive_trace).expect("drive trace").lines().count() - 1;
+    assert_eq!(drive_rows as u64, d.stats.syncs);
+    // on the wire: NMT start and stop/pre-op, SYNC at 0x080, TPDOs 0x185/0x285, RPDO 0x205
+    let count = |id: u32| frames.iter().filter(|f| f.id == id).count();
+    assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x01, NODE]), "NMT start");
+    assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x80, NODE]), "NMT pre-operational at shutdown");
+    assert!(count(0x080) > 100 && count(0x185) > 100 && count(0x285) > 100 && count(0x205) > 100);
+    // the master configured TPDO 2 (factory: statusword + position) to velocity + torque
+    let tpdo2 = frames.iter().rev().find(|f| f.id == 0x285).expect("TPDO 2");
+    assert_eq!(tpdo2.data.len(), 6, "velocity (4) + torque (2)");
+}
+
+#[test]
+fn state_machine_walk_fault_on_sync_and_rpdo_loss_and_reset() {
+    let vcan = TempVcan::new();
+    let iface = vcan.name.as_str();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "sm.toml", iface, &[("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"), ("sync_timeout_ms = 200", "sync_timeout_ms = 150")]);
+    let b = bus(iface);
+    let drive = Drive::start(iface, &cfg, None);
+    tx(&b, nmt_frame(NmtCommand::Start, NODE));
+    // factory PDOs: RPDO 1 = controlword (0x205), TPDO 1 = statusword (0x185) on every SYNC
+    let status = |b: &CanBus| {
+        tx(b, sync_frame(None));
+        let f = expect(b, 0x185, "TPDO 1");
+        u16::from_le_bytes([f.data[0], f.data[1]])
+    };
+    let step = |b: &CanBus, cw: u16| {
+        tx(b, CoFrame::new(0x205, &cw.to_le_bytes()));
+        decode_statusword(status(b))
+    };
+    assert_eq!(decode_statusword(status(&b)), Some(State::SwitchOnDisabled));
+    assert_eq!(step(&b, 0x06), Some(State::ReadyToSwitchOn));
+    assert_eq!(step(&b, 0x07), Some(State::SwitchedOn));
+    assert_eq!(step(&b, 0x0F), Some(State::OperationEnabled));
+    assert_eq!(step(&b, 0x07), Some(State::SwitchedOn), "disable operation (5)");
+    assert_eq!(step(&b, 0x06), Some(State::ReadyToSwitchOn), "shutdown (6)");
+    assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled), "disable voltage (7)");
+    for cw in [0x06, 0x07, 0x0F] {
+        step(&b, cw);
+    }
+    assert_eq!(step(&b, 0x02), Some(State::QuickStopActive), "quick stop (11)");
+    assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled), "(12)");
+    for cw in [0x06, 0x0F] {
+        step(&b, cw);
+    }
+    assert_eq!(decode_statusword(status(&b)), Some(State::OperationEnabled), "ready + enable operation: 3 and 4 at once");
+    // SYNC stops: the drive faults (EMCY 0x8100), visible by SDO without SYNC
+    let e = parse_emcy(expect(&b, cob::emcy(NODE), "EMCY").data()).expect("8-byte EMCY");
+    assert_eq!(e.code, emcy_code::SYNC_TIMEOUT);
+    let sw = u16::from_le_bytes(sdo_read(&b, 0x6041, 0).try_into().expect("2 bytes"));
+    assert_eq!(decode_statusword(sw), Some(State::Fault), "{sw:#06X}");
+    assert_eq!(sdo_read(&b, 0x603F, 0), 0x8100u16.to_le_bytes());
+    // fault reset (edge of bit 7): EMCY 0x0000, Switch on disabled
+    tx(&b, CoFrame::new(0x205, &0x80u16.to_le_bytes()));
+    assert_eq!(parse_emcy(expect(&b, cob::emcy(NODE), "EMCY reset").data()).map(|e| e.code), Some(0));
+    assert_eq!(decode_statusword(status(&b)), Some(State::SwitchOnDisabled));
+    assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled));
+    sdo_write(&b, 0x6040, 0, &[0x06, 0x00]);
+    assert_eq!(decode_statusword(status(&b)), Some(State::ReadyToSwitchOn), "controlword by SDO works too");
+    let s = drive.finish();
+    assert_eq!(s.faults, vec![emcy_code::SYNC_TIMEOUT]);
+    let numbers: Vec<u8> = s.transitions.iter().map(|t| t.2).collect();
+    // "ready to switch on + enable operation" goes 3 then 4 and is reported as its last step (4)
+    assert_eq!(numbers, vec![1, 2, 3, 4, 5, 6, 7, 2, 3, 4, 11, 12, 2, 4, 13, 14, 15, 2]);
+}
+
+#[test]
+fn master_goes_fail_safe_when_the_drive_disappears() {
+    let vcan = TempVcan::new();
+    let iface = vcan.name.as_str();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(dir.path(), "hb.toml", iface, &[]);
+    let drive = Drive::start(iface, &cfg, None);
+    let stop = StopFlag::new();
+    let args = MasterArgs { config: Some(cfg.clone()), iface: Some(iface.into()), duration: Some(3.0), ..Default::default() };
+    let s = stop.clone();
+    let master = std::thread::spawn(move || run_master_with(&args, s));
+    // let the loop run, then the drive dies (no heartbeat, no TPDO)
+    std::thread::sleep(Duration::from_millis(1500));
+    let d = drive.finish();
+    assert!(d.stats.rpdos > 10, "the loop was running: {:?}", d.stats);
+    let m = master.join().expect("master thread").expect("run_master");
+    assert!(m.enabled, "{:?}", m.states);
+    assert!(m.heartbeat_timeouts >= 1, "heartbeat loss detected: {m:?}");
+    assert!(m.stats.failsafe_periods > 10, "fail-safe RPDOs sent: {:?}", m.stats);
+    assert!(m.stats.incomplete > 10, "{:?}", m.stats);
+}
