@@ -111,3 +111,35 @@ fn master_enables_the_drive_and_the_dc_motor_converges_to_the_reference() {
     );
     assert_eq!(b.drive.state(), State::SwitchOnDisabled);
 }
+
+#[test]
+fn master_fail_safe_zero_command_on_lost_feedback_and_disable_on_lost_heartbeat() {
+    let mut b = Bench::new(EXAMPLE);
+    let h = 10 * MS;
+    for _ in 0..50 {
+        b.period(h).unwrap();
+    }
+    assert_eq!(b.drive.state(), State::OperationEnabled);
+    // feedback stops (SYNC echoes, no TPDO): at the 3rd missed period the master sends zero torque, still enabled
+    let mut sent = Vec::new();
+    for k in 0..5 {
+        sent.push(b.master.on_sync(b.t + k * h));
+    }
+    assert!(sent[..3].iter().all(Vec::is_empty), "period of the last TPDOs + 2 misses: {sent:?}");
+    for frames in &sent[3..] {
+        assert_eq!(frames, &vec![CoFrame::new(0x205, &[0x0F, 0x00, 0x00, 0x00])]);
+    }
+    assert!(b.master.failsafe.tpdo_lost);
+    // feedback returns: fail-safe ends with the first complete period
+    b.t += 5 * h;
+    assert!(b.period(h).is_some());
+    assert!(!b.master.failsafe.tpdo_lost);
+    // heartbeat lost: disable voltage and zero, also in the steps
+    b.master.failsafe.heartbeat_lost = true;
+    assert_eq!(b.master.on_sync(b.t), vec![CoFrame::new(0x205, &[0, 0, 0, 0])]);
+    let s = b.period(h).unwrap();
+    assert_eq!((s.controlword, s.target, s.u), (0, 0, 0.0));
+    assert_eq!(b.drive.state(), State::SwitchOnDisabled);
+    // 2 + the SYNC of the recovering period + 2 SYNCs with the heartbeat lost
+    assert_eq!(b.master.stats.failsafe_periods, 5);
+}

@@ -72,7 +72,10 @@ impl MasterStats {
     }
 }
 
-/// Why the master is holding the drive safe.
+/// Why the master is holding the drive safe: heartbeat lost → zero command
+/// and disable voltage; TPDOs missing for `tpdo_timeout_periods` → zero
+/// command, controlword unchanged (the drive stays enabled, so a few lost
+/// frames do not cycle its power stage).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FailSafe {
     pub heartbeat_lost: bool,
@@ -222,10 +225,18 @@ impl MasterCore {
         if self.missed >= self.tpdo_timeout {
             self.failsafe.tpdo_lost = true;
         }
-        if self.failsafe.active() {
+        if self.failsafe.heartbeat_lost {
+            // the drive is gone or restarting: zero command and disable voltage
             self.stats.failsafe_periods += 1;
             self.law.reset();
             return self.frames(cia402::cw::DISABLE_VOLTAGE, 0);
+        }
+        if self.failsafe.tpdo_lost {
+            // no feedback: zero command, the drive stays in its state (the law restarts)
+            self.stats.failsafe_periods += 1;
+            self.law.reset();
+            let cw = self.prev_cw;
+            return self.frames(cw, 0);
         }
         Vec::new()
     }
@@ -287,7 +298,7 @@ impl MasterCore {
             };
             self.err[i] = self.x[i] - self.reference[i];
         }
-        let enabled = state == Some(State::OperationEnabled) && self.goal == Goal::Enabled && !self.failsafe.active();
+        let enabled = state == Some(State::OperationEnabled) && self.goal == Goal::Enabled && !self.failsafe.heartbeat_lost;
         let mut law_out = None;
         let mut u = 0.0;
         if enabled {
@@ -305,7 +316,7 @@ impl MasterCore {
             }
         }
         let reset_ok = self.auto_reset && !self.resets_exhausted();
-        let cw = if self.failsafe.active() {
+        let cw = if self.failsafe.heartbeat_lost {
             cia402::cw::DISABLE_VOLTAGE
         } else {
             cia402::controlword_toward(state, self.goal, self.prev_cw, reset_ok)
