@@ -143,3 +143,23 @@ fn master_fail_safe_zero_command_on_lost_feedback_and_disable_on_lost_heartbeat(
     // 2 + the SYNC of the recovering period + 2 SYNCs with the heartbeat lost
     assert_eq!(b.master.stats.failsafe_periods, 5);
 }
+
+#[test]
+fn csv_mode_converges_through_the_drive_velocity_loop() {
+    let text = EXAMPLE
+        .replacen("mode = \"cst\"", "mode = \"csv\"", 1)
+        .replacen("map = [\"controlword\", \"target-torque\"]", "map = [\"controlword\", \"target-velocity\"]", 1)
+        .replacen("u_max = 1500.0", "u_max = 20.0", 1);
+    let mut b = Bench::new(&text);
+    assert_eq!(b.drive.od().value(0x6061, 0), Some(9), "configured to CSV by SDO");
+    let mut last = None;
+    for _ in 0..300 {
+        last = b.period(10 * MS);
+    }
+    let s = last.unwrap();
+    assert_eq!(s.state, Some(State::OperationEnabled));
+    let x = b.drive.x();
+    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    // the RPDO carries a velocity set-point in counts/s, not a torque
+    assert_eq!(b.drive.od().value(0x6071, 0), Some(0));
+}

@@ -465,10 +465,16 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
         let run = control_loop(&mut m, &mut core, &stop, end, &mut trace, enable_deadline, &mut enable_warned);
         // shutdown: walk the drive back while SYNC still runs
         core.set_goal(Goal::Disabled);
-        let walk_end = Instant::now() + Duration::from_millis(1000).max(period * 10);
+        // (at least 10 control periods, so a stalled machine still gets its steps; at most 5 s)
+        let walk_start = Instant::now();
+        let steps0 = core.stats.steps;
         let safe = |st: Option<State>| matches!(st, Some(State::SwitchOnDisabled | State::NotReadyToSwitchOn | State::Fault) | None);
         let quiet = StopFlag::new();
-        while run.is_ok() && !safe(core.drive_state()) && Instant::now() < walk_end {
+        let walking = |core: &MasterCore| {
+            let t = walk_start.elapsed();
+            t < Duration::from_secs(5) && (t < Duration::from_secs(1).max(period * 10) || core.stats.steps < steps0 + 10)
+        };
+        while run.is_ok() && !safe(core.drive_state()) && walking(&core) {
             let t = Instant::now() + period * 2;
             let _ = control_loop(&mut m, &mut core, &quiet, Some(t), &mut trace, enable_deadline, &mut true);
         }
@@ -512,15 +518,15 @@ fn control_loop(
             return Ok(());
         }
         let now = now_realtime_ns();
-        if let Some(hb) = m.hb.as_mut() {
-            if let Some(HeartbeatEvent::Timeout { last_state, silent_ns }) = hb.check(now) {
-                m.summary.heartbeat_timeouts += 1;
-                core.failsafe.heartbeat_lost = true;
-                tracing::error!(
-                    "drive {node}: no heartbeat for {:.0} ms (last state {last_state:?}): fail-safe (zero command, disable voltage)",
-                    silent_ns as f64 * 1e-6
-                );
-            }
+        if let Some(hb) = m.hb.as_mut()
+            && let Some(HeartbeatEvent::Timeout { last_state, silent_ns }) = hb.check(now)
+        {
+            m.summary.heartbeat_timeouts += 1;
+            core.failsafe.heartbeat_lost = true;
+            tracing::error!(
+                "drive {node}: no heartbeat for {:.0} ms (last state {last_state:?}): fail-safe (zero command, disable voltage)",
+                silent_ns as f64 * 1e-6
+            );
         }
         if !*enable_warned && core.goal() == Goal::Enabled && Instant::now() > enable_deadline && !m.summary.enabled {
             *enable_warned = true;
