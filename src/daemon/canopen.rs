@@ -188,7 +188,11 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
             Ok(_) => {}
             Err(e) => return Err(e.into_anyhow()),
         }
-        core.poll(now_realtime_ns(), &mut out, &mut ev);
+        // timeouts only with the socket drained: frames already queued (stamped
+        // before `now`) must count, or a scheduling hiccup would look like a lost SYNC
+        if !bus.wait_readable(Some(Duration::ZERO)).unwrap_or(false) {
+            core.poll(now_realtime_ns(), &mut out, &mut ev);
+        }
         if core.stats.syncs != syncs
             && let Some(w) = trace.as_mut()
         {
@@ -274,6 +278,7 @@ struct Master<'a> {
     node: u8,
     hb: Option<HeartbeatConsumer>,
     summary: MasterSummary,
+    every: RateLimit,
 }
 
 impl Master<'_> {
@@ -427,6 +432,7 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
         hb: (hb_timeout > 0).then(|| HeartbeatConsumer::start(hb_timeout, now_realtime_ns())),
         cfg,
         summary: MasterSummary::default(),
+        every: RateLimit::new(Duration::from_secs(5)),
     };
     m.bring_up(&stop)?;
     if let Some(hb) = m.hb.as_mut() {
@@ -512,13 +518,16 @@ fn control_loop(
     enable_warned: &mut bool,
 ) -> anyhow::Result<()> {
     let node = m.node;
-    let mut summary_every = RateLimit::new(Duration::from_secs(5));
     loop {
         if stop.is_stopped() || end.is_some_and(|t| Instant::now() >= t) {
             return Ok(());
         }
         let now = now_realtime_ns();
-        if let Some(hb) = m.hb.as_mut()
+        // (only with the socket drained: a queued heartbeat is not a lost one)
+        let drained = || !m.bus.wait_readable(Some(Duration::ZERO)).unwrap_or(false);
+        if m.hb.as_ref().is_some_and(|hb| now > hb.deadline())
+            && drained()
+            && let Some(hb) = m.hb.as_mut()
             && let Some(HeartbeatEvent::Timeout { last_state, silent_ns }) = hb.check(now)
         {
             m.summary.heartbeat_timeouts += 1;
@@ -565,7 +574,7 @@ fn control_loop(
                 if let Some(w) = trace.as_mut() {
                     write_step(w, &step)?;
                 }
-                if summary_every.ready(Instant::now()).is_some() && core.stats.steps > 1 {
+                if core.stats.steps > 1 && m.every.ready(Instant::now()).is_some() {
                     let st = core.stats;
                     tracing::info!(
                         "k = {}: x = {:?}, u = {:.3}, tau_sc mean {:.3} ms (max {:.3}), {} incomplete periods",
