@@ -228,7 +228,19 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     // The drive's SYNC/RPDO fault timeouts are off here (the state-machine test
     // covers them): the VM shares one emulated CPU with the other bus tests, and a
     // host hiccup stalls the guest's threads while its clock runs on.
-    let cfg = config(dir.path(), "loop.toml", iface, &[("sync_timeout_ms = 200", "sync_timeout_ms = 0"), ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0")]);
+    // For the same reason h = 20 ms (the loop settles in ~0.3 s at 10, 20 or 30 ms, host
+    // test) and a 1 s heartbeat timeout (the fail-safe test checks the default 350 ms).
+    let cfg = config(
+        dir.path(),
+        "loop.toml",
+        iface,
+        &[
+            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
+            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
+            ("h = 0.01", "h = 0.02"),
+        ],
+    );
     let drive_trace = dir.path().join("drive.csv");
     let master_trace = dir.path().join("master.csv");
     let dump = candump(iface, &[]);
@@ -236,7 +248,7 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     let args = MasterArgs {
         config: Some(cfg.clone()),
         iface: Some(iface.into()),
-        duration: Some(4.0),
+        duration: Some(3.0),
         trace: Some(master_trace.clone()),
         ..Default::default()
     };
@@ -268,8 +280,8 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     assert!((d.final_x[1] - 1.0).abs() < 0.01 && d.final_x[0].abs() < 0.1, "plant {:?}", d.final_x);
     assert!((m.final_x[1] - 1.0).abs() < 0.01, "master {:?}", m.final_x);
     // the SYNC-relative delay: positive, and within the period
-    let h = 0.01;
-    assert!(m.stats.steps > 100, "{:?}", m.stats);
+    let h = 0.02;
+    assert!(m.stats.steps > 50, "{:?}", m.stats);
     assert!(m.stats.tau_min > 0.0 && m.stats.tau_mean() < h, "tau_sc {:?}", m.stats);
     let trace = std::fs::read_to_string(&master_trace).expect("master trace");
     let taus: Vec<f64> = trace.lines().skip(1).filter_map(|l| l.split(',').nth(2)?.parse().ok()).collect();
@@ -282,7 +294,7 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     let count = |id: u32| frames.iter().filter(|f| f.id == id).count();
     assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x01, NODE]), "NMT start");
     assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x80, NODE]), "NMT pre-operational at shutdown");
-    assert!(count(0x080) > 100 && count(0x185) > 100 && count(0x285) > 100 && count(0x205) > 100);
+    assert!(count(0x080) > 50 && count(0x185) > 50 && count(0x285) > 50 && count(0x205) > 50);
     // the master configured TPDO 2 (factory: statusword + position) to velocity + torque
     let tpdo2 = frames.iter().rev().find(|f| f.id == 0x285).expect("TPDO 2");
     assert_eq!(tpdo2.data.len(), 6, "velocity (4) + torque (2)");
