@@ -22,7 +22,10 @@ struct Bench {
 
 impl Bench {
     fn new(text: &str) -> Bench {
-        let cfg = CanopenFile::parse(text).expect("config");
+        Bench::with(CanopenFile::parse(text).expect("config"))
+    }
+
+    fn with(cfg: CanopenFile) -> Bench {
         let drive = DriveCore::from_config(&cfg).expect("drive");
         let master = MasterCore::new(&cfg, law_from_config(&cfg).expect("law")).expect("master");
         let mut b = Bench { drive, master, t: 1_700_000_000_000_000_000, events: Vec::new() };
@@ -162,4 +165,28 @@ fn csv_mode_converges_through_the_drive_velocity_loop() {
     assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
     // the RPDO carries a velocity set-point in counts/s, not a torque
     assert_eq!(b.drive.od().value(0x6071, 0), Some(0));
+}
+
+#[test]
+fn plant_and_law_from_the_simulator_loop_config() {
+    // the thesis ch.4 DC-motor config of the simulator: h = 30 ms, printed Cs, psi = 1500, step to 1
+    let lc = dsmc_can::config::LoopConfig::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/ch4_dc_motor_bartoszewicz.toml")).expect("loop config");
+    let mut cfg = CanopenFile::parse(EXAMPLE).unwrap();
+    cfg.use_loop_config(&lc).expect("combined");
+    let l = cfg.loop_section().unwrap();
+    assert_eq!(l.h, 0.03);
+    assert_eq!(l.reference.as_deref(), Some(&[0.0, 1.0][..]), "step 1 on y = theta");
+    let mut b = Bench::with(cfg);
+    let mut last = None;
+    for _ in 0..200 {
+        last = b.period(30 * MS);
+    }
+    assert_eq!(last.unwrap().state, Some(State::OperationEnabled));
+    let x = b.drive.x();
+    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    // a time-varying reference is refused with the key named
+    let mut lc2 = lc.clone();
+    lc2.reference = dsmc_can::config::Reference::Sine { amplitude: 1.0, freq: 1.0, offset: 0.0 };
+    let e = CanopenFile::parse(EXAMPLE).unwrap().use_loop_config(&lc2).unwrap_err();
+    assert!(e.to_string().contains("reference.kind"), "{e}");
 }

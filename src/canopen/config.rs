@@ -15,6 +15,7 @@ use super::cob;
 use super::pdo::{MapEntry, PdoMap};
 use crate::control::law::LawSpec;
 use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
+use crate::config::{LoopConfig, Reference};
 use crate::control::model::{PlantSpec, StateSpace};
 
 /// A config error naming the key.
@@ -219,27 +220,13 @@ pub struct LoopSection {
     /// Controller→actuator delay given to the law (its predictor), seconds.
     #[serde(default)]
     pub tau_ca: f64,
+    /// Feed-forward input added to the law's u (the reference's steady-state input), plant units.
+    #[serde(default)]
+    pub u_ff: f64,
 }
 
-/// `[loop.design]`: Cs given, or from LQR weights.
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DesignSection {
-    #[serde(default)]
-    pub method: Option<GainMethod>,
-    #[serde(default)]
-    pub q: Option<Vec<f64>>,
-    #[serde(default = "d_r")]
-    pub r: f64,
-    #[serde(default)]
-    pub cs: Option<Vec<f64>>,
-}
-
-impl Default for DesignSection {
-    fn default() -> Self {
-        DesignSection { method: None, q: None, r: 1.0, cs: None }
-    }
-}
+/// `[loop.design]`: the simulator's `[design]` (Cs given, or `method`, `q`, `r`).
+pub type DesignSection = crate::config::Design;
 
 fn d_iface() -> String {
     "vcan0".into()
@@ -288,9 +275,6 @@ fn d_revision() -> u32 {
 }
 fn d_name() -> String {
     "dsmc emulated CiA 402 drive".into()
-}
-fn d_r() -> f64 {
-    1.0
 }
 fn d_tpdos() -> Vec<PdoSpec> {
     vec![
@@ -457,6 +441,9 @@ impl CanopenFile {
             if !(l.h.is_finite() && l.h >= 0.001 && l.h <= 10.0) {
                 return Err(err("loop.h", format!("{} is out of range: 0.001..=10 s", l.h)));
             }
+            if !l.u_ff.is_finite() {
+                return Err(err("loop.u_ff", "must be finite"));
+            }
             if !(l.tau_ca.is_finite() && l.tau_ca >= 0.0 && l.tau_ca < 16.0 * l.h) {
                 return Err(err("loop.tau_ca", format!("{} must be >= 0 and < 16 h", l.tau_ca)));
             }
@@ -528,6 +515,36 @@ impl CanopenFile {
         self.pdos(&self.canopen.rpdo, "rpdo", false)
     }
 
+    /// Take the plant, h, design, law, reference and x0 from the project's
+    /// `LoopConfig` (the simulator's file) instead of `[loop]`. Only constant
+    /// set-points are supported: reference `none` or `step` (applied from the
+    /// start; its `at` is ignored), turned into the state set-point
+    /// x_ref · value and the feed-forward u_ref · value of the simulator's design.
+    pub fn use_loop_config(&mut self, lc: &LoopConfig) -> Result<(), ConfigError> {
+        let design = crate::sim::Design::new(lc).map_err(|e| err("loop", format!("{e:#}")))?;
+        let n = design.plant.n();
+        let (reference, u_ff) = match &lc.reference {
+            Reference::None => (None, 0.0),
+            Reference::Step { value, .. } => (Some(design.x_ref[..n].iter().map(|x| x * value).collect()), design.u_ref * value),
+            other => {
+                return Err(err("reference.kind", format!("{other:?}: the CANopen mode supports only `none` and `step` (a constant set-point)")));
+            }
+        };
+        if self.canopen.emulator.x0.is_none() && lc.plant.x0.len() == n {
+            self.canopen.emulator.x0 = Some(lc.plant.x0.clone());
+        }
+        self.loop_ = Some(LoopSection {
+            h: lc.timing.h,
+            plant: lc.plant.spec(),
+            design: lc.design.clone(),
+            law: lc.law.clone(),
+            reference,
+            tau_ca: 0.0,
+            u_ff,
+        });
+        self.validate()
+    }
+
     /// The `[loop]` section, required by the master and the emulator.
     pub fn loop_section(&self) -> Result<&LoopSection, ConfigError> {
         self.loop_.as_ref().ok_or_else(|| err("loop", "missing: the plant, h and law are needed (add a [loop] section)"))
@@ -543,15 +560,21 @@ impl CanopenFile {
             }
             return Ok(RowDVector::from_row_slice(cs));
         }
-        let q = l.design.q.clone().unwrap_or_else(|| vec![1.0; n]);
-        if q.len() != n || q.iter().any(|v| !v.is_finite() || *v < 0.0) {
-            return Err(err("loop.design.q", format!("must be {n} finite numbers >= 0 (the diagonal of Q)")));
-        }
+        let q = match &l.design.q {
+            None => q_diag(&vec![1.0; n]),
+            Some(w) => {
+                let rows = w.to_rows();
+                if rows.len() != n || rows.iter().any(|r| r.len() != n || r.iter().any(|v| !v.is_finite())) {
+                    return Err(err("loop.design.q", format!("must be the diagonal ({n} numbers) or {n}x{n} rows of finite numbers")));
+                }
+                nalgebra::DMatrix::from_fn(n, n, |i, j| rows[i][j])
+            }
+        };
         if !(l.design.r.is_finite() && l.design.r > 0.0) {
             return Err(err("loop.design.r", format!("{} must be > 0", l.design.r)));
         }
         let model = self.controlled_model(plant);
-        sliding_gain(&model, l.h, &q_diag(&q), l.design.r, l.design.method.unwrap_or(GainMethod::Dlqr))
+        sliding_gain(&model, l.h, &q, l.design.r, l.design.method.unwrap_or(GainMethod::Dlqr))
             .map_err(|e| err("loop.design", e.to_string()))
     }
 

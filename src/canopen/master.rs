@@ -97,6 +97,7 @@ pub struct MasterCore {
     law: Box<dyn Law>,
     reference: Vec<f64>,
     tau_ca: f64,
+    u_ff: f64,
     h: f64,
     sources: Vec<StateSource>,
     counts_per_rad: f64,
@@ -154,6 +155,7 @@ impl MasterCore {
             law,
             reference: l.reference.clone().unwrap_or_else(|| vec![0.0; n]),
             tau_ca: l.tau_ca,
+            u_ff: l.u_ff,
             h: l.h,
             sources: c.scaling.state.clone(),
             counts_per_rad: c.scaling.position_counts_per_rad,
@@ -306,7 +308,7 @@ impl MasterCore {
             let obs = Observation { k: self.k, x: &self.err, u_prev: None, tau_sc, tau_ca: self.tau_ca, lost: &[false] };
             match self.law.step(&obs) {
                 Ok(o) => {
-                    u = o.u;
+                    u = o.u + self.u_ff;
                     law_out = Some(o);
                 }
                 Err(_) => {

@@ -36,6 +36,10 @@ pub struct DriveArgs {
     /// CAN interface (default: canopen.iface from the file).
     #[arg(long = "canopen-iface", value_name = "IFACE")]
     pub iface: Option<String>,
+    /// Take plant, h, design, law, reference and x0 from this loop config (the
+    /// simulator's TOML) instead of the CANopen file's [loop].
+    #[arg(long = "canopen-loop", value_name = "LOOP_TOML")]
+    pub loop_config: Option<PathBuf>,
     /// Node id (default: canopen.node_id).
     #[arg(long = "canopen-node", value_name = "ID")]
     pub node_id: Option<u8>,
@@ -57,6 +61,10 @@ pub struct MasterArgs {
     /// CAN interface (default: canopen.iface from the file).
     #[arg(long = "canopen-iface", value_name = "IFACE")]
     pub iface: Option<String>,
+    /// Take plant, h, design, law and reference from this loop config (the
+    /// simulator's TOML) instead of the CANopen file's [loop].
+    #[arg(long = "canopen-loop", value_name = "LOOP_TOML")]
+    pub loop_config: Option<PathBuf>,
     /// Node id of the drive (default: canopen.node_id).
     #[arg(long = "canopen-node", value_name = "ID")]
     pub node_id: Option<u8>,
@@ -71,11 +79,18 @@ pub struct MasterArgs {
     pub nmt_stop: bool,
 }
 
-fn load(config: &Option<PathBuf>, node: Option<u8>) -> anyhow::Result<CanopenFile> {
+/// The CANopen file, with `[loop]` replaced by the loop config when one is given.
+/// (The one place that decides where the plant and law come from.)
+fn load(config: &Option<PathBuf>, loop_config: &Option<PathBuf>, node: Option<u8>) -> anyhow::Result<CanopenFile> {
     let Some(path) = config else {
         return Err(CliError::Config("--canopen FILE is required for the CANopen mode".into()).into());
     };
+    // ([loop] may be absent from the file when a loop config is given)
     let mut cfg = CanopenFile::load(path).map_err(|e| CliError::Config(e.to_string()))?;
+    if let Some(lp) = loop_config {
+        let lc = crate::config::LoopConfig::from_file(lp).map_err(|e| CliError::Config(e.to_string()))?;
+        cfg.use_loop_config(&lc).map_err(|e| CliError::Config(format!("{} with {}: {e}", path.display(), lp.display())))?;
+    }
     if let Some(n) = node {
         cfg.canopen.node_id = n;
         cfg.validate().map_err(|e| CliError::Config(format!("--canopen-node: {e}")))?;
@@ -145,7 +160,7 @@ pub fn run_drive(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<()> {
 
 /// [`run_drive`], returning the summary (for tests and embedding).
 pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveSummary> {
-    let cfg = load(&args.config, args.node_id)?;
+    let cfg = load(&args.config, &args.loop_config, args.node_id)?;
     let iface = args.iface.clone().unwrap_or_else(|| cfg.canopen.iface.clone());
     let mut core = DriveCore::from_config(&cfg).map_err(|e| CliError::Config(e.to_string()))?;
     let bus = open_bus(&iface, false, None)?;
@@ -409,7 +424,7 @@ impl Master<'_> {
 
 /// [`run_master`], returning the summary (for tests and embedding).
 pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<MasterSummary> {
-    let cfg = load(&args.config, args.node_id)?;
+    let cfg = load(&args.config, &args.loop_config, args.node_id)?;
     let iface = args.iface.clone().unwrap_or_else(|| cfg.canopen.iface.clone());
     let node = cfg.canopen.node_id;
     let h = cfg.loop_section().map_err(|e| CliError::Config(e.to_string()))?.h;
