@@ -28,7 +28,12 @@ impl Bench {
     fn with(cfg: CanopenFile) -> Bench {
         let drive = DriveCore::from_config(&cfg).expect("drive");
         let master = MasterCore::new(&cfg, law_from_config(&cfg).expect("law")).expect("master");
-        let mut b = Bench { drive, master, t: 1_700_000_000_000_000_000, events: Vec::new() };
+        let mut b = Bench {
+            drive,
+            master,
+            t: 1_700_000_000_000_000_000,
+            events: Vec::new(),
+        };
         let mut out = Vec::new();
         b.drive.boot(b.t, &mut out, &mut b.events);
         assert_eq!(out, vec![CoFrame::new(0x705, &[0])], "boot-up message");
@@ -37,7 +42,8 @@ impl Bench {
             let resp = b.deliver(CoFrame::new(cob::sdo_rx(5), &req));
             let sdo: Vec<_> = resp.iter().filter(|f| f.cob_id == cob::sdo_tx(5)).collect();
             assert_eq!(sdo.len(), 1, "{}: {resp:?}", wr.what);
-            check_download_response(wr.index, wr.sub, sdo[0].data()).unwrap_or_else(|e| panic!("{}: {e}", wr.what));
+            check_download_response(wr.index, wr.sub, sdo[0].data())
+                .unwrap_or_else(|e| panic!("{}: {e}", wr.what));
         }
         b.deliver(nmt_frame(NmtCommand::Start, 5));
         assert_eq!(b.drive.nmt_state(), NmtState::Operational);
@@ -92,12 +98,20 @@ fn master_enables_the_drive_and_the_dc_motor_converges_to_the_reference() {
     }
     assert_eq!(
         states,
-        vec![Some(State::SwitchOnDisabled), Some(State::ReadyToSwitchOn), Some(State::SwitchedOn), Some(State::OperationEnabled)]
+        vec![
+            Some(State::SwitchOnDisabled),
+            Some(State::ReadyToSwitchOn),
+            Some(State::SwitchedOn),
+            Some(State::OperationEnabled)
+        ]
     );
     let s = last.unwrap();
     // true state of the emulated plant, and what the master saw, both at θ = 1 rad
     let x = b.drive.x();
-    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    assert!(
+        (x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2,
+        "plant state {x:?}"
+    );
     assert!((s.x[1] - 1.0).abs() < 2e-3, "master view {:?}", s.x);
     // walk back to Switch on disabled
     b.master.set_goal(Goal::Disabled);
@@ -110,7 +124,12 @@ fn master_enables_the_drive_and_the_dc_motor_converges_to_the_reference() {
     }
     assert_eq!(
         back,
-        vec![Some(State::OperationEnabled), Some(State::SwitchedOn), Some(State::ReadyToSwitchOn), Some(State::SwitchOnDisabled)]
+        vec![
+            Some(State::OperationEnabled),
+            Some(State::SwitchedOn),
+            Some(State::ReadyToSwitchOn),
+            Some(State::SwitchOnDisabled)
+        ]
     );
     assert_eq!(b.drive.state(), State::SwitchOnDisabled);
 }
@@ -128,9 +147,15 @@ fn master_fail_safe_zero_command_on_lost_feedback_and_disable_on_lost_heartbeat(
     for k in 0..5 {
         sent.push(b.master.on_sync(b.t + k * h));
     }
-    assert!(sent[..3].iter().all(Vec::is_empty), "period of the last TPDOs + 2 misses: {sent:?}");
+    assert!(
+        sent[..3].iter().all(Vec::is_empty),
+        "period of the last TPDOs + 2 misses: {sent:?}"
+    );
     for frames in &sent[3..] {
-        assert_eq!(frames, &vec![CoFrame::new(0x205, &[0x0F, 0x00, 0x00, 0x00])]);
+        assert_eq!(
+            frames,
+            &vec![CoFrame::new(0x205, &[0x0F, 0x00, 0x00, 0x00])]
+        );
     }
     assert!(b.master.failsafe.tpdo_lost);
     // feedback returns: fail-safe ends with the first complete period
@@ -139,7 +164,10 @@ fn master_fail_safe_zero_command_on_lost_feedback_and_disable_on_lost_heartbeat(
     assert!(!b.master.failsafe.tpdo_lost);
     // heartbeat lost: disable voltage and zero, also in the steps
     b.master.failsafe.heartbeat_lost = true;
-    assert_eq!(b.master.on_sync(b.t), vec![CoFrame::new(0x205, &[0, 0, 0, 0])]);
+    assert_eq!(
+        b.master.on_sync(b.t),
+        vec![CoFrame::new(0x205, &[0, 0, 0, 0])]
+    );
     let s = b.period(h).unwrap();
     assert_eq!((s.controlword, s.target, s.u), (0, 0, 0.0));
     assert_eq!(b.drive.state(), State::SwitchOnDisabled);
@@ -151,10 +179,18 @@ fn master_fail_safe_zero_command_on_lost_feedback_and_disable_on_lost_heartbeat(
 fn csv_mode_converges_through_the_drive_velocity_loop() {
     let text = EXAMPLE
         .replacen("mode = \"cst\"", "mode = \"csv\"", 1)
-        .replacen("map = [\"controlword\", \"target-torque\"]", "map = [\"controlword\", \"target-velocity\"]", 1)
+        .replacen(
+            "map = [\"controlword\", \"target-torque\"]",
+            "map = [\"controlword\", \"target-velocity\"]",
+            1,
+        )
         .replacen("u_max = 1500.0", "u_max = 20.0", 1);
     let mut b = Bench::new(&text);
-    assert_eq!(b.drive.od().value(0x6061, 0), Some(9), "configured to CSV by SDO");
+    assert_eq!(
+        b.drive.od().value(0x6061, 0),
+        Some(9),
+        "configured to CSV by SDO"
+    );
     let mut last = None;
     for _ in 0..300 {
         last = b.period(10 * MS);
@@ -162,7 +198,10 @@ fn csv_mode_converges_through_the_drive_velocity_loop() {
     let s = last.unwrap();
     assert_eq!(s.state, Some(State::OperationEnabled));
     let x = b.drive.x();
-    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    assert!(
+        (x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2,
+        "plant state {x:?}"
+    );
     // the RPDO carries a velocity set-point in counts/s, not a torque
     assert_eq!(b.drive.od().value(0x6071, 0), Some(0));
 }
@@ -170,12 +209,20 @@ fn csv_mode_converges_through_the_drive_velocity_loop() {
 #[test]
 fn plant_and_law_from_the_simulator_loop_config() {
     // the thesis ch.4 DC-motor config of the simulator: h = 30 ms, printed Cs, psi = 1500, step to 1
-    let lc = dsmc_can::config::LoopConfig::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/ch4_dc_motor_bartoszewicz.toml")).expect("loop config");
+    let lc = dsmc_can::config::LoopConfig::from_file(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/ch4_dc_motor_bartoszewicz.toml"
+    ))
+    .expect("loop config");
     let mut cfg = CanopenFile::parse(EXAMPLE).unwrap();
     cfg.use_loop_config(&lc).expect("combined");
     let l = cfg.loop_section().unwrap();
     assert_eq!(l.h, 0.03);
-    assert_eq!(l.reference.as_deref(), Some(&[0.0, 1.0][..]), "step 1 on y = theta");
+    assert_eq!(
+        l.reference.as_deref(),
+        Some(&[0.0, 1.0][..]),
+        "step 1 on y = theta"
+    );
     let mut b = Bench::with(cfg);
     let mut last = None;
     for _ in 0..200 {
@@ -183,10 +230,20 @@ fn plant_and_law_from_the_simulator_loop_config() {
     }
     assert_eq!(last.unwrap().state, Some(State::OperationEnabled));
     let x = b.drive.x();
-    assert!((x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2, "plant state {x:?}");
+    assert!(
+        (x[1] - 1.0).abs() < 2e-3 && x[0].abs() < 2e-2,
+        "plant state {x:?}"
+    );
     // a time-varying reference is refused with the key named
     let mut lc2 = lc.clone();
-    lc2.reference = dsmc_can::config::Reference::Sine { amplitude: 1.0, freq: 1.0, offset: 0.0 };
-    let e = CanopenFile::parse(EXAMPLE).unwrap().use_loop_config(&lc2).unwrap_err();
+    lc2.reference = dsmc_can::config::Reference::Sine {
+        amplitude: 1.0,
+        freq: 1.0,
+        offset: 0.0,
+    };
+    let e = CanopenFile::parse(EXAMPLE)
+        .unwrap()
+        .use_loop_config(&lc2)
+        .unwrap_err();
     assert!(e.to_string().contains("reference.kind"), "{e}");
 }

@@ -4,13 +4,21 @@
 //! timeouts, NMT, the CiA 402 state machine for every command, statusword
 //! decoding, config validation, and the EDS (parsed by python `canopen`).
 
-use dsmc_can::canopen::cia402::{self, Command, Goal, State, StateMachine, Statusword, controlword_toward, cw, decode_controlword, decode_statusword};
+use dsmc_can::canopen::cia402::{
+    self, Command, Goal, State, StateMachine, Statusword, controlword_toward, cw,
+    decode_controlword, decode_statusword,
+};
 use dsmc_can::canopen::config::{CanopenFile, object_by_name};
 use dsmc_can::canopen::drive::{DriveCore, DriveEvent, default_identity, eds};
-use dsmc_can::canopen::nmt::{self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer, NmtCommand, NmtEffect, NmtState};
+use dsmc_can::canopen::nmt::{
+    self, HeartbeatConsumer, HeartbeatEvent, HeartbeatProducer, NmtCommand, NmtEffect, NmtState,
+};
 use dsmc_can::canopen::od::{Access, DataType, ObjectDictionary};
 use dsmc_can::canopen::pdo::{MapEntry, MapError, PdoMap, le_value};
-use dsmc_can::canopen::sdo::{AbortCode, SdoRequest, SdoResponse, Upload, UploadStep, check_download_response, download_request};
+use dsmc_can::canopen::sdo::{
+    AbortCode, SdoRequest, SdoResponse, Upload, UploadStep, check_download_response,
+    download_request,
+};
 use dsmc_can::canopen::{CoFrame, Service, cob, emcy_code, parse_emcy, service, sync_frame};
 
 const EXAMPLE: &str = include_str!("../examples/canopen-drive.toml");
@@ -22,31 +30,89 @@ const MS: i64 = 1_000_000;
 #[test]
 fn sdo_expedited_download_bytes_match_cia301() {
     // 0x23 = ccs 1, n = 0, e = 1, s = 1: four bytes; 0x2F: one byte (n = 3); 0x2B: two bytes
-    assert_eq!(download_request(0x1017, 0, &[0xE8, 0x03]).unwrap(), [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0, 0]);
-    assert_eq!(download_request(0x6060, 0, &[10]).unwrap(), [0x2F, 0x60, 0x60, 0x00, 10, 0, 0, 0]);
-    assert_eq!(download_request(0x1400, 1, &0x8000_0205u32.to_le_bytes()).unwrap(), [0x23, 0x00, 0x14, 0x01, 0x05, 0x02, 0x00, 0x80]);
+    assert_eq!(
+        download_request(0x1017, 0, &[0xE8, 0x03]).unwrap(),
+        [0x2B, 0x17, 0x10, 0x00, 0xE8, 0x03, 0, 0]
+    );
+    assert_eq!(
+        download_request(0x6060, 0, &[10]).unwrap(),
+        [0x2F, 0x60, 0x60, 0x00, 10, 0, 0, 0]
+    );
+    assert_eq!(
+        download_request(0x1400, 1, &0x8000_0205u32.to_le_bytes()).unwrap(),
+        [0x23, 0x00, 0x14, 0x01, 0x05, 0x02, 0x00, 0x80]
+    );
     assert_eq!(download_request(0x1400, 1, &[1, 2, 3]).unwrap()[0], 0x27);
     assert!(download_request(0x1008, 0, &[1, 2, 3, 4, 5]).is_err());
     assert!(download_request(0x1008, 0, &[]).is_err());
     // upload request and responses
-    assert_eq!(SdoRequest::InitUpload { index: 0x1018, sub: 1 }.encode(), [0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]);
-    let r = SdoResponse::UploadExpedited { index: 0x6041, sub: 0, len: 2, data: [0x37, 0x02, 0, 0] }.encode();
+    assert_eq!(
+        SdoRequest::InitUpload {
+            index: 0x1018,
+            sub: 1
+        }
+        .encode(),
+        [0x40, 0x18, 0x10, 0x01, 0, 0, 0, 0]
+    );
+    let r = SdoResponse::UploadExpedited {
+        index: 0x6041,
+        sub: 0,
+        len: 2,
+        data: [0x37, 0x02, 0, 0],
+    }
+    .encode();
     assert_eq!(r, [0x4B, 0x41, 0x60, 0x00, 0x37, 0x02, 0, 0]);
-    assert_eq!(SdoResponse::DownloadAck { index: 0x6060, sub: 0 }.encode(), [0x60, 0x60, 0x60, 0, 0, 0, 0, 0]);
-    assert_eq!(SdoResponse::UploadSegmented { index: 0x1008, sub: 0, size: 27 }.encode(), [0x41, 0x08, 0x10, 0, 27, 0, 0, 0]);
+    assert_eq!(
+        SdoResponse::DownloadAck {
+            index: 0x6060,
+            sub: 0
+        }
+        .encode(),
+        [0x60, 0x60, 0x60, 0, 0, 0, 0, 0]
+    );
+    assert_eq!(
+        SdoResponse::UploadSegmented {
+            index: 0x1008,
+            sub: 0,
+            size: 27
+        }
+        .encode(),
+        [0x41, 0x08, 0x10, 0, 27, 0, 0, 0]
+    );
     // segment: toggle 1, 3 bytes (n = 4), last: 0b0001_1001
-    let seg = SdoResponse::UploadSegment { toggle: true, last: true, len: 3, data: *b"abc\0\0\0\0" }.encode();
+    let seg = SdoResponse::UploadSegment {
+        toggle: true,
+        last: true,
+        len: 3,
+        data: *b"abc\0\0\0\0",
+    }
+    .encode();
     assert_eq!(seg[0], 0x19);
     assert_eq!(SdoRequest::UploadSegment { toggle: true }.encode()[0], 0x70);
 }
 
 #[test]
 fn sdo_abort_frame_and_code_descriptions() {
-    let a = SdoResponse::Abort { index: 0x6060, sub: 0, code: AbortCode::INVALID_VALUE }.encode();
+    let a = SdoResponse::Abort {
+        index: 0x6060,
+        sub: 0,
+        code: AbortCode::INVALID_VALUE,
+    }
+    .encode();
     assert_eq!(a, [0x80, 0x60, 0x60, 0x00, 0x30, 0x00, 0x09, 0x06]);
-    assert_eq!(SdoResponse::decode(&a).unwrap(), SdoResponse::Abort { index: 0x6060, sub: 0, code: AbortCode(0x0609_0030) });
+    assert_eq!(
+        SdoResponse::decode(&a).unwrap(),
+        SdoResponse::Abort {
+            index: 0x6060,
+            sub: 0,
+            code: AbortCode(0x0609_0030)
+        }
+    );
     let e = check_download_response(0x6060, 0, &a).unwrap_err();
-    assert!(e.to_string().contains("0x06090030") && e.to_string().contains("invalid value"), "{e}");
+    assert!(
+        e.to_string().contains("0x06090030") && e.to_string().contains("invalid value"),
+        "{e}"
+    );
     for (code, words) in [
         (AbortCode::NO_OBJECT, "does not exist"),
         (AbortCode::READ_ONLY, "read only"),
@@ -65,30 +131,80 @@ fn sdo_abort_frame_and_code_descriptions() {
     assert!(SdoResponse::decode(&[0x60, 0, 0]).is_err());
     assert!(SdoRequest::decode(&[0xE0, 0, 0, 0, 0, 0, 0, 0]).is_err());
     // response for another object is a protocol error
-    let ack = SdoResponse::DownloadAck { index: 0x6061, sub: 0 }.encode();
+    let ack = SdoResponse::DownloadAck {
+        index: 0x6061,
+        sub: 0,
+    }
+    .encode();
     assert!(check_download_response(0x6060, 0, &ack).is_err());
 }
 
 #[test]
 fn sdo_request_and_response_round_trip() {
     let reqs = [
-        SdoRequest::InitDownload { index: 0x2000, sub: 3, expedited: true, size: Some(2), data: [1, 2, 0, 0] },
-        SdoRequest::InitDownload { index: 0x2000, sub: 3, expedited: false, size: Some(100), data: 100u32.to_le_bytes() },
-        SdoRequest::DownloadSegment { toggle: true, last: false, len: 7, data: [1, 2, 3, 4, 5, 6, 7] },
-        SdoRequest::InitUpload { index: 0x1008, sub: 0 },
+        SdoRequest::InitDownload {
+            index: 0x2000,
+            sub: 3,
+            expedited: true,
+            size: Some(2),
+            data: [1, 2, 0, 0],
+        },
+        SdoRequest::InitDownload {
+            index: 0x2000,
+            sub: 3,
+            expedited: false,
+            size: Some(100),
+            data: 100u32.to_le_bytes(),
+        },
+        SdoRequest::DownloadSegment {
+            toggle: true,
+            last: false,
+            len: 7,
+            data: [1, 2, 3, 4, 5, 6, 7],
+        },
+        SdoRequest::InitUpload {
+            index: 0x1008,
+            sub: 0,
+        },
         SdoRequest::UploadSegment { toggle: false },
-        SdoRequest::Abort { index: 1, sub: 2, code: AbortCode::TIMEOUT },
+        SdoRequest::Abort {
+            index: 1,
+            sub: 2,
+            code: AbortCode::TIMEOUT,
+        },
     ];
     for r in reqs {
         assert_eq!(SdoRequest::decode(&r.encode()).unwrap(), r);
     }
     let resps = [
-        SdoResponse::DownloadAck { index: 0x1400, sub: 1 },
+        SdoResponse::DownloadAck {
+            index: 0x1400,
+            sub: 1,
+        },
         SdoResponse::DownloadSegmentAck { toggle: true },
-        SdoResponse::UploadExpedited { index: 0x1018, sub: 1, len: 4, data: [1, 2, 3, 4] },
-        SdoResponse::UploadExpedited { index: 0x6061, sub: 0, len: 1, data: [10, 0, 0, 0] },
-        SdoResponse::UploadSegmented { index: 0x1008, sub: 0, size: 9 },
-        SdoResponse::UploadSegment { toggle: false, last: false, len: 7, data: *b"abcdefg" },
+        SdoResponse::UploadExpedited {
+            index: 0x1018,
+            sub: 1,
+            len: 4,
+            data: [1, 2, 3, 4],
+        },
+        SdoResponse::UploadExpedited {
+            index: 0x6061,
+            sub: 0,
+            len: 1,
+            data: [10, 0, 0, 0],
+        },
+        SdoResponse::UploadSegmented {
+            index: 0x1008,
+            sub: 0,
+            size: 9,
+        },
+        SdoResponse::UploadSegment {
+            toggle: false,
+            last: false,
+            len: 7,
+            data: *b"abcdefg",
+        },
     ];
     for r in resps {
         assert_eq!(SdoResponse::decode(&r.encode()).unwrap(), r);
@@ -139,15 +255,34 @@ fn abort_of(resp: [u8; 8]) -> Option<AbortCode> {
 fn sdo_server_reads_identity_and_device_name_segmented() {
     let (mut d, _) = drive();
     let id = default_identity();
-    assert_eq!(upload(&mut d, 0x1018, 1).unwrap(), id.vendor_id.to_le_bytes());
-    assert_eq!(upload(&mut d, 0x1018, 2).unwrap(), id.product_code.to_le_bytes());
-    assert_eq!(upload(&mut d, 0x1000, 0).unwrap(), 0x0002_0192u32.to_le_bytes());
+    assert_eq!(
+        upload(&mut d, 0x1018, 1).unwrap(),
+        id.vendor_id.to_le_bytes()
+    );
+    assert_eq!(
+        upload(&mut d, 0x1018, 2).unwrap(),
+        id.product_code.to_le_bytes()
+    );
+    assert_eq!(
+        upload(&mut d, 0x1000, 0).unwrap(),
+        0x0002_0192u32.to_le_bytes()
+    );
     // 27 bytes: initiate response with size, then 4 segments with alternating toggles
     let name = upload(&mut d, 0x1008, 0).unwrap();
     assert_eq!(String::from_utf8(name).unwrap(), id.device_name);
-    let init = sdo(&mut d, SdoRequest::InitUpload { index: 0x1008, sub: 0 }.encode());
+    let init = sdo(
+        &mut d,
+        SdoRequest::InitUpload {
+            index: 0x1008,
+            sub: 0,
+        }
+        .encode(),
+    );
     assert_eq!(init[0], 0x41);
-    assert_eq!(u32::from_le_bytes([init[4], init[5], init[6], init[7]]) as usize, id.device_name.len());
+    assert_eq!(
+        u32::from_le_bytes([init[4], init[5], init[6], init[7]]) as usize,
+        id.device_name.len()
+    );
     // wrong toggle on the first segment: abort 0x05030000
     let bad = sdo(&mut d, SdoRequest::UploadSegment { toggle: true }.encode());
     assert_eq!(abort_of(bad), Some(AbortCode::TOGGLE));
@@ -159,35 +294,91 @@ fn sdo_server_reads_identity_and_device_name_segmented() {
 #[test]
 fn sdo_server_abort_codes() {
     let (mut d, _) = drive();
-    let up = |d: &mut DriveCore, i, s| abort_of(sdo(d, SdoRequest::InitUpload { index: i, sub: s }.encode()));
-    let down = |d: &mut DriveCore, i, s, v: &[u8]| abort_of(sdo(d, download_request(i, s, v).unwrap()));
+    let up = |d: &mut DriveCore, i, s| {
+        abort_of(sdo(d, SdoRequest::InitUpload { index: i, sub: s }.encode()))
+    };
+    let down =
+        |d: &mut DriveCore, i, s, v: &[u8]| abort_of(sdo(d, download_request(i, s, v).unwrap()));
     assert_eq!(up(&mut d, 0x2345, 0), Some(AbortCode::NO_OBJECT));
     assert_eq!(up(&mut d, 0x1018, 9), Some(AbortCode::NO_SUB_INDEX));
-    assert_eq!(down(&mut d, 0x1018, 1, &[1, 2, 3, 4]), Some(AbortCode::READ_ONLY));
+    assert_eq!(
+        down(&mut d, 0x1018, 1, &[1, 2, 3, 4]),
+        Some(AbortCode::READ_ONLY)
+    );
     assert_eq!(down(&mut d, 0x6041, 0, &[1, 2]), Some(AbortCode::READ_ONLY));
-    assert_eq!(down(&mut d, 0x6040, 0, &[1, 2, 3, 4]), Some(AbortCode::LENGTH_TOO_HIGH));
-    assert_eq!(down(&mut d, 0x6040, 0, &[1]), Some(AbortCode::LENGTH_TOO_LOW));
-    assert_eq!(down(&mut d, 0x6060, 0, &[3]), Some(AbortCode::INVALID_VALUE), "profile position is not supported");
-    assert_eq!(down(&mut d, 0x6007, 0, &[9, 0]), Some(AbortCode::VALUE_TOO_HIGH));
+    assert_eq!(
+        down(&mut d, 0x6040, 0, &[1, 2, 3, 4]),
+        Some(AbortCode::LENGTH_TOO_HIGH)
+    );
+    assert_eq!(
+        down(&mut d, 0x6040, 0, &[1]),
+        Some(AbortCode::LENGTH_TOO_LOW)
+    );
+    assert_eq!(
+        down(&mut d, 0x6060, 0, &[3]),
+        Some(AbortCode::INVALID_VALUE),
+        "profile position is not supported"
+    );
+    assert_eq!(
+        down(&mut d, 0x6007, 0, &[9, 0]),
+        Some(AbortCode::VALUE_TOO_HIGH)
+    );
     // mapping a valid PDO is refused; PDO too long; not mappable
     assert_eq!(down(&mut d, 0x1A00, 0, &[0]), Some(AbortCode::DEVICE_STATE));
     assert_eq!(down(&mut d, 0x1800, 1, &0x8000_0185u32.to_le_bytes()), None);
     assert_eq!(down(&mut d, 0x1A00, 0, &[0]), None);
     for s in 1..=3u8 {
-        assert_eq!(down(&mut d, 0x1A00, s, &MapEntry::new(0x6064, 0, 32).to_u32().to_le_bytes()), None);
+        assert_eq!(
+            down(
+                &mut d,
+                0x1A00,
+                s,
+                &MapEntry::new(0x6064, 0, 32).to_u32().to_le_bytes()
+            ),
+            None
+        );
     }
-    assert_eq!(down(&mut d, 0x1A00, 0, &[3]), Some(AbortCode::PDO_TOO_LONG), "96 bits");
-    assert_eq!(down(&mut d, 0x1A00, 1, &MapEntry::new(0x1017, 0, 16).to_u32().to_le_bytes()), None);
+    assert_eq!(
+        down(&mut d, 0x1A00, 0, &[3]),
+        Some(AbortCode::PDO_TOO_LONG),
+        "96 bits"
+    );
+    assert_eq!(
+        down(
+            &mut d,
+            0x1A00,
+            1,
+            &MapEntry::new(0x1017, 0, 16).to_u32().to_le_bytes()
+        ),
+        None
+    );
     assert_eq!(down(&mut d, 0x1A00, 0, &[1]), Some(AbortCode::NOT_MAPPABLE));
-    assert_eq!(down(&mut d, 0x1A00, 1, &MapEntry::new(0x6041, 0, 32).to_u32().to_le_bytes()), None);
-    assert_eq!(down(&mut d, 0x1A00, 0, &[1]), Some(AbortCode::INCOMPATIBLE), "32 bits of a 16-bit object");
+    assert_eq!(
+        down(
+            &mut d,
+            0x1A00,
+            1,
+            &MapEntry::new(0x6041, 0, 32).to_u32().to_le_bytes()
+        ),
+        None
+    );
+    assert_eq!(
+        down(&mut d, 0x1A00, 0, &[1]),
+        Some(AbortCode::INCOMPATIBLE),
+        "32 bits of a 16-bit object"
+    );
     // a legal write changes the mode display at once
     assert_eq!(down(&mut d, 0x6060, 0, &[9]), None);
     assert_eq!(upload(&mut d, 0x6061, 0).unwrap(), vec![9]);
     // malformed frames are answered, counted, never a panic
     let mut out = Vec::new();
     let mut ev = Vec::new();
-    d.handle(&CoFrame::new(cob::sdo_rx(5), &[0x40, 0x18]), T0, &mut out, &mut ev);
+    d.handle(
+        &CoFrame::new(cob::sdo_rx(5), &[0x40, 0x18]),
+        T0,
+        &mut out,
+        &mut ev,
+    );
     assert_eq!(out.len(), 1);
     assert_eq!(abort_of(out[0].data), Some(AbortCode::BAD_COMMAND));
 }
@@ -196,17 +387,49 @@ fn sdo_server_abort_codes() {
 fn sdo_server_segmented_download_and_stopped_node_is_silent() {
     let (mut d, _) = drive();
     // segmented download of 2 bytes into 0x1017 (legal, if unusual)
-    let init = SdoRequest::InitDownload { index: 0x1017, sub: 0, expedited: false, size: Some(2), data: 2u32.to_le_bytes() };
-    assert_eq!(SdoResponse::decode(&sdo(&mut d, init.encode())).unwrap(), SdoResponse::DownloadAck { index: 0x1017, sub: 0 });
-    let seg = SdoRequest::DownloadSegment { toggle: false, last: true, len: 2, data: [0xF4, 0x01, 0, 0, 0, 0, 0] };
-    assert_eq!(SdoResponse::decode(&sdo(&mut d, seg.encode())).unwrap(), SdoResponse::DownloadSegmentAck { toggle: false });
+    let init = SdoRequest::InitDownload {
+        index: 0x1017,
+        sub: 0,
+        expedited: false,
+        size: Some(2),
+        data: 2u32.to_le_bytes(),
+    };
+    assert_eq!(
+        SdoResponse::decode(&sdo(&mut d, init.encode())).unwrap(),
+        SdoResponse::DownloadAck {
+            index: 0x1017,
+            sub: 0
+        }
+    );
+    let seg = SdoRequest::DownloadSegment {
+        toggle: false,
+        last: true,
+        len: 2,
+        data: [0xF4, 0x01, 0, 0, 0, 0, 0],
+    };
+    assert_eq!(
+        SdoResponse::decode(&sdo(&mut d, seg.encode())).unwrap(),
+        SdoResponse::DownloadSegmentAck { toggle: false }
+    );
     assert_eq!(d.od().value(0x1017, 0), Some(500));
     // NMT stop: SDO is not served
     let mut out = Vec::new();
     let mut ev = Vec::new();
     d.handle(&nmt::nmt_frame(NmtCommand::Stop, 5), T0, &mut out, &mut ev);
     out.clear();
-    d.handle(&CoFrame::new(cob::sdo_rx(5), &SdoRequest::InitUpload { index: 0x1000, sub: 0 }.encode()), T0, &mut out, &mut ev);
+    d.handle(
+        &CoFrame::new(
+            cob::sdo_rx(5),
+            &SdoRequest::InitUpload {
+                index: 0x1000,
+                sub: 0,
+            }
+            .encode(),
+        ),
+        T0,
+        &mut out,
+        &mut ev,
+    );
     assert!(out.iter().all(|f| f.cob_id != cob::sdo_tx(5)), "{out:?}");
 }
 
@@ -215,16 +438,47 @@ fn sdo_server_segmented_download_and_stopped_node_is_silent() {
 #[test]
 fn pdo_mapping_pack_unpack() {
     let mut od = ObjectDictionary::new();
-    od.add(0x6041, 0, "Statusword", DataType::Unsigned16, Access::Ro, true, 0x0637);
-    od.add(0x6064, 0, "Position", DataType::Integer32, Access::Ro, true, -123_456);
+    od.add(
+        0x6041,
+        0,
+        "Statusword",
+        DataType::Unsigned16,
+        Access::Ro,
+        true,
+        0x0637,
+    );
+    od.add(
+        0x6064,
+        0,
+        "Position",
+        DataType::Integer32,
+        Access::Ro,
+        true,
+        -123_456,
+    );
     od.add(0x6061, 0, "Mode", DataType::Integer8, Access::Ro, true, -1);
-    od.add(0x1017, 0, "Heartbeat", DataType::Unsigned16, Access::Rw, false, 0);
-    let map = PdoMap::new(&[MapEntry::new(0x6041, 0, 16), MapEntry::new(0x6064, 0, 32), MapEntry::new(0x6061, 0, 8)]);
+    od.add(
+        0x1017,
+        0,
+        "Heartbeat",
+        DataType::Unsigned16,
+        Access::Rw,
+        false,
+        0,
+    );
+    let map = PdoMap::new(&[
+        MapEntry::new(0x6041, 0, 16),
+        MapEntry::new(0x6064, 0, 32),
+        MapEntry::new(0x6061, 0, 8),
+    ]);
     map.validate(&od).unwrap();
     let (data, n) = map.pack(&od);
     assert_eq!(n, 7);
     let pos = (-123_456i32).to_le_bytes();
-    assert_eq!(&data[..7], &[0x37, 0x06, pos[0], pos[1], pos[2], pos[3], 0xFF]);
+    assert_eq!(
+        &data[..7],
+        &[0x37, 0x06, pos[0], pos[1], pos[2], pos[3], 0xFF]
+    );
     let parts = map.unpack(&data[..7]).unwrap();
     assert_eq!(le_value(parts[0].1, false), 0x0637);
     assert_eq!(le_value(parts[1].1, true), -123_456);
@@ -235,19 +489,41 @@ fn pdo_mapping_pack_unpack() {
     assert_eq!(map.unpack(&data).unwrap().len(), 3);
     // entry encoding 0xIIIISSBB
     assert_eq!(MapEntry::new(0x6064, 0, 32).to_u32(), 0x6064_0020);
-    assert_eq!(MapEntry::from_u32(0x6071_0010), MapEntry::new(0x6071, 0, 16));
+    assert_eq!(
+        MapEntry::from_u32(0x6071_0010),
+        MapEntry::new(0x6071, 0, 16)
+    );
     // invalid mappings
-    let too_long = PdoMap::new(&[MapEntry::new(0x6064, 0, 32), MapEntry::new(0x6064, 0, 32), MapEntry::new(0x6041, 0, 16)]);
+    let too_long = PdoMap::new(&[
+        MapEntry::new(0x6064, 0, 32),
+        MapEntry::new(0x6064, 0, 32),
+        MapEntry::new(0x6041, 0, 16),
+    ]);
     assert_eq!(too_long.validate(&od), Err(MapError::TooLong(80)));
-    assert!(matches!(PdoMap::new(&[MapEntry::new(0x1017, 0, 16)]).validate(&od), Err(MapError::NotMappable(_))));
-    assert!(matches!(PdoMap::new(&[MapEntry::new(0x6041, 0, 12)]).validate(&od), Err(MapError::Unaligned(_))));
-    assert!(matches!(PdoMap::new(&[MapEntry::new(0x7000, 0, 8)]).validate(&od), Err(MapError::Missing(_))));
+    assert!(matches!(
+        PdoMap::new(&[MapEntry::new(0x1017, 0, 16)]).validate(&od),
+        Err(MapError::NotMappable(_))
+    ));
+    assert!(matches!(
+        PdoMap::new(&[MapEntry::new(0x6041, 0, 12)]).validate(&od),
+        Err(MapError::Unaligned(_))
+    ));
+    assert!(matches!(
+        PdoMap::new(&[MapEntry::new(0x7000, 0, 8)]).validate(&od),
+        Err(MapError::Missing(_))
+    ));
     // master-side packing from values
     let rp = PdoMap::new(&[MapEntry::new(0x6040, 0, 16), MapEntry::new(0x6071, 0, 16)]);
     let (d2, n2) = rp.pack_with(|e| if e.index == 0x6040 { 0x0F } else { -250 });
     assert_eq!(&d2[..n2], &[0x0F, 0x00, 0x06, 0xFF]);
-    assert_eq!(object_by_name("0x6064:00:32"), Some(MapEntry::new(0x6064, 0, 32)));
-    assert_eq!(object_by_name("target-torque"), Some(MapEntry::new(0x6071, 0, 16)));
+    assert_eq!(
+        object_by_name("0x6064:00:32"),
+        Some(MapEntry::new(0x6064, 0, 32))
+    );
+    assert_eq!(
+        object_by_name("target-torque"),
+        Some(MapEntry::new(0x6071, 0, 16))
+    );
     assert_eq!(object_by_name("nope"), None);
 }
 
@@ -256,16 +532,41 @@ fn pdo_mapping_pack_unpack() {
 #[test]
 fn nmt_frames_and_slave_effects() {
     assert_eq!(nmt::nmt_frame(NmtCommand::Start, 5).data(), &[0x01, 0x05]);
-    assert_eq!(nmt::nmt_frame(NmtCommand::ResetNode, 0).data(), &[0x81, 0x00]);
-    assert_eq!(nmt::parse_nmt(&[0x80, 0]), Ok((NmtCommand::EnterPreOperational, 0)));
+    assert_eq!(
+        nmt::nmt_frame(NmtCommand::ResetNode, 0).data(),
+        &[0x81, 0x00]
+    );
+    assert_eq!(
+        nmt::parse_nmt(&[0x80, 0]),
+        Ok((NmtCommand::EnterPreOperational, 0))
+    );
     assert!(nmt::parse_nmt(&[0x03, 5]).is_err());
     assert!(nmt::parse_nmt(&[0x01]).is_err());
-    assert_eq!(nmt::slave_apply(5, NmtCommand::Start, 6), NmtEffect::NotForUs);
-    assert_eq!(nmt::slave_apply(5, NmtCommand::Start, 0), NmtEffect::State(NmtState::Operational));
-    assert_eq!(nmt::slave_apply(5, NmtCommand::Stop, 5), NmtEffect::State(NmtState::Stopped));
-    assert_eq!(nmt::slave_apply(5, NmtCommand::ResetCommunication, 5), NmtEffect::ResetCommunication);
-    assert_eq!(nmt::heartbeat_frame(5, NmtState::PreOperational), CoFrame::new(0x705, &[0x7F]));
-    assert_eq!(nmt::parse_heartbeat(&[0x85]), Ok(NmtState::Operational), "toggle bit masked");
+    assert_eq!(
+        nmt::slave_apply(5, NmtCommand::Start, 6),
+        NmtEffect::NotForUs
+    );
+    assert_eq!(
+        nmt::slave_apply(5, NmtCommand::Start, 0),
+        NmtEffect::State(NmtState::Operational)
+    );
+    assert_eq!(
+        nmt::slave_apply(5, NmtCommand::Stop, 5),
+        NmtEffect::State(NmtState::Stopped)
+    );
+    assert_eq!(
+        nmt::slave_apply(5, NmtCommand::ResetCommunication, 5),
+        NmtEffect::ResetCommunication
+    );
+    assert_eq!(
+        nmt::heartbeat_frame(5, NmtState::PreOperational),
+        CoFrame::new(0x705, &[0x7F])
+    );
+    assert_eq!(
+        nmt::parse_heartbeat(&[0x85]),
+        Ok(NmtState::Operational),
+        "toggle bit masked"
+    );
     assert!(nmt::parse_heartbeat(&[0x33]).is_err());
     assert_eq!(sync_frame(None).data(), &[] as &[u8]);
     assert_eq!(sync_frame(Some(7)).data(), &[7]);
@@ -281,9 +582,17 @@ fn drive_nmt_reset_sends_boot_up_and_restores_factory_mapping() {
     let (mut d, _) = drive();
     let mut out = Vec::new();
     let mut ev = Vec::new();
-    sdo(&mut d, download_request(0x1800, 1, &0xC000_0185u32.to_le_bytes()).unwrap());
+    sdo(
+        &mut d,
+        download_request(0x1800, 1, &0xC000_0185u32.to_le_bytes()).unwrap(),
+    );
     assert_eq!(d.od().value(0x1800, 1), Some(0xC000_0185));
-    d.handle(&nmt::nmt_frame(NmtCommand::ResetCommunication, 0), T0, &mut out, &mut ev);
+    d.handle(
+        &nmt::nmt_frame(NmtCommand::ResetCommunication, 0),
+        T0,
+        &mut out,
+        &mut ev,
+    );
     assert_eq!(out.first(), Some(&CoFrame::new(0x705, &[0])), "boot-up");
     assert_eq!(d.nmt_state(), NmtState::PreOperational);
     assert_eq!(d.od().value(0x1800, 1), Some(0x4000_0185));
@@ -294,21 +603,48 @@ fn heartbeat_consumer_times_out_once_and_recovers() {
     let mut c = HeartbeatConsumer::start(300, T0);
     assert_eq!(c.check(T0 + 299 * MS), None);
     // never heard: times out from the start
-    assert!(matches!(c.check(T0 + 301 * MS), Some(HeartbeatEvent::Timeout { last_state: None, .. })));
+    assert!(matches!(
+        c.check(T0 + 301 * MS),
+        Some(HeartbeatEvent::Timeout {
+            last_state: None,
+            ..
+        })
+    ));
     assert_eq!(c.check(T0 + 900 * MS), None, "reported once");
-    assert_eq!(c.on_heartbeat(NmtState::PreOperational, T0 + 1000 * MS), Some(HeartbeatEvent::Alive(NmtState::PreOperational)));
+    assert_eq!(
+        c.on_heartbeat(NmtState::PreOperational, T0 + 1000 * MS),
+        Some(HeartbeatEvent::Alive(NmtState::PreOperational))
+    );
     assert!(c.alive());
-    assert_eq!(c.on_heartbeat(NmtState::PreOperational, T0 + 1100 * MS), None);
+    assert_eq!(
+        c.on_heartbeat(NmtState::PreOperational, T0 + 1100 * MS),
+        None
+    );
     assert_eq!(
         c.on_heartbeat(NmtState::Operational, T0 + 1200 * MS),
-        Some(HeartbeatEvent::StateChanged { from: NmtState::PreOperational, to: NmtState::Operational })
+        Some(HeartbeatEvent::StateChanged {
+            from: NmtState::PreOperational,
+            to: NmtState::Operational
+        })
     );
     assert_eq!(c.check(T0 + 1500 * MS), None, "300 ms exactly is not late");
     let e = c.check(T0 + 1501 * MS);
-    assert_eq!(e, Some(HeartbeatEvent::Timeout { last_state: Some(NmtState::Operational), silent_ns: 301 * MS }));
+    assert_eq!(
+        e,
+        Some(HeartbeatEvent::Timeout {
+            last_state: Some(NmtState::Operational),
+            silent_ns: 301 * MS
+        })
+    );
     assert!(!c.alive());
-    assert_eq!(c.on_heartbeat(NmtState::Operational, T0 + 1600 * MS), Some(HeartbeatEvent::Alive(NmtState::Operational)));
-    assert_eq!(c.on_heartbeat(NmtState::Initialising, T0 + 1700 * MS), Some(HeartbeatEvent::BootUp));
+    assert_eq!(
+        c.on_heartbeat(NmtState::Operational, T0 + 1600 * MS),
+        Some(HeartbeatEvent::Alive(NmtState::Operational))
+    );
+    assert_eq!(
+        c.on_heartbeat(NmtState::Initialising, T0 + 1700 * MS),
+        Some(HeartbeatEvent::BootUp)
+    );
     // producer: absolute deadlines, no burst after a stall
     let mut p = HeartbeatProducer::new(100);
     assert!(p.due(T0));
@@ -333,7 +669,12 @@ fn drive_faults_when_sync_stops_and_emits_emcy() {
     for _ in 0..5 {
         t += 10 * MS;
         d.handle(&sync_frame(None), t, &mut out, &mut ev);
-        d.handle(&CoFrame::new(0x205, &[0x0F, 0, 100, 0]), t + MS, &mut out, &mut ev);
+        d.handle(
+            &CoFrame::new(0x205, &[0x0F, 0, 100, 0]),
+            t + MS,
+            &mut out,
+            &mut ev,
+        );
         d.poll(t + 2 * MS, &mut out, &mut ev);
     }
     assert_eq!(d.state(), State::OperationEnabled);
@@ -341,11 +682,20 @@ fn drive_faults_when_sync_stops_and_emits_emcy() {
     // SYNC stops; RPDOs keep coming: after 200 ms the SYNC timeout faults the drive
     for _ in 0..25 {
         t += 10 * MS;
-        d.handle(&CoFrame::new(0x205, &[0x0F, 0, 100, 0]), t, &mut out, &mut ev);
+        d.handle(
+            &CoFrame::new(0x205, &[0x0F, 0, 100, 0]),
+            t,
+            &mut out,
+            &mut ev,
+        );
         d.poll(t + MS, &mut out, &mut ev);
     }
     assert_eq!(d.state(), State::Fault);
-    let emcy: Vec<_> = out.iter().filter(|f| f.cob_id == 0x085).filter_map(|f| parse_emcy(f.data())).collect();
+    let emcy: Vec<_> = out
+        .iter()
+        .filter(|f| f.cob_id == 0x085)
+        .filter_map(|f| parse_emcy(f.data()))
+        .collect();
     assert_eq!(emcy.len(), 1, "{out:?}");
     assert_eq!(emcy[0].code, emcy_code::SYNC_TIMEOUT);
     assert_eq!(emcy[0].register & 0x11, 0x11);
@@ -354,9 +704,18 @@ fn drive_faults_when_sync_stops_and_emits_emcy() {
     assert_eq!(decode_statusword(d.statusword()), Some(State::Fault));
     // fault reset through the RPDO: edge of bit 7, EMCY "no error"
     out.clear();
-    d.handle(&CoFrame::new(0x205, &[0x80, 0, 0, 0]), t + 5 * MS, &mut out, &mut ev);
+    d.handle(
+        &CoFrame::new(0x205, &[0x80, 0, 0, 0]),
+        t + 5 * MS,
+        &mut out,
+        &mut ev,
+    );
     assert_eq!(d.state(), State::SwitchOnDisabled);
-    assert!(out.iter().any(|f| f.cob_id == 0x085 && f.data()[..2] == [0, 0]), "{out:?}");
+    assert!(
+        out.iter()
+            .any(|f| f.cob_id == 0x085 && f.data()[..2] == [0, 0]),
+        "{out:?}"
+    );
     assert_eq!(d.od().value(0x603F, 0), Some(0));
 }
 
@@ -368,13 +727,25 @@ fn controlword_decoding_table() {
     assert_eq!(decode_controlword(0x0007, 0), Command::SwitchOn);
     assert_eq!(decode_controlword(0x000F, 0), Command::EnableOperation);
     assert_eq!(decode_controlword(0x0000, 0), Command::DisableVoltage);
-    assert_eq!(decode_controlword(0x000D, 0), Command::DisableVoltage, "bit 1 clear wins");
+    assert_eq!(
+        decode_controlword(0x000D, 0),
+        Command::DisableVoltage,
+        "bit 1 clear wins"
+    );
     assert_eq!(decode_controlword(0x0002, 0), Command::QuickStop);
     assert_eq!(decode_controlword(0x000B, 0), Command::QuickStop);
     assert_eq!(decode_controlword(0x0080, 0), Command::FaultReset);
-    assert_eq!(decode_controlword(0x0080, 0x0080), Command::None, "only the edge resets");
+    assert_eq!(
+        decode_controlword(0x0080, 0x0080),
+        Command::None,
+        "only the edge resets"
+    );
     assert_eq!(decode_controlword(0x008F, 0x000F), Command::FaultReset);
-    assert_eq!(decode_controlword(0x010F, 0), Command::EnableOperation, "halt bit is not a state command");
+    assert_eq!(
+        decode_controlword(0x010F, 0),
+        Command::EnableOperation,
+        "halt bit is not a state command"
+    );
 }
 
 fn machine_in(state: State) -> StateMachine {
@@ -403,8 +774,14 @@ fn machine_in(state: State) -> StateMachine {
 #[test]
 fn state_machine_every_command_from_every_state() {
     use State::*;
-    let cmds: [(&str, u16); 6] =
-        [("shutdown", 0x06), ("switch on", 0x07), ("enable operation", 0x0F), ("disable voltage", 0x00), ("quick stop", 0x02), ("fault reset", 0x80)];
+    let cmds: [(&str, u16); 6] = [
+        ("shutdown", 0x06),
+        ("switch on", 0x07),
+        ("enable operation", 0x0F),
+        ("disable voltage", 0x00),
+        ("quick stop", 0x02),
+        ("fault reset", 0x80),
+    ];
     // expected (state, command) -> (new state, transition number); None = no change
     let expect = |s: State, c: &str| -> Option<(State, u8)> {
         match (s, c) {
@@ -426,7 +803,14 @@ fn state_machine_every_command_from_every_state() {
         }
     };
     let mut checked = 0;
-    for s in [SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled, QuickStopActive, Fault] {
+    for s in [
+        SwitchOnDisabled,
+        ReadyToSwitchOn,
+        SwitchedOn,
+        OperationEnabled,
+        QuickStopActive,
+        Fault,
+    ] {
         for (name, w) in cmds {
             let mut m = machine_in(s);
             let t = m.on_controlword(w);
@@ -446,11 +830,23 @@ fn state_machine_every_command_from_every_state() {
     }
     assert_eq!(checked, 36);
     // fault from any state (13 then 14), ignored while faulted
-    for s in [SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled, QuickStopActive] {
+    for s in [
+        SwitchOnDisabled,
+        ReadyToSwitchOn,
+        SwitchedOn,
+        OperationEnabled,
+        QuickStopActive,
+    ] {
         let mut m = machine_in(s);
-        assert_eq!(m.raise_fault(0x8100).map(|t| (t.to, t.number)), Some((FaultReactionActive, 13)));
+        assert_eq!(
+            m.raise_fault(0x8100).map(|t| (t.to, t.number)),
+            Some((FaultReactionActive, 13))
+        );
         assert_eq!(m.raise_fault(0x8250), None);
-        assert_eq!(m.fault_reaction_done().map(|t| (t.to, t.number)), Some((Fault, 14)));
+        assert_eq!(
+            m.fault_reaction_done().map(|t| (t.to, t.number)),
+            Some((Fault, 14))
+        );
         assert_eq!(m.fault_code(), 0x8100);
         // reset needs an edge: held bit 7 from before does not count
         m.on_controlword(0x80);
@@ -482,7 +878,11 @@ fn statusword_encoding_decodes_back_for_every_state() {
             other => machine_in(other).statusword(0),
         };
         assert_eq!(decode_statusword(w), Some(s), "{s}: {w:#06X}");
-        assert_eq!(decode_statusword(w | 0xFF80 & !0x0100), Some(s), "{s}: high bits must not matter");
+        assert_eq!(
+            decode_statusword(w | 0xFF80 & !0x0100),
+            Some(s),
+            "{s}: high bits must not matter"
+        );
     }
     // standard examples: 0x0250 SOD, 0x0231 RTSO, 0x0233 SO, 0x0237 OE, 0x0217 QSA, 0x0208 fault
     for (w, s) in [
@@ -497,9 +897,16 @@ fn statusword_encoding_decodes_back_for_every_state() {
     ] {
         assert_eq!(decode_statusword(w), Some(s), "{w:#06X}");
     }
-    assert_eq!(decode_statusword(0x0001), None, "RTSO without QS is undefined");
+    assert_eq!(
+        decode_statusword(0x0001),
+        None,
+        "RTSO without QS is undefined"
+    );
     let shown = Statusword(0x1637).to_string();
-    assert_eq!(shown, "0x1637 Operation enabled [RTSO SO OE VE QS REM TR FOLLOW]");
+    assert_eq!(
+        shown,
+        "0x1637 Operation enabled [RTSO SO OE VE QS REM TR FOLLOW]"
+    );
     assert_eq!(Statusword(0x0208).to_string(), "0x0208 Fault [FAULT REM]");
 }
 
@@ -521,13 +928,53 @@ fn master_controlword_walks_toward_the_goal() {
         }
         seen
     };
-    assert_eq!(walk(SwitchOnDisabled, Goal::Enabled), vec![SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled]);
-    assert_eq!(walk(OperationEnabled, Goal::Disabled), vec![OperationEnabled, SwitchedOn, ReadyToSwitchOn, SwitchOnDisabled]);
-    assert_eq!(walk(Fault, Goal::Enabled), vec![Fault, SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled]);
-    assert_eq!(walk(QuickStopActive, Goal::Enabled), vec![QuickStopActive, SwitchOnDisabled, ReadyToSwitchOn, SwitchedOn, OperationEnabled]);
+    assert_eq!(
+        walk(SwitchOnDisabled, Goal::Enabled),
+        vec![
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled
+        ]
+    );
+    assert_eq!(
+        walk(OperationEnabled, Goal::Disabled),
+        vec![
+            OperationEnabled,
+            SwitchedOn,
+            ReadyToSwitchOn,
+            SwitchOnDisabled
+        ]
+    );
+    assert_eq!(
+        walk(Fault, Goal::Enabled),
+        vec![
+            Fault,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled
+        ]
+    );
+    assert_eq!(
+        walk(QuickStopActive, Goal::Enabled),
+        vec![
+            QuickStopActive,
+            SwitchOnDisabled,
+            ReadyToSwitchOn,
+            SwitchedOn,
+            OperationEnabled
+        ]
+    );
     // without auto reset the master leaves a fault alone
-    assert_eq!(controlword_toward(Some(Fault), Goal::Enabled, 0, false), cw::DISABLE_VOLTAGE);
-    assert_eq!(controlword_toward(None, Goal::Enabled, 0, true), cw::DISABLE_VOLTAGE);
+    assert_eq!(
+        controlword_toward(Some(Fault), Goal::Enabled, 0, false),
+        cw::DISABLE_VOLTAGE
+    );
+    assert_eq!(
+        controlword_toward(None, Goal::Enabled, 0, true),
+        cw::DISABLE_VOLTAGE
+    );
     assert_eq!(cia402::Mode::from_i8(10), Some(cia402::Mode::Cst));
 }
 
@@ -542,15 +989,51 @@ fn config_errors_name_the_key() {
         assert!(e.contains(key), "error for {to:?} should name {key}: {e}");
     };
     bad("node_id = 5", "node_id = 0", "canopen.node_id");
-    bad("node_id = 5", "node_id = 5\nnode = 4", "unknown field `node`");
-    bad("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 50", "canopen.heartbeat_timeout_ms");
-    bad("rated_torque = 500.0", "rated_torque = -1.0", "canopen.scaling.rated_torque");
-    bad("state = [\"velocity\", \"position\"]", "state = [\"position\"]", "canopen.scaling.state");
-    bad("state = [\"velocity\", \"position\"]", "state = [\"velocity\", \"speed\"]", "unknown variant `speed`");
-    bad("map = [\"statusword\", \"position-actual\"]", "map = [\"statusword\", \"position-actual\", \"velocity-actual\"]", "canopen.tpdo[0].map");
-    bad("map = [\"statusword\", \"position-actual\"]", "map = [\"statuswort\"]", "canopen.tpdo[0].map[0]");
-    bad("map = [\"controlword\", \"target-torque\"]", "map = [\"controlword\"]", "canopen.rpdo");
-    bad("transmission = 255", "transmission = 250", "canopen.rpdo[0].transmission");
+    bad(
+        "node_id = 5",
+        "node_id = 5\nnode = 4",
+        "unknown field `node`",
+    );
+    bad(
+        "heartbeat_timeout_ms = 350",
+        "heartbeat_timeout_ms = 50",
+        "canopen.heartbeat_timeout_ms",
+    );
+    bad(
+        "rated_torque = 500.0",
+        "rated_torque = -1.0",
+        "canopen.scaling.rated_torque",
+    );
+    bad(
+        "state = [\"velocity\", \"position\"]",
+        "state = [\"position\"]",
+        "canopen.scaling.state",
+    );
+    bad(
+        "state = [\"velocity\", \"position\"]",
+        "state = [\"velocity\", \"speed\"]",
+        "unknown variant `speed`",
+    );
+    bad(
+        "map = [\"statusword\", \"position-actual\"]",
+        "map = [\"statusword\", \"position-actual\", \"velocity-actual\"]",
+        "canopen.tpdo[0].map",
+    );
+    bad(
+        "map = [\"statusword\", \"position-actual\"]",
+        "map = [\"statuswort\"]",
+        "canopen.tpdo[0].map[0]",
+    );
+    bad(
+        "map = [\"controlword\", \"target-torque\"]",
+        "map = [\"controlword\"]",
+        "canopen.rpdo",
+    );
+    bad(
+        "transmission = 255",
+        "transmission = 250",
+        "canopen.rpdo[0].transmission",
+    );
     bad("mode = \"cst\"", "mode = \"csp\"", "unknown variant `csp`");
     bad("x0 = [0.0, 0.0]", "x0 = [0.0]", "canopen.emulator.x0");
     bad("h = 0.01", "h = 0.0", "loop.h");
@@ -568,8 +1051,12 @@ fn eds_file_is_generated_from_the_object_dictionary() {
     if std::env::var_os("DSMC_UPDATE_EDS").is_some() {
         std::fs::write(path, &text).unwrap();
     }
-    let committed = std::fs::read_to_string(path).expect("dbc/dsmc-drive.eds (regenerate with DSMC_UPDATE_EDS=1)");
-    assert_eq!(committed, text, "dbc/dsmc-drive.eds is stale: regenerate with DSMC_UPDATE_EDS=1 cargo test --test canopen_protocol eds");
+    let committed = std::fs::read_to_string(path)
+        .expect("dbc/dsmc-drive.eds (regenerate with DSMC_UPDATE_EDS=1)");
+    assert_eq!(
+        committed, text,
+        "dbc/dsmc-drive.eds is stale: regenerate with DSMC_UPDATE_EDS=1 cargo test --test canopen_protocol eds"
+    );
 }
 
 #[test]
@@ -584,8 +1071,15 @@ for obj in od.values():
         print("%04X %02X %s %s %d %s" % (v.index, v.subindex, v.access_type, v.data_type, int(v.pdo_mappable), v.default if v.default is not None else "-"))
 "#;
     let py = std::env::var("DSMC_PYTHON").unwrap_or_else(|_| "python3".into());
-    let out = std::process::Command::new(py).args(["-c", script, path]).output().expect("run python3");
-    assert!(out.status.success(), "python canopen failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = std::process::Command::new(py)
+        .args(["-c", script, path])
+        .output()
+        .expect("run python3");
+    assert!(
+        out.status.success(),
+        "python canopen failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     let cfg = CanopenFile::parse(EXAMPLE).unwrap();
     let d = DriveCore::from_config(&cfg).unwrap();
@@ -594,7 +1088,10 @@ for obj in od.values():
         let f: Vec<&str> = line.split_whitespace().collect();
         let index = u16::from_str_radix(f[0], 16).unwrap();
         let sub = u8::from_str_radix(f[1], 16).unwrap();
-        let e = d.od().get(index, sub).unwrap_or_else(|| panic!("python sees {index:04X}:{sub:02X}, we do not"));
+        let e = d
+            .od()
+            .get(index, sub)
+            .unwrap_or_else(|| panic!("python sees {index:04X}:{sub:02X}, we do not"));
         assert_eq!(f[2], e.access.eds(), "{line}");
         assert_eq!(f[3].parse::<u16>().unwrap(), e.dtype as u16, "{line}");
         assert_eq!(f[4] == "1", e.pdo_mappable, "{line}");
@@ -604,5 +1101,9 @@ for obj in od.values():
         }
         lines += 1;
     }
-    assert_eq!(lines, d.od().iter().count(), "every entry of our dictionary is in the EDS");
+    assert_eq!(
+        lines,
+        d.od().iter().count(),
+        "every entry of our dictionary is in the EDS"
+    );
 }

@@ -157,9 +157,13 @@ impl State {
             State::SwitchOnDisabled => SWITCH_ON_DISABLED,
             State::ReadyToSwitchOn => QUICK_STOP | READY_TO_SWITCH_ON,
             State::SwitchedOn => QUICK_STOP | READY_TO_SWITCH_ON | SWITCHED_ON,
-            State::OperationEnabled => QUICK_STOP | READY_TO_SWITCH_ON | SWITCHED_ON | OPERATION_ENABLED,
+            State::OperationEnabled => {
+                QUICK_STOP | READY_TO_SWITCH_ON | SWITCHED_ON | OPERATION_ENABLED
+            }
             State::QuickStopActive => READY_TO_SWITCH_ON | SWITCHED_ON | OPERATION_ENABLED,
-            State::FaultReactionActive => READY_TO_SWITCH_ON | SWITCHED_ON | OPERATION_ENABLED | FAULT,
+            State::FaultReactionActive => {
+                READY_TO_SWITCH_ON | SWITCHED_ON | OPERATION_ENABLED | FAULT
+            }
             State::Fault => FAULT,
         }
     }
@@ -171,7 +175,13 @@ impl State {
 
     /// High voltage is applied (statusword bit 4 in this emulation).
     pub fn voltage_enabled(self) -> bool {
-        matches!(self, State::SwitchedOn | State::OperationEnabled | State::QuickStopActive | State::FaultReactionActive)
+        matches!(
+            self,
+            State::SwitchedOn
+                | State::OperationEnabled
+                | State::QuickStopActive
+                | State::FaultReactionActive
+        )
     }
 }
 
@@ -241,7 +251,11 @@ pub enum Command {
 /// Decode `word` given the previous controlword (for the fault-reset edge).
 pub fn decode_controlword(word: u16, previous: u16) -> Command {
     if word & cw::FAULT_RESET != 0 {
-        return if previous & cw::FAULT_RESET == 0 { Command::FaultReset } else { Command::None };
+        return if previous & cw::FAULT_RESET == 0 {
+            Command::FaultReset
+        } else {
+            Command::None
+        };
     }
     if word & cw::ENABLE_VOLTAGE == 0 {
         Command::DisableVoltage
@@ -266,7 +280,11 @@ pub struct Transition {
 
 impl fmt::Display for Transition {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} -> {} (transition {})", self.from, self.to, self.number)
+        write!(
+            f,
+            "{} -> {} (transition {})",
+            self.from, self.to, self.number
+        )
     }
 }
 
@@ -287,7 +305,11 @@ impl Default for StateMachine {
 impl StateMachine {
     /// Starts in Not ready to switch on (transition 0 done).
     pub fn new() -> Self {
-        StateMachine { state: State::NotReadyToSwitchOn, previous_cw: 0, fault_code: 0 }
+        StateMachine {
+            state: State::NotReadyToSwitchOn,
+            previous_cw: 0,
+            fault_code: 0,
+        }
     }
 
     pub fn state(&self) -> State {
@@ -307,7 +329,11 @@ impl StateMachine {
 
     /// Transition 1: self-test and initialisation done.
     pub fn initialised(&mut self) -> Option<Transition> {
-        if self.state == State::NotReadyToSwitchOn { self.go(State::SwitchOnDisabled, 1) } else { None }
+        if self.state == State::NotReadyToSwitchOn {
+            self.go(State::SwitchOnDisabled, 1)
+        } else {
+            None
+        }
     }
 
     /// Apply a controlword (from an RPDO or an SDO write to 0x6040).
@@ -329,7 +355,9 @@ impl StateMachine {
             (S::SwitchedOn, C::EnableOperation) => self.go(S::OperationEnabled, 4),
             (S::OperationEnabled, C::SwitchOn) => self.go(S::SwitchedOn, 5),
             (S::SwitchedOn, C::Shutdown) => self.go(S::ReadyToSwitchOn, 6),
-            (S::ReadyToSwitchOn, C::DisableVoltage | C::QuickStop) => self.go(S::SwitchOnDisabled, 7),
+            (S::ReadyToSwitchOn, C::DisableVoltage | C::QuickStop) => {
+                self.go(S::SwitchOnDisabled, 7)
+            }
             (S::OperationEnabled, C::Shutdown) => self.go(S::ReadyToSwitchOn, 8),
             (S::OperationEnabled, C::DisableVoltage) => self.go(S::SwitchOnDisabled, 9),
             (S::SwitchedOn, C::DisableVoltage | C::QuickStop) => self.go(S::SwitchOnDisabled, 10),
@@ -357,7 +385,11 @@ impl StateMachine {
 
     /// Transition 14: the fault reaction (here: torque off) is complete.
     pub fn fault_reaction_done(&mut self) -> Option<Transition> {
-        if self.state == State::FaultReactionActive { self.go(State::Fault, 14) } else { None }
+        if self.state == State::FaultReactionActive {
+            self.go(State::Fault, 14)
+        } else {
+            None
+        }
     }
 
     /// Communication loss with option code 0x6007 = 2 ("disable voltage"):
@@ -397,9 +429,16 @@ pub enum Goal {
 /// Master side: the controlword that moves a drive in `state` one step
 /// toward `goal`. In Fault it alternates 0x0080 / 0x0000 so the drive sees a
 /// rising edge of bit 7, if `reset_faults`; otherwise it stays 0.
-pub fn controlword_toward(state: Option<State>, goal: Goal, previous: u16, reset_faults: bool) -> u16 {
+pub fn controlword_toward(
+    state: Option<State>,
+    goal: Goal,
+    previous: u16,
+    reset_faults: bool,
+) -> u16 {
     use State as S;
-    let Some(state) = state else { return cw::DISABLE_VOLTAGE };
+    let Some(state) = state else {
+        return cw::DISABLE_VOLTAGE;
+    };
     match (goal, state) {
         (_, S::Fault) if reset_faults && previous & cw::FAULT_RESET == 0 => cw::FAULT_RESET_CMD,
         (_, S::Fault | S::FaultReactionActive | S::NotReadyToSwitchOn) => cw::DISABLE_VOLTAGE,
@@ -409,6 +448,8 @@ pub fn controlword_toward(state: Option<State>, goal: Goal, previous: u16, reset
         (Goal::Enabled, S::QuickStopActive) => cw::DISABLE_VOLTAGE,
         (Goal::Disabled, S::OperationEnabled) => cw::DISABLE_OPERATION,
         (Goal::Disabled, S::SwitchedOn) => cw::SHUTDOWN,
-        (Goal::Disabled, S::ReadyToSwitchOn | S::SwitchOnDisabled | S::QuickStopActive) => cw::DISABLE_VOLTAGE,
+        (Goal::Disabled, S::ReadyToSwitchOn | S::SwitchOnDisabled | S::QuickStopActive) => {
+            cw::DISABLE_VOLTAGE
+        }
     }
 }

@@ -13,9 +13,9 @@ use serde::Deserialize;
 use super::cia402::{Mode, obj};
 use super::cob;
 use super::pdo::{MapEntry, PdoMap};
+use crate::config::{LoopConfig, Reference};
 use crate::control::law::LawSpec;
 use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
-use crate::config::{LoopConfig, Reference};
 use crate::control::model::{PlantSpec, StateSpace};
 
 /// A config error naming the key.
@@ -30,7 +30,11 @@ pub struct ConfigError {
 }
 
 fn err(key: impl Into<String>, msg: impl Into<String>) -> ConfigError {
-    ConfigError { file: String::new(), key: key.into(), msg: msg.into() }
+    ConfigError {
+        file: String::new(),
+        key: key.into(),
+        msg: msg.into(),
+    }
 }
 
 /// The whole file.
@@ -278,8 +282,18 @@ fn d_name() -> String {
 }
 fn d_tpdos() -> Vec<PdoSpec> {
     vec![
-        PdoSpec { num: 1, cob_id: None, transmission: None, map: vec!["statusword".into(), "position-actual".into()] },
-        PdoSpec { num: 2, cob_id: None, transmission: None, map: vec!["velocity-actual".into(), "torque-actual".into()] },
+        PdoSpec {
+            num: 1,
+            cob_id: None,
+            transmission: None,
+            map: vec!["statusword".into(), "position-actual".into()],
+        },
+        PdoSpec {
+            num: 2,
+            cob_id: None,
+            transmission: None,
+            map: vec!["velocity-actual".into(), "torque-actual".into()],
+        },
     ]
 }
 
@@ -326,8 +340,11 @@ impl CanopenFile {
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let file = format!("{}: ", path.display());
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError { file: file.clone(), key: String::new(), msg: format!("cannot read: {e}") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: file.clone(),
+            key: String::new(),
+            msg: format!("cannot read: {e}"),
+        })?;
         Self::parse(&text).map_err(|mut e| {
             e.file = file;
             e
@@ -337,7 +354,9 @@ impl CanopenFile {
     /// Parse and validate TOML text.
     pub fn parse(text: &str) -> Result<Self, ConfigError> {
         let f: CanopenFile = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
             let at = line.map_or(String::new(), |l| format!(" (line {l})"));
             err("toml", format!("{}{at}", e.message()))
         })?;
@@ -349,22 +368,40 @@ impl CanopenFile {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let c = &self.canopen;
         if !super::valid_node_id(c.node_id) {
-            return Err(err("canopen.node_id", format!("{} is out of range: must be 1..=127", c.node_id)));
+            return Err(err(
+                "canopen.node_id",
+                format!("{} is out of range: must be 1..=127", c.node_id),
+            ));
         }
         if c.iface.is_empty() {
             return Err(err("canopen.iface", "must not be empty"));
         }
         if c.sync_counter == 1 || c.sync_counter > 240 {
-            return Err(err("canopen.sync_counter", format!("{} is out of range: 0 (no counter) or 2..=240", c.sync_counter)));
+            return Err(err(
+                "canopen.sync_counter",
+                format!(
+                    "{} is out of range: 0 (no counter) or 2..=240",
+                    c.sync_counter
+                ),
+            ));
         }
-        if c.heartbeat_timeout_ms > 0 && c.heartbeat_ms > 0 && c.heartbeat_timeout_ms <= u32::from(c.heartbeat_ms) {
+        if c.heartbeat_timeout_ms > 0
+            && c.heartbeat_ms > 0
+            && c.heartbeat_timeout_ms <= u32::from(c.heartbeat_ms)
+        {
             return Err(err(
                 "canopen.heartbeat_timeout_ms",
-                format!("{} must be longer than canopen.heartbeat_ms = {}", c.heartbeat_timeout_ms, c.heartbeat_ms),
+                format!(
+                    "{} must be longer than canopen.heartbeat_ms = {}",
+                    c.heartbeat_timeout_ms, c.heartbeat_ms
+                ),
             ));
         }
         if c.heartbeat_timeout_ms > 0 && c.heartbeat_ms == 0 {
-            return Err(err("canopen.heartbeat_ms", "is 0 (off) but canopen.heartbeat_timeout_ms expects heartbeats; set both or neither"));
+            return Err(err(
+                "canopen.heartbeat_ms",
+                "is 0 (off) but canopen.heartbeat_timeout_ms expects heartbeats; set both or neither",
+            ));
         }
         if c.sdo_timeout_ms == 0 {
             return Err(err("canopen.sdo_timeout_ms", "must be > 0"));
@@ -373,7 +410,10 @@ impl CanopenFile {
             return Err(err("canopen.tpdo_timeout_periods", "must be >= 1"));
         }
         if !(c.velocity_loop_gain.is_finite() && c.velocity_loop_gain > 0.0) {
-            return Err(err("canopen.velocity_loop_gain", format!("{} must be finite and > 0", c.velocity_loop_gain)));
+            return Err(err(
+                "canopen.velocity_loop_gain",
+                format!("{} must be finite and > 0", c.velocity_loop_gain),
+            ));
         }
         let s = &c.scaling;
         for (k, v) in [
@@ -382,18 +422,34 @@ impl CanopenFile {
             ("rated_torque", s.rated_torque),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(err(format!("canopen.scaling.{k}"), format!("{v} must be finite and > 0")));
+                return Err(err(
+                    format!("canopen.scaling.{k}"),
+                    format!("{v} must be finite and > 0"),
+                ));
             }
         }
         if s.max_torque_permille == 0 || s.max_torque_permille > 32767 {
-            return Err(err("canopen.scaling.max_torque_permille", format!("{} must be 1..=32767", s.max_torque_permille)));
+            return Err(err(
+                "canopen.scaling.max_torque_permille",
+                format!("{} must be 1..=32767", s.max_torque_permille),
+            ));
         }
         if s.state.is_empty() {
-            return Err(err("canopen.scaling.state", "must list what each state is (\"position\" / \"velocity\")"));
+            return Err(err(
+                "canopen.scaling.state",
+                "must list what each state is (\"position\" / \"velocity\")",
+            ));
         }
         let tpdos = self.tpdos()?;
         let rpdos = self.rpdos()?;
-        let tpdo_has = |e: MapEntry| tpdos.iter().any(|p| p.map.entries.iter().any(|m| (m.index, m.sub) == (e.index, e.sub)));
+        let tpdo_has = |e: MapEntry| {
+            tpdos.iter().any(|p| {
+                p.map
+                    .entries
+                    .iter()
+                    .any(|m| (m.index, m.sub) == (e.index, e.sub))
+            })
+        };
         let need = |name: &str| object_by_name(name).unwrap_or(MapEntry::new(0, 0, 0));
         if !tpdo_has(need("statusword")) {
             return Err(err("canopen.tpdo", "no TPDO maps the statusword (0x6041)"));
@@ -404,18 +460,28 @@ impl CanopenFile {
                 StateSource::Velocity => "velocity-actual",
             };
             if !tpdo_has(need(name)) {
-                return Err(err(format!("canopen.scaling.state[{i}]"), format!("is {src:?} but no TPDO maps {name}")));
+                return Err(err(
+                    format!("canopen.scaling.state[{i}]"),
+                    format!("is {src:?} but no TPDO maps {name}"),
+                ));
             }
         }
         let target = match c.mode {
             ModeName::Cst => "target-torque",
             ModeName::Csv => "target-velocity",
         };
-        let r1 = rpdos.iter().flat_map(|p| p.map.entries.iter()).copied().collect::<Vec<_>>();
+        let r1 = rpdos
+            .iter()
+            .flat_map(|p| p.map.entries.iter())
+            .copied()
+            .collect::<Vec<_>>();
         for name in ["controlword", target] {
             let e = need(name);
             if !r1.iter().any(|m| (m.index, m.sub) == (e.index, e.sub)) {
-                return Err(err("canopen.rpdo", format!("no RPDO maps {name} (needed in mode {:?})", c.mode)));
+                return Err(err(
+                    "canopen.rpdo",
+                    format!("no RPDO maps {name} (needed in mode {:?})", c.mode),
+                ));
             }
         }
         let em = &c.emulator;
@@ -423,15 +489,27 @@ impl CanopenFile {
             return Err(err("canopen.emulator.device_name", "longer than 200 bytes"));
         }
         if let Some(l) = &self.loop_ {
-            let plant = l.plant.build().map_err(|e| err("loop.plant", e.to_string()))?;
+            let plant = l
+                .plant
+                .build()
+                .map_err(|e| err("loop.plant", e.to_string()))?;
             let n = plant.n();
             if s.state.len() != n {
-                return Err(err("canopen.scaling.state", format!("has {} entries, the plant has n = {n} states", s.state.len())));
+                return Err(err(
+                    "canopen.scaling.state",
+                    format!(
+                        "has {} entries, the plant has n = {n} states",
+                        s.state.len()
+                    ),
+                ));
             }
             if let Some(x0) = &em.x0
                 && (x0.len() != n || x0.iter().any(|v| !v.is_finite()))
             {
-                return Err(err("canopen.emulator.x0", format!("must be {n} finite numbers")));
+                return Err(err(
+                    "canopen.emulator.x0",
+                    format!("must be {n} finite numbers"),
+                ));
             }
             if let Some(r) = &l.reference
                 && (r.len() != n || r.iter().any(|v| !v.is_finite()))
@@ -439,13 +517,19 @@ impl CanopenFile {
                 return Err(err("loop.reference", format!("must be {n} finite numbers")));
             }
             if !(l.h.is_finite() && l.h >= 0.001 && l.h <= 10.0) {
-                return Err(err("loop.h", format!("{} is out of range: 0.001..=10 s", l.h)));
+                return Err(err(
+                    "loop.h",
+                    format!("{} is out of range: 0.001..=10 s", l.h),
+                ));
             }
             if !l.u_ff.is_finite() {
                 return Err(err("loop.u_ff", "must be finite"));
             }
             if !(l.tau_ca.is_finite() && l.tau_ca >= 0.0 && l.tau_ca < 16.0 * l.h) {
-                return Err(err("loop.tau_ca", format!("{} must be >= 0 and < 16 h", l.tau_ca)));
+                return Err(err(
+                    "loop.tau_ca",
+                    format!("{} must be >= 0 and < 16 h", l.tau_ca),
+                ));
             }
             self.sliding_gain(&plant)?;
         }
@@ -458,41 +542,94 @@ impl CanopenFile {
         for (i, p) in list.iter().enumerate() {
             let k = format!("canopen.{key}[{i}]");
             if !(1..=4).contains(&p.num) {
-                return Err(err(format!("{k}.num"), format!("{} is out of range: 1..=4", p.num)));
+                return Err(err(
+                    format!("{k}.num"),
+                    format!("{} is out of range: 1..=4", p.num),
+                ));
             }
             if out.iter().any(|o| o.num == p.num) {
-                return Err(err(format!("{k}.num"), format!("PDO {} is listed twice", p.num)));
+                return Err(err(
+                    format!("{k}.num"),
+                    format!("PDO {} is listed twice", p.num),
+                ));
             }
-            let cob_id = p.cob_id.unwrap_or(if tpdo { cob::tpdo(p.num, node) } else { cob::rpdo(p.num, node) });
-            if cob_id == 0 || cob_id > 0x7FF || matches!(super::service(cob_id), super::Service::Nmt | super::Service::Sync)
+            let cob_id = p.cob_id.unwrap_or(if tpdo {
+                cob::tpdo(p.num, node)
+            } else {
+                cob::rpdo(p.num, node)
+            });
+            if cob_id == 0
+                || cob_id > 0x7FF
+                || matches!(
+                    super::service(cob_id),
+                    super::Service::Nmt | super::Service::Sync
+                )
             {
-                return Err(err(format!("{k}.cob_id"), format!("0x{cob_id:X} is not a usable 11-bit COB-ID")));
+                return Err(err(
+                    format!("{k}.cob_id"),
+                    format!("0x{cob_id:X} is not a usable 11-bit COB-ID"),
+                ));
             }
             let transmission = p.transmission.unwrap_or(if tpdo { 1 } else { 255 });
-            let ok = if tpdo { (1..=240).contains(&transmission) } else { transmission <= 240 || transmission >= 254 };
+            let ok = if tpdo {
+                (1..=240).contains(&transmission)
+            } else {
+                transmission <= 240 || transmission >= 254
+            };
             if !ok {
-                let allowed = if tpdo { "1..=240 (every n-th SYNC)" } else { "0..=240 (at next SYNC) or 254/255 (on arrival)" };
-                return Err(err(format!("{k}.transmission"), format!("{transmission} is not allowed: {allowed}")));
+                let allowed = if tpdo {
+                    "1..=240 (every n-th SYNC)"
+                } else {
+                    "0..=240 (at next SYNC) or 254/255 (on arrival)"
+                };
+                return Err(err(
+                    format!("{k}.transmission"),
+                    format!("{transmission} is not allowed: {allowed}"),
+                ));
             }
             let mut entries = Vec::new();
             for (j, name) in p.map.iter().enumerate() {
                 let e = object_by_name(name).ok_or_else(|| {
                     let names: Vec<_> = OBJECTS.iter().map(|o| o.0).collect();
-                    err(format!("{k}.map[{j}]"), format!("unknown object `{name}`; use one of {} or 0xIIII:SS:BITS", names.join(", ")))
+                    err(
+                        format!("{k}.map[{j}]"),
+                        format!(
+                            "unknown object `{name}`; use one of {} or 0xIIII:SS:BITS",
+                            names.join(", ")
+                        ),
+                    )
                 })?;
                 if e.bits == 0 || e.bits % 8 != 0 {
-                    return Err(err(format!("{k}.map[{j}]"), format!("`{name}`: bits must be 8, 16 or 32")));
+                    return Err(err(
+                        format!("{k}.map[{j}]"),
+                        format!("`{name}`: bits must be 8, 16 or 32"),
+                    ));
                 }
                 entries.push(e);
             }
             let map = PdoMap::new(&entries);
             if map.len_bytes() > 8 || entries.len() > 8 {
-                return Err(err(format!("{k}.map"), format!("{} bytes mapped, a PDO carries at most 8", map.len_bytes())));
+                return Err(err(
+                    format!("{k}.map"),
+                    format!("{} bytes mapped, a PDO carries at most 8", map.len_bytes()),
+                ));
             }
-            out.push(PdoConfig { num: p.num, cob_id, transmission, map });
+            out.push(PdoConfig {
+                num: p.num,
+                cob_id,
+                transmission,
+                map,
+            });
         }
-        if out.iter().enumerate().any(|(i, a)| out[..i].iter().any(|b| b.cob_id == a.cob_id)) {
-            return Err(err(format!("canopen.{key}"), "two PDOs use the same COB-ID"));
+        if out
+            .iter()
+            .enumerate()
+            .any(|(i, a)| out[..i].iter().any(|b| b.cob_id == a.cob_id))
+        {
+            return Err(err(
+                format!("canopen.{key}"),
+                "two PDOs use the same COB-ID",
+            ));
         }
         Ok(out)
     }
@@ -509,7 +646,12 @@ impl CanopenFile {
                 ModeName::Cst => "target-torque",
                 ModeName::Csv => "target-velocity",
             };
-            let d = [PdoSpec { num: 1, cob_id: None, transmission: None, map: vec!["controlword".into(), target.into()] }];
+            let d = [PdoSpec {
+                num: 1,
+                cob_id: None,
+                transmission: None,
+                map: vec!["controlword".into(), target.into()],
+            }];
             return self.pdos(&d, "rpdo", false);
         }
         self.pdos(&self.canopen.rpdo, "rpdo", false)
@@ -525,9 +667,17 @@ impl CanopenFile {
         let n = design.plant.n();
         let (reference, u_ff) = match &lc.reference {
             Reference::None => (None, 0.0),
-            Reference::Step { value, .. } => (Some(design.x_ref[..n].iter().map(|x| x * value).collect()), design.u_ref * value),
+            Reference::Step { value, .. } => (
+                Some(design.x_ref[..n].iter().map(|x| x * value).collect()),
+                design.u_ref * value,
+            ),
             other => {
-                return Err(err("reference.kind", format!("{other:?}: the CANopen mode supports only `none` and `step` (a constant set-point)")));
+                return Err(err(
+                    "reference.kind",
+                    format!(
+                        "{other:?}: the CANopen mode supports only `none` and `step` (a constant set-point)"
+                    ),
+                ));
             }
         };
         if self.canopen.emulator.x0.is_none() && lc.plant.x0.len() == n {
@@ -547,7 +697,12 @@ impl CanopenFile {
 
     /// The `[loop]` section, required by the master and the emulator.
     pub fn loop_section(&self) -> Result<&LoopSection, ConfigError> {
-        self.loop_.as_ref().ok_or_else(|| err("loop", "missing: the plant, h and law are needed (add a [loop] section)"))
+        self.loop_.as_ref().ok_or_else(|| {
+            err(
+                "loop",
+                "missing: the plant, h and law are needed (add a [loop] section)",
+            )
+        })
     }
 
     /// Cs: given, or from LQR on the model the law controls.
@@ -564,8 +719,17 @@ impl CanopenFile {
             None => q_diag(&vec![1.0; n]),
             Some(w) => {
                 let rows = w.to_rows();
-                if rows.len() != n || rows.iter().any(|r| r.len() != n || r.iter().any(|v| !v.is_finite())) {
-                    return Err(err("loop.design.q", format!("must be the diagonal ({n} numbers) or {n}x{n} rows of finite numbers")));
+                if rows.len() != n
+                    || rows
+                        .iter()
+                        .any(|r| r.len() != n || r.iter().any(|v| !v.is_finite()))
+                {
+                    return Err(err(
+                        "loop.design.q",
+                        format!(
+                            "must be the diagonal ({n} numbers) or {n}x{n} rows of finite numbers"
+                        ),
+                    ));
                 }
                 nalgebra::DMatrix::from_fn(n, n, |i, j| rows[i][j])
             }
@@ -574,8 +738,14 @@ impl CanopenFile {
             return Err(err("loop.design.r", format!("{} must be > 0", l.design.r)));
         }
         let model = self.controlled_model(plant);
-        sliding_gain(&model, l.h, &q, l.design.r, l.design.method.unwrap_or(GainMethod::Dlqr))
-            .map_err(|e| err("loop.design", e.to_string()))
+        sliding_gain(
+            &model,
+            l.h,
+            &q,
+            l.design.r,
+            l.design.method.unwrap_or(GainMethod::Dlqr),
+        )
+        .map_err(|e| err("loop.design", e.to_string()))
     }
 
     /// The model from the law's u to the state: the plant in CST (u = motor
@@ -585,7 +755,12 @@ impl CanopenFile {
         match self.canopen.mode {
             ModeName::Cst => plant.clone(),
             ModeName::Csv => {
-                let vel = self.canopen.scaling.state.iter().position(|s| *s == StateSource::Velocity);
+                let vel = self
+                    .canopen
+                    .scaling
+                    .state
+                    .iter()
+                    .position(|s| *s == StateSource::Velocity);
                 velocity_loop_model(plant, vel.unwrap_or(0), self.canopen.velocity_loop_gain)
             }
         }
@@ -598,5 +773,10 @@ pub fn velocity_loop_model(plant: &StateSpace, vel: usize, k: f64) -> StateSpace
     for i in 0..plant.n() {
         a[(i, vel)] -= k * plant.b[i];
     }
-    StateSpace { a, b: &plant.b * k, c: plant.c.clone(), d: plant.d.clone() }
+    StateSpace {
+        a,
+        b: &plant.b * k,
+        c: plant.c.clone(),
+        d: plant.d.clone(),
+    }
 }

@@ -30,16 +30,34 @@ pub const DEVICE_TYPE: u32 = 0x0002_0192;
 /// Factory TPDO mappings (before any master reconfigures them).
 pub const FACTORY_TPDO: [&[MapEntry]; 4] = [
     &[MapEntry::new(obj::STATUSWORD, 0, 16)],
-    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::POSITION_ACTUAL, 0, 32)],
-    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::VELOCITY_ACTUAL, 0, 32)],
-    &[MapEntry::new(obj::STATUSWORD, 0, 16), MapEntry::new(obj::MODES_DISPLAY, 0, 8)],
+    &[
+        MapEntry::new(obj::STATUSWORD, 0, 16),
+        MapEntry::new(obj::POSITION_ACTUAL, 0, 32),
+    ],
+    &[
+        MapEntry::new(obj::STATUSWORD, 0, 16),
+        MapEntry::new(obj::VELOCITY_ACTUAL, 0, 32),
+    ],
+    &[
+        MapEntry::new(obj::STATUSWORD, 0, 16),
+        MapEntry::new(obj::MODES_DISPLAY, 0, 8),
+    ],
 ];
 /// Factory RPDO mappings.
 pub const FACTORY_RPDO: [&[MapEntry]; 4] = [
     &[MapEntry::new(obj::CONTROLWORD, 0, 16)],
-    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::TARGET_TORQUE, 0, 16)],
-    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::TARGET_VELOCITY, 0, 32)],
-    &[MapEntry::new(obj::CONTROLWORD, 0, 16), MapEntry::new(obj::MODES_OF_OPERATION, 0, 8)],
+    &[
+        MapEntry::new(obj::CONTROLWORD, 0, 16),
+        MapEntry::new(obj::TARGET_TORQUE, 0, 16),
+    ],
+    &[
+        MapEntry::new(obj::CONTROLWORD, 0, 16),
+        MapEntry::new(obj::TARGET_VELOCITY, 0, 32),
+    ],
+    &[
+        MapEntry::new(obj::CONTROLWORD, 0, 16),
+        MapEntry::new(obj::MODES_OF_OPERATION, 0, 8),
+    ],
 ];
 
 /// Identity written into 0x1018 and 0x1008.
@@ -58,50 +76,229 @@ pub fn factory_od(node: u8, id: &Identity, heartbeat_ms: u16) -> ObjectDictionar
     use Access::*;
     use DataType::*;
     let mut od = ObjectDictionary::new();
-    od.add(0x1000, 0, "Device type", Unsigned32, Ro, false, i64::from(DEVICE_TYPE));
+    od.add(
+        0x1000,
+        0,
+        "Device type",
+        Unsigned32,
+        Ro,
+        false,
+        i64::from(DEVICE_TYPE),
+    );
     od.add(0x1001, 0, "Error register", Unsigned8, Ro, true, 0);
     od.add_string(0x1008, 0, "Manufacturer device name", &id.device_name);
-    od.add(0x1017, 0, "Producer heartbeat time", Unsigned16, Rw, false, i64::from(heartbeat_ms));
-    od.add(0x1018, 0, "Highest sub-index supported", Unsigned8, Const, false, 4);
-    od.add(0x1018, 1, "Vendor-ID", Unsigned32, Ro, false, i64::from(id.vendor_id));
-    od.add(0x1018, 2, "Product code", Unsigned32, Ro, false, i64::from(id.product_code));
-    od.add(0x1018, 3, "Revision number", Unsigned32, Ro, false, i64::from(id.revision));
-    od.add(0x1018, 4, "Serial number", Unsigned32, Ro, false, i64::from(id.serial));
+    od.add(
+        0x1017,
+        0,
+        "Producer heartbeat time",
+        Unsigned16,
+        Rw,
+        false,
+        i64::from(heartbeat_ms),
+    );
+    od.add(
+        0x1018,
+        0,
+        "Highest sub-index supported",
+        Unsigned8,
+        Const,
+        false,
+        4,
+    );
+    od.add(
+        0x1018,
+        1,
+        "Vendor-ID",
+        Unsigned32,
+        Ro,
+        false,
+        i64::from(id.vendor_id),
+    );
+    od.add(
+        0x1018,
+        2,
+        "Product code",
+        Unsigned32,
+        Ro,
+        false,
+        i64::from(id.product_code),
+    );
+    od.add(
+        0x1018,
+        3,
+        "Revision number",
+        Unsigned32,
+        Ro,
+        false,
+        i64::from(id.revision),
+    );
+    od.add(
+        0x1018,
+        4,
+        "Serial number",
+        Unsigned32,
+        Ro,
+        false,
+        i64::from(id.serial),
+    );
     for n in 0..4u8 {
         let (ri, ti) = (0x1400 + u16::from(n), 0x1800 + u16::from(n));
         let enabled = n < 2;
         let flag = if enabled { 0 } else { COB_INVALID };
-        od.add(ri, 0, "Highest sub-index supported", Unsigned8, Const, false, 2);
-        od.add(ri, 1, "COB-ID used by RPDO", Unsigned32, Rw, false, i64::from(u32::from(cob::rpdo(n + 1, node)) | flag));
+        od.add(
+            ri,
+            0,
+            "Highest sub-index supported",
+            Unsigned8,
+            Const,
+            false,
+            2,
+        );
+        od.add(
+            ri,
+            1,
+            "COB-ID used by RPDO",
+            Unsigned32,
+            Rw,
+            false,
+            i64::from(u32::from(cob::rpdo(n + 1, node)) | flag),
+        );
         od.add(ri, 2, "Transmission type", Unsigned8, Rw, false, 255);
-        od.add(ti, 0, "Highest sub-index supported", Unsigned8, Const, false, 5);
-        od.add(ti, 1, "COB-ID used by TPDO", Unsigned32, Rw, false, i64::from(u32::from(cob::tpdo(n + 1, node)) | flag | COB_NO_RTR));
+        od.add(
+            ti,
+            0,
+            "Highest sub-index supported",
+            Unsigned8,
+            Const,
+            false,
+            5,
+        );
+        od.add(
+            ti,
+            1,
+            "COB-ID used by TPDO",
+            Unsigned32,
+            Rw,
+            false,
+            i64::from(u32::from(cob::tpdo(n + 1, node)) | flag | COB_NO_RTR),
+        );
         od.add(ti, 2, "Transmission type", Unsigned8, Rw, false, 1);
         od.add(ti, 3, "Inhibit time", Unsigned16, Rw, false, 0);
         od.add(ti, 5, "Event timer", Unsigned16, Rw, false, 0);
-        for (base, map) in [(0x1600 + u16::from(n), FACTORY_RPDO[usize::from(n)]), (0x1A00 + u16::from(n), FACTORY_TPDO[usize::from(n)])] {
-            od.add(base, 0, "Number of mapped objects", Unsigned8, Rw, false, map.len() as i64);
+        for (base, map) in [
+            (0x1600 + u16::from(n), FACTORY_RPDO[usize::from(n)]),
+            (0x1A00 + u16::from(n), FACTORY_TPDO[usize::from(n)]),
+        ] {
+            od.add(
+                base,
+                0,
+                "Number of mapped objects",
+                Unsigned8,
+                Rw,
+                false,
+                map.len() as i64,
+            );
             for s in 1..=8u8 {
                 let v = map.get(usize::from(s) - 1).map_or(0, |e| e.to_u32());
-                od.add(base, s, MAP_NAMES[usize::from(s) - 1], Unsigned32, Rw, false, i64::from(v));
+                od.add(
+                    base,
+                    s,
+                    MAP_NAMES[usize::from(s) - 1],
+                    Unsigned32,
+                    Rw,
+                    false,
+                    i64::from(v),
+                );
             }
         }
     }
     od.add(obj::ERROR_CODE, 0, "Error code", Unsigned16, Ro, true, 0);
     od.add(obj::CONTROLWORD, 0, "Controlword", Unsigned16, Rw, true, 0);
     od.add(obj::STATUSWORD, 0, "Statusword", Unsigned16, Ro, true, 0);
-    od.add(obj::ABORT_CONNECTION, 0, "Abort connection option code", Integer16, Rw, false, 2);
+    od.add(
+        obj::ABORT_CONNECTION,
+        0,
+        "Abort connection option code",
+        Integer16,
+        Rw,
+        false,
+        2,
+    );
     od.limit(obj::ABORT_CONNECTION, 0, 0, 3);
-    od.add(obj::MODES_OF_OPERATION, 0, "Modes of operation", Integer8, Rw, true, i64::from(Mode::Cst as i8));
-    od.add(obj::MODES_DISPLAY, 0, "Modes of operation display", Integer8, Ro, true, i64::from(Mode::Cst as i8));
-    od.add(obj::POSITION_ACTUAL, 0, "Position actual value", Integer32, Ro, true, 0);
-    od.add(obj::VELOCITY_ACTUAL, 0, "Velocity actual value", Integer32, Ro, true, 0);
-    od.add(obj::TARGET_TORQUE, 0, "Target torque", Integer16, Rw, true, 0);
+    od.add(
+        obj::MODES_OF_OPERATION,
+        0,
+        "Modes of operation",
+        Integer8,
+        Rw,
+        true,
+        i64::from(Mode::Cst as i8),
+    );
+    od.add(
+        obj::MODES_DISPLAY,
+        0,
+        "Modes of operation display",
+        Integer8,
+        Ro,
+        true,
+        i64::from(Mode::Cst as i8),
+    );
+    od.add(
+        obj::POSITION_ACTUAL,
+        0,
+        "Position actual value",
+        Integer32,
+        Ro,
+        true,
+        0,
+    );
+    od.add(
+        obj::VELOCITY_ACTUAL,
+        0,
+        "Velocity actual value",
+        Integer32,
+        Ro,
+        true,
+        0,
+    );
+    od.add(
+        obj::TARGET_TORQUE,
+        0,
+        "Target torque",
+        Integer16,
+        Rw,
+        true,
+        0,
+    );
     od.add(obj::MAX_TORQUE, 0, "Max torque", Unsigned16, Rw, true, 1000);
-    od.add(obj::TORQUE_ACTUAL, 0, "Torque actual value", Integer16, Ro, true, 0);
-    od.add(obj::TARGET_VELOCITY, 0, "Target velocity", Integer32, Rw, true, 0);
+    od.add(
+        obj::TORQUE_ACTUAL,
+        0,
+        "Torque actual value",
+        Integer16,
+        Ro,
+        true,
+        0,
+    );
+    od.add(
+        obj::TARGET_VELOCITY,
+        0,
+        "Target velocity",
+        Integer32,
+        Rw,
+        true,
+        0,
+    );
     // bit 8 = CST, bit 7 = CSV (CiA 402 0x6502 layout)
-    od.add(obj::SUPPORTED_MODES, 0, "Supported drive modes", Unsigned32, Ro, false, (1 << 7) | (1 << 8));
+    od.add(
+        obj::SUPPORTED_MODES,
+        0,
+        "Supported drive modes",
+        Unsigned32,
+        Ro,
+        false,
+        (1 << 7) | (1 << 8),
+    );
     od
 }
 
@@ -119,15 +316,24 @@ const MAP_NAMES: [&str; 8] = [
 /// Something the drive did, for the daemon's log.
 #[derive(Clone, Debug, PartialEq)]
 pub enum DriveEvent {
-    Nmt { from: NmtState, to: NmtState },
+    Nmt {
+        from: NmtState,
+        to: NmtState,
+    },
     Reset(NmtCommand),
     Transition(Transition),
-    Fault { code: u16 },
+    Fault {
+        code: u16,
+    },
     ModeChanged(i8),
     /// A frame that was rejected (counted), with the reason.
     Rejected(String),
     /// An SDO request was aborted.
-    SdoAbort { index: u16, sub: u8, code: AbortCode },
+    SdoAbort {
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
 }
 
 /// Counters for the summary.
@@ -195,7 +401,11 @@ impl DriveCore {
     /// Build from a validated config (`[canopen]` + `[loop].plant`).
     pub fn from_config(cfg: &CanopenFile) -> Result<Self, ConfigError> {
         let l = cfg.loop_section()?;
-        let plant = l.plant.build().map_err(|e| ConfigError { file: String::new(), key: "loop.plant".into(), msg: e.to_string() })?;
+        let plant = l.plant.build().map_err(|e| ConfigError {
+            file: String::new(),
+            key: "loop.plant".into(),
+            msg: e.to_string(),
+        })?;
         let c = &cfg.canopen;
         let em = &c.emulator;
         let identity = Identity {
@@ -221,12 +431,20 @@ impl DriveCore {
             rpdo_timeout_ms: em.rpdo_timeout_ms,
             max_dt: l.h,
         };
-        DriveCore::new(&plant, params).map_err(|e| ConfigError { file: String::new(), key: "loop.plant".into(), msg: e })
+        DriveCore::new(&plant, params).map_err(|e| ConfigError {
+            file: String::new(),
+            key: "loop.plant".into(),
+            msg: e,
+        })
     }
 
     pub fn new(plant: &StateSpace, p: DriveParams) -> Result<Self, String> {
         if p.x0.len() != plant.n() {
-            return Err(format!("x0 has {} entries, plant has {}", p.x0.len(), plant.n()));
+            return Err(format!(
+                "x0 has {} entries, plant has {}",
+                p.x0.len(),
+                plant.n()
+            ));
         }
         let open = Propagator::new(plant, p.max_dt).map_err(|e| e.to_string())?;
         let closed_model = velocity_loop_model(plant, p.vel.unwrap_or(0), p.velocity_loop_gain);
@@ -310,7 +528,8 @@ impl DriveCore {
             ev.push(DriveEvent::Transition(t));
         }
         self.refresh_status();
-        self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, now);
+        self.hb
+            .set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, now);
     }
 
     fn set_nmt(&mut self, to: NmtState, ev: &mut Vec<DriveEvent>) {
@@ -328,10 +547,18 @@ impl DriveCore {
         if self.sm.state() == State::OperationEnabled {
             let mut add = |t: i64| d = Some(d.map_or(t, |x: i64| x.min(t)));
             if self.sync_timeout_ns > 0 {
-                add(self.last_sync.unwrap_or(self.enabled_at).max(self.enabled_at) + self.sync_timeout_ns);
+                add(self
+                    .last_sync
+                    .unwrap_or(self.enabled_at)
+                    .max(self.enabled_at)
+                    + self.sync_timeout_ns);
             }
             if self.rpdo_timeout_ns > 0 {
-                add(self.last_rpdo.unwrap_or(self.enabled_at).max(self.enabled_at) + self.rpdo_timeout_ns);
+                add(self
+                    .last_rpdo
+                    .unwrap_or(self.enabled_at)
+                    .max(self.enabled_at)
+                    + self.rpdo_timeout_ns);
             }
         }
         d
@@ -354,13 +581,23 @@ impl DriveCore {
     }
 
     /// Handle one received frame (kernel RX time `t`).
-    pub fn handle(&mut self, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+    pub fn handle(
+        &mut self,
+        f: &CoFrame,
+        t: i64,
+        out: &mut Vec<CoFrame>,
+        ev: &mut Vec<DriveEvent>,
+    ) {
         match service(f.cob_id) {
             Service::Nmt => self.on_nmt(f, t, out, ev),
             Service::Sync => self.on_sync(f, t, out, ev),
             Service::SdoRx(n) if n == self.node => self.on_sdo(f, t, out, ev),
             _ => {
-                if let Some(i) = self.rpdo.iter().position(|p| p.valid && p.cob_id == f.cob_id) {
+                if let Some(i) = self
+                    .rpdo
+                    .iter()
+                    .position(|p| p.valid && p.cob_id == f.cob_id)
+                {
                     self.on_rpdo(i, f, t, out, ev);
                 }
             }
@@ -402,7 +639,11 @@ impl DriveCore {
                     self.sm.initialised();
                     self.set_input(t);
                 } else {
-                    let comm: Vec<_> = fresh.iter().filter(|((i, _), _)| (0x1000..0x2000).contains(i)).map(|(k, e)| (*k, e.clone())).collect();
+                    let comm: Vec<_> = fresh
+                        .iter()
+                        .filter(|((i, _), _)| (0x1000..0x2000).contains(i))
+                        .map(|(k, e)| (*k, e.clone()))
+                        .collect();
                     for ((i, s), e) in comm {
                         let _ = self.od.set(i, s, e.as_i64().unwrap_or(0));
                     }
@@ -415,7 +656,8 @@ impl DriveCore {
                 self.nmt = NmtState::Initialising;
                 out.push(nmt::heartbeat_frame(self.node, NmtState::Initialising));
                 self.set_nmt(NmtState::PreOperational, ev);
-                self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
+                self.hb
+                    .set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
                 self.refresh_status();
             }
         }
@@ -427,13 +669,20 @@ impl DriveCore {
         if self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) > 0 {
             out.push(nmt::heartbeat_frame(self.node, self.nmt));
             self.stats.heartbeats += 1;
-            self.hb.set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
+            self.hb
+                .set_period(self.od.value_or_zero(obj::HEARTBEAT_TIME, 0) as u16, t);
         }
     }
 
     /// 0x6007 abort connection option: 0 nothing, 1 fault, 2 disable voltage, 3 quick stop.
     fn connection_lost(&mut self, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
-        let powered = matches!(self.sm.state(), State::OperationEnabled | State::SwitchedOn | State::ReadyToSwitchOn | State::QuickStopActive);
+        let powered = matches!(
+            self.sm.state(),
+            State::OperationEnabled
+                | State::SwitchedOn
+                | State::ReadyToSwitchOn
+                | State::QuickStopActive
+        );
         if !powered {
             return;
         }
@@ -486,15 +735,33 @@ impl DriveCore {
         }
     }
 
-    fn on_rpdo(&mut self, i: usize, f: &CoFrame, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
+    fn on_rpdo(
+        &mut self,
+        i: usize,
+        f: &CoFrame,
+        t: i64,
+        out: &mut Vec<CoFrame>,
+        ev: &mut Vec<DriveEvent>,
+    ) {
         if self.nmt != NmtState::Operational {
             return;
         }
         let need = self.rpdo[i].map.len_bytes();
         if f.data().len() < need {
-            let e = emcy_frame(self.node, emcy_code::PDO_LENGTH, self.od.value_or_zero(obj::ERROR_REGISTER, 0) as u8, [0; 5]);
+            let e = emcy_frame(
+                self.node,
+                emcy_code::PDO_LENGTH,
+                self.od.value_or_zero(obj::ERROR_REGISTER, 0) as u8,
+                [0; 5],
+            );
             out.push(e);
-            return self.reject(ev, format!("RPDO {:03X} has {} bytes, mapping needs {need}", f.cob_id, f.len));
+            return self.reject(
+                ev,
+                format!(
+                    "RPDO {:03X} has {} bytes, mapping needs {need}",
+                    f.cob_id, f.len
+                ),
+            );
         }
         self.stats.rpdos += 1;
         self.last_rpdo = Some(t);
@@ -506,9 +773,19 @@ impl DriveCore {
         }
     }
 
-    fn apply_rpdo(&mut self, i: usize, data: &[u8], t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
-        let Ok(parts) = self.rpdo[i].map.unpack(data) else { return };
-        let parts: Vec<(MapEntry, Vec<u8>)> = parts.into_iter().map(|(e, b)| (e, b.to_vec())).collect();
+    fn apply_rpdo(
+        &mut self,
+        i: usize,
+        data: &[u8],
+        t: i64,
+        out: &mut Vec<CoFrame>,
+        ev: &mut Vec<DriveEvent>,
+    ) {
+        let Ok(parts) = self.rpdo[i].map.unpack(data) else {
+            return;
+        };
+        let parts: Vec<(MapEntry, Vec<u8>)> =
+            parts.into_iter().map(|(e, b)| (e, b.to_vec())).collect();
         self.advance_to(t);
         for (e, bytes) in parts {
             if let Err(code) = self.write_object(e.index, e.sub, &bytes, t, out, ev) {
@@ -527,7 +804,12 @@ impl DriveCore {
         self.stats.sdo_requests += 1;
         let mut sdo = std::mem::take(&mut self.sdo);
         let resp = {
-            let mut access = Access_ { d: self, t, out: Vec::new(), ev: Vec::new() };
+            let mut access = Access_ {
+                d: self,
+                t,
+                out: Vec::new(),
+                ev: Vec::new(),
+            };
             let r = sdo.handle(f.data(), &mut access);
             let (o, e) = (access.out, access.ev);
             out.extend(o);
@@ -549,10 +831,21 @@ impl DriveCore {
     }
 
     /// A write from the bus (SDO or RPDO) with the device's side effects.
-    fn write_object(&mut self, index: u16, sub: u8, data: &[u8], t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) -> Result<(), AbortCode> {
+    fn write_object(
+        &mut self,
+        index: u16,
+        sub: u8,
+        data: &[u8],
+        t: i64,
+        out: &mut Vec<CoFrame>,
+        ev: &mut Vec<DriveEvent>,
+    ) -> Result<(), AbortCode> {
         match index {
             obj::MODES_OF_OPERATION => {
-                let v = data.first().map(|b| *b as i8).ok_or(AbortCode::LENGTH_TOO_LOW)?;
+                let v = data
+                    .first()
+                    .map(|b| *b as i8)
+                    .ok_or(AbortCode::LENGTH_TOO_LOW)?;
                 if data.len() != 1 {
                     return Err(AbortCode::LENGTH_MISMATCH);
                 }
@@ -589,7 +882,8 @@ impl DriveCore {
             }
             obj::HEARTBEAT_TIME => {
                 self.od.write(index, sub, data)?;
-                self.hb.set_period(self.od.value_or_zero(index, 0) as u16, t);
+                self.hb
+                    .set_period(self.od.value_or_zero(index, 0) as u16, t);
                 Ok(())
             }
             0x1400..=0x1403 | 0x1800..=0x1803 => self.write_comm(index, sub, data),
@@ -625,7 +919,11 @@ impl DriveCore {
     }
 
     fn write_mapping(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), AbortCode> {
-        let comm = if index >= 0x1A00 { index - 0x1A00 + 0x1800 } else { index - 0x1600 + 0x1400 };
+        let comm = if index >= 0x1A00 {
+            index - 0x1A00 + 0x1800
+        } else {
+            index - 0x1600 + 0x1400
+        };
         let pdo_valid = self.od.value_or_zero(comm, 1) as u32 & COB_INVALID == 0;
         if pdo_valid {
             return Err(AbortCode::DEVICE_STATE);
@@ -638,13 +936,17 @@ impl DriveCore {
             if n > 8 {
                 return Err(AbortCode::PDO_TOO_LONG);
             }
-            let entries: Vec<_> = (1..=n).map(|s| MapEntry::from_u32(self.od.value_or_zero(index, s) as u32)).collect();
+            let entries: Vec<_> = (1..=n)
+                .map(|s| MapEntry::from_u32(self.od.value_or_zero(index, s) as u32))
+                .collect();
             let map = PdoMap::new(&entries);
             map.validate(&self.od).map_err(|e| e.abort_code())?;
             let rx = index < 0x1A00;
             for e in &entries {
                 let acc = self.od.get(e.index, e.sub).map(|o| o.access);
-                if rx && !acc.is_some_and(Access::writable) || !rx && !acc.is_some_and(Access::readable) {
+                if rx && !acc.is_some_and(Access::writable)
+                    || !rx && !acc.is_some_and(Access::readable)
+                {
                     return Err(AbortCode::NOT_MAPPABLE);
                 }
             }
@@ -661,7 +963,9 @@ impl DriveCore {
         let read = |od: &ObjectDictionary, comm: u16, map: u16| {
             let cob = od.value_or_zero(comm, 1) as u32;
             let n = od.value_or_zero(map, 0) as u8;
-            let entries: Vec<_> = (1..=n.min(8)).map(|s| MapEntry::from_u32(od.value_or_zero(map, s) as u32)).collect();
+            let entries: Vec<_> = (1..=n.min(8))
+                .map(|s| MapEntry::from_u32(od.value_or_zero(map, s) as u32))
+                .collect();
             PdoChannel {
                 valid: cob & COB_INVALID == 0,
                 cob_id: (cob & 0x7FF) as u16,
@@ -669,19 +973,29 @@ impl DriveCore {
                 map: PdoMap::new(&entries),
             }
         };
-        self.rpdo = (0..4).map(|n| read(&self.od, 0x1400 + n, 0x1600 + n)).collect();
-        self.tpdo = (0..4).map(|n| read(&self.od, 0x1800 + n, 0x1A00 + n)).collect();
+        self.rpdo = (0..4)
+            .map(|n| read(&self.od, 0x1400 + n, 0x1600 + n))
+            .collect();
+        self.tpdo = (0..4)
+            .map(|n| read(&self.od, 0x1800 + n, 0x1A00 + n))
+            .collect();
     }
 
     fn fault(&mut self, code: u16, t: i64, out: &mut Vec<CoFrame>, ev: &mut Vec<DriveEvent>) {
         self.advance_to(t);
-        let Some(tr) = self.sm.raise_fault(code) else { return };
+        let Some(tr) = self.sm.raise_fault(code) else {
+            return;
+        };
         self.stats.faults += 1;
         ev.push(DriveEvent::Transition(tr));
         ev.push(DriveEvent::Fault { code });
         self.od.set(obj::ERROR_CODE, 0, i64::from(code));
         // error register: bit 0 generic, bit 4 communication
-        let reg = if (0x8000..0x9000).contains(&code) { 0x11 } else { 0x01 };
+        let reg = if (0x8000..0x9000).contains(&code) {
+            0x11
+        } else {
+            0x01
+        };
         self.od.set(obj::ERROR_REGISTER, 0, reg);
         self.set_input(t);
         out.push(emcy_frame(self.node, code, reg as u8, [0; 5]));
@@ -697,7 +1011,11 @@ impl DriveCore {
         let t0 = *self.t_x.get_or_insert(t);
         if t > t0 {
             let dt = (t - t0) as f64 * 1e-9;
-            let p = if self.closed_active { &self.closed } else { &self.open };
+            let p = if self.closed_active {
+                &self.closed
+            } else {
+                &self.open
+            };
             if p.advance(&mut self.x, self.input, 0.0, dt).is_ok() {
                 self.t_x = Some(t);
             }
@@ -733,12 +1051,19 @@ impl DriveCore {
     fn sample(&mut self) {
         let to_i32 = |v: f64| v.round().clamp(i32::MIN as f64, i32::MAX as f64) as i64;
         if let Some(p) = self.pos {
-            self.od.set(obj::POSITION_ACTUAL, 0, to_i32(self.x[p] * self.counts_per_rad));
+            self.od.set(
+                obj::POSITION_ACTUAL,
+                0,
+                to_i32(self.x[p] * self.counts_per_rad),
+            );
         }
         if let Some(v) = self.vel {
-            self.od.set(obj::VELOCITY_ACTUAL, 0, to_i32(self.x[v] * self.vel_units));
+            self.od
+                .set(obj::VELOCITY_ACTUAL, 0, to_i32(self.x[v] * self.vel_units));
         }
-        let torque = (self.applied_input() / self.rated * 1000.0).round().clamp(-32768.0, 32767.0) as i64;
+        let torque = (self.applied_input() / self.rated * 1000.0)
+            .round()
+            .clamp(-32768.0, 32767.0) as i64;
         self.od.set(obj::TORQUE_ACTUAL, 0, torque);
         self.refresh_status();
     }
@@ -804,15 +1129,27 @@ pub fn eds(id: &Identity) -> String {
     use std::fmt::Write;
     let od = factory_od(1, id, 100);
     let mut s = String::new();
-    let _ = writeln!(s, "; Generated by dsmc-can (src/canopen/drive.rs, eds()); do not edit.");
-    let _ = writeln!(s, "; The emulated CiA 402 drive of `dsmc plant --canopen`.\n");
-    let _ = writeln!(s, "[FileInfo]\nFileName=dsmc-drive.eds\nFileVersion=1\nFileRevision=0\nEDSVersion=4.0\nDescription=dsmc-can emulated CiA 402 drive\nCreatedBy=dsmc-can\n");
+    let _ = writeln!(
+        s,
+        "; Generated by dsmc-can (src/canopen/drive.rs, eds()); do not edit."
+    );
+    let _ = writeln!(
+        s,
+        "; The emulated CiA 402 drive of `dsmc plant --canopen`.\n"
+    );
+    let _ = writeln!(
+        s,
+        "[FileInfo]\nFileName=dsmc-drive.eds\nFileVersion=1\nFileRevision=0\nEDSVersion=4.0\nDescription=dsmc-can emulated CiA 402 drive\nCreatedBy=dsmc-can\n"
+    );
     let _ = writeln!(
         s,
         "[DeviceInfo]\nVendorName=dsmc-can\nVendorNumber=0x{:08X}\nProductName={}\nProductNumber=0x{:08X}\nRevisionNumber=0x{:08X}\nOrderCode=\nBaudRate_10=1\nBaudRate_20=1\nBaudRate_50=1\nBaudRate_125=1\nBaudRate_250=1\nBaudRate_500=1\nBaudRate_800=1\nBaudRate_1000=1\nSimpleBootUpMaster=0\nSimpleBootUpSlave=1\nGranularity=8\nDynamicChannelsSupported=0\nGroupMessaging=0\nNrOfRXPDO=4\nNrOfTXPDO=4\nLSS_Supported=0\n",
         id.vendor_id, id.device_name, id.product_code, id.revision
     );
-    let _ = writeln!(s, "[DummyUsage]\nDummy0001=0\nDummy0002=0\nDummy0003=0\nDummy0004=0\nDummy0005=0\nDummy0006=0\nDummy0007=0\n");
+    let _ = writeln!(
+        s,
+        "[DummyUsage]\nDummy0001=0\nDummy0002=0\nDummy0003=0\nDummy0004=0\nDummy0005=0\nDummy0006=0\nDummy0007=0\n"
+    );
     let mut indices: Vec<u16> = od.iter().map(|((i, _), _)| *i).collect();
     indices.dedup();
     let mandatory = [0x1000u16, 0x1001, 0x1018];
@@ -823,7 +1160,11 @@ pub fn eds(id: &Identity) -> String {
         }
         let _ = writeln!(s);
     };
-    let opt: Vec<u16> = indices.iter().copied().filter(|i| !mandatory.contains(i)).collect();
+    let opt: Vec<u16> = indices
+        .iter()
+        .copied()
+        .filter(|i| !mandatory.contains(i))
+        .collect();
     list(&mut s, "MandatoryObjects", &mandatory);
     list(&mut s, "OptionalObjects", &opt);
     list(&mut s, "ManufacturerObjects", &[]);
@@ -841,7 +1182,11 @@ pub fn eds(id: &Identity) -> String {
                 let base = ((v as u32) & 0x7FF) - 1;
                 return format!("$NODEID+0x{:X}", flags | base);
             }
-            if e.dtype.is_signed() { v.to_string() } else { format!("0x{v:X}") }
+            if e.dtype.is_signed() {
+                v.to_string()
+            } else {
+                format!("0x{v:X}")
+            }
         };
         let entry = |s: &mut String, sec: String, e: &super::od::Entry, dflt: String| {
             let _ = writeln!(
@@ -863,7 +1208,11 @@ pub fn eds(id: &Identity) -> String {
                 0x1A00..=0x1A03 => format!("TPDO mapping parameter {}", i - 0x1A00 + 1),
                 _ => format!("Object {i:04X}"),
             };
-            let _ = writeln!(s, "[{i:04X}]\nParameterName={name}\nObjectType=0x9\nSubNumber={}\n", subs.len());
+            let _ = writeln!(
+                s,
+                "[{i:04X}]\nParameterName={name}\nObjectType=0x9\nSubNumber={}\n",
+                subs.len()
+            );
             for ((_, sub), e) in &subs {
                 entry(&mut s, format!("{i:04X}sub{sub:X}"), e, default(i, *sub, e));
             }

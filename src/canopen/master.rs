@@ -12,17 +12,23 @@
 //! and the state being available to the law; not included: the master's own
 //! compute time before its RPDO goes out.
 
+use super::CoFrame;
 use super::cia402::{self, Goal, State, Statusword, decode_statusword, obj};
 use super::config::{CanopenFile, ConfigError, ModeName, PdoConfig, StateSource};
 use super::pdo::{MapEntry, le_value};
-use super::CoFrame;
 use crate::control::law::{Law, LawOutput, Observation};
 
 /// Objects whose value is signed (for unpacking TPDOs into the mirror).
 pub fn is_signed(index: u16) -> bool {
     matches!(
         index,
-        obj::POSITION_ACTUAL | obj::VELOCITY_ACTUAL | obj::TARGET_TORQUE | obj::TORQUE_ACTUAL | obj::TARGET_VELOCITY | obj::MODES_OF_OPERATION | obj::MODES_DISPLAY
+        obj::POSITION_ACTUAL
+            | obj::VELOCITY_ACTUAL
+            | obj::TARGET_TORQUE
+            | obj::TORQUE_ACTUAL
+            | obj::TARGET_VELOCITY
+            | obj::MODES_OF_OPERATION
+            | obj::MODES_DISPLAY
     )
 }
 
@@ -68,7 +74,11 @@ pub struct MasterStats {
 
 impl MasterStats {
     pub fn tau_mean(&self) -> f64 {
-        if self.steps == 0 { f64::NAN } else { self.tau_sum / self.steps as f64 }
+        if self.steps == 0 {
+            f64::NAN
+        } else {
+            self.tau_sum / self.steps as f64
+        }
     }
 }
 
@@ -175,7 +185,11 @@ impl MasterCore {
             last_statusword: None,
             missed: 0,
             failsafe: FailSafe::default(),
-            stats: MasterStats { tau_min: f64::INFINITY, tau_max: f64::NEG_INFINITY, ..Default::default() },
+            stats: MasterStats {
+                tau_min: f64::INFINITY,
+                tau_max: f64::NEG_INFINITY,
+                ..Default::default()
+            },
             x: vec![0.0; n],
             err: vec![0.0; n],
         })
@@ -203,7 +217,10 @@ impl MasterCore {
     }
 
     fn get(&self, index: u16, sub: u8) -> i64 {
-        self.mirror.iter().find(|(k, _)| *k == (index, sub)).map_or(0, |(_, v)| *v)
+        self.mirror
+            .iter()
+            .find(|(k, _)| *k == (index, sub))
+            .map_or(0, |(_, v)| *v)
     }
 
     fn put(&mut self, index: u16, sub: u8, v: i64) {
@@ -251,9 +268,17 @@ impl MasterCore {
     /// A TPDO of the drive (configured index `i`) received at `t`. When it
     /// completes the period's set, the law runs: returns the step, the
     /// RPDOs to send, and the statusword change if any.
-    pub fn on_tpdo(&mut self, i: usize, data: &[u8], t: i64) -> Option<(Step, Vec<CoFrame>, Option<StatusChange>)> {
+    pub fn on_tpdo(
+        &mut self,
+        i: usize,
+        data: &[u8],
+        t: i64,
+    ) -> Option<(Step, Vec<CoFrame>, Option<StatusChange>)> {
         let parts = match self.tpdos.get(i)?.map.unpack(data) {
-            Ok(p) => p.into_iter().map(|(e, b)| (e, le_value(b, is_signed(e.index)))).collect::<Vec<(MapEntry, i64)>>(),
+            Ok(p) => p
+                .into_iter()
+                .map(|(e, b)| (e, le_value(b, is_signed(e.index))))
+                .collect::<Vec<(MapEntry, i64)>>(),
             Err(_) => {
                 self.stats.rejected += 1;
                 return None;
@@ -282,30 +307,47 @@ impl MasterCore {
         self.stats.tau_sum += tau;
         let sw = self.get(obj::STATUSWORD, 0) as u16;
         let state = decode_statusword(sw);
-        let change = if self.last_state != Some(state) || self.last_statusword.is_some_and(|p| p & 0x6F != sw & 0x6F) {
+        let change = if self.last_state != Some(state)
+            || self.last_statusword.is_some_and(|p| p & 0x6F != sw & 0x6F)
+        {
             let from = self.last_state.flatten();
             self.last_state = Some(state);
             if state == Some(State::OperationEnabled) {
                 self.law.reset();
             }
-            Some(StatusChange { from, to: state, statusword: Statusword(sw) })
+            Some(StatusChange {
+                from,
+                to: state,
+                statusword: Statusword(sw),
+            })
         } else {
             None
         };
         self.last_statusword = Some(sw);
         for (i, s) in self.sources.iter().enumerate() {
             self.x[i] = match s {
-                StateSource::Position => self.get(obj::POSITION_ACTUAL, 0) as f64 / self.counts_per_rad,
+                StateSource::Position => {
+                    self.get(obj::POSITION_ACTUAL, 0) as f64 / self.counts_per_rad
+                }
                 StateSource::Velocity => self.get(obj::VELOCITY_ACTUAL, 0) as f64 / self.vel_units,
             };
             self.err[i] = self.x[i] - self.reference[i];
         }
-        let enabled = state == Some(State::OperationEnabled) && self.goal == Goal::Enabled && !self.failsafe.heartbeat_lost;
+        let enabled = state == Some(State::OperationEnabled)
+            && self.goal == Goal::Enabled
+            && !self.failsafe.heartbeat_lost;
         let mut law_out = None;
         let mut u = 0.0;
         if enabled {
             let tau_sc = tau.min(15.0 * self.h);
-            let obs = Observation { k: self.k, x: &self.err, u_prev: None, tau_sc, tau_ca: self.tau_ca, lost: &[false] };
+            let obs = Observation {
+                k: self.k,
+                x: &self.err,
+                u_prev: None,
+                tau_sc,
+                tau_ca: self.tau_ca,
+                lost: &[false],
+            };
             match self.law.step(&obs) {
                 Ok(o) => {
                     u = o.u + self.u_ff;
@@ -351,8 +393,11 @@ impl MasterCore {
             return 0;
         }
         match self.mode {
-            ModeName::Cst => ((u / self.rated * 1000.0).round() as i64).clamp(-self.max_permille, self.max_permille),
-            ModeName::Csv => (u * self.vel_units).round().clamp(i32::MIN as f64, i32::MAX as f64) as i64,
+            ModeName::Cst => ((u / self.rated * 1000.0).round() as i64)
+                .clamp(-self.max_permille, self.max_permille),
+            ModeName::Csv => (u * self.vel_units)
+                .round()
+                .clamp(i32::MIN as f64, i32::MAX as f64) as i64,
         }
     }
 
@@ -391,7 +436,12 @@ pub struct ConfigWrite {
 }
 
 fn w(index: u16, sub: u8, data: Vec<u8>, what: impl Into<String>) -> ConfigWrite {
-    ConfigWrite { index, sub, data, what: what.into() }
+    ConfigWrite {
+        index,
+        sub,
+        data,
+        what: what.into(),
+    }
 }
 
 /// The SDO writes that configure a drive for the loop (CiA 301 PDO procedure:
@@ -402,10 +452,23 @@ pub fn configuration_writes(cfg: &CanopenFile) -> Result<Vec<ConfigWrite>, Confi
     use super::pdo::{COB_INVALID, COB_NO_RTR};
     let c = &cfg.canopen;
     let mut out = vec![
-        w(obj::MODES_OF_OPERATION, 0, vec![c.mode.mode() as i8 as u8], format!("modes of operation = {}", c.mode.mode().name())),
-        w(obj::MAX_TORQUE, 0, c.scaling.max_torque_permille.to_le_bytes().to_vec(), format!("max torque = {} per-mille", c.scaling.max_torque_permille)),
+        w(
+            obj::MODES_OF_OPERATION,
+            0,
+            vec![c.mode.mode() as i8 as u8],
+            format!("modes of operation = {}", c.mode.mode().name()),
+        ),
+        w(
+            obj::MAX_TORQUE,
+            0,
+            c.scaling.max_torque_permille.to_le_bytes().to_vec(),
+            format!("max torque = {} per-mille", c.scaling.max_torque_permille),
+        ),
     ];
-    for (list, comm_base, map_base, tpdo) in [(cfg.rpdos()?, 0x1400u16, 0x1600u16, false), (cfg.tpdos()?, 0x1800, 0x1A00, true)] {
+    for (list, comm_base, map_base, tpdo) in [
+        (cfg.rpdos()?, 0x1400u16, 0x1600u16, false),
+        (cfg.tpdos()?, 0x1800, 0x1A00, true),
+    ] {
         let kind = if tpdo { "TPDO" } else { "RPDO" };
         for n in 1..=4u8 {
             let comm = comm_base + u16::from(n) - 1;
@@ -413,25 +476,64 @@ pub fn configuration_writes(cfg: &CanopenFile) -> Result<Vec<ConfigWrite>, Confi
             let rtr = if tpdo { COB_NO_RTR } else { 0 };
             match list.iter().find(|p| p.num == n) {
                 None => {
-                    let default = if tpdo { super::cob::tpdo(n, c.node_id) } else { super::cob::rpdo(n, c.node_id) };
+                    let default = if tpdo {
+                        super::cob::tpdo(n, c.node_id)
+                    } else {
+                        super::cob::rpdo(n, c.node_id)
+                    };
                     let v = u32::from(default) | COB_INVALID | rtr;
-                    out.push(w(comm, 1, v.to_le_bytes().to_vec(), format!("{kind}{n} off")));
+                    out.push(w(
+                        comm,
+                        1,
+                        v.to_le_bytes().to_vec(),
+                        format!("{kind}{n} off"),
+                    ));
                 }
                 Some(p) => {
                     let id = u32::from(p.cob_id) | rtr;
-                    out.push(w(comm, 1, (id | COB_INVALID).to_le_bytes().to_vec(), format!("{kind}{n} invalid while mapping")));
+                    out.push(w(
+                        comm,
+                        1,
+                        (id | COB_INVALID).to_le_bytes().to_vec(),
+                        format!("{kind}{n} invalid while mapping"),
+                    ));
                     out.push(w(map, 0, vec![0], format!("{kind}{n} mapping cleared")));
                     for (s, e) in p.map.entries.iter().enumerate() {
-                        out.push(w(map, s as u8 + 1, e.to_u32().to_le_bytes().to_vec(), format!("{kind}{n} maps {e}")));
+                        out.push(w(
+                            map,
+                            s as u8 + 1,
+                            e.to_u32().to_le_bytes().to_vec(),
+                            format!("{kind}{n} maps {e}"),
+                        ));
                     }
-                    out.push(w(map, 0, vec![p.map.entries.len() as u8], format!("{kind}{n} has {} objects", p.map.entries.len())));
-                    out.push(w(comm, 2, vec![p.transmission], format!("{kind}{n} transmission type {}", p.transmission)));
-                    out.push(w(comm, 1, id.to_le_bytes().to_vec(), format!("{kind}{n} on COB-ID 0x{:03X}", p.cob_id)));
+                    out.push(w(
+                        map,
+                        0,
+                        vec![p.map.entries.len() as u8],
+                        format!("{kind}{n} has {} objects", p.map.entries.len()),
+                    ));
+                    out.push(w(
+                        comm,
+                        2,
+                        vec![p.transmission],
+                        format!("{kind}{n} transmission type {}", p.transmission),
+                    ));
+                    out.push(w(
+                        comm,
+                        1,
+                        id.to_le_bytes().to_vec(),
+                        format!("{kind}{n} on COB-ID 0x{:03X}", p.cob_id),
+                    ));
                 }
             }
         }
     }
-    out.push(w(obj::HEARTBEAT_TIME, 0, c.heartbeat_ms.to_le_bytes().to_vec(), format!("producer heartbeat {} ms", c.heartbeat_ms)));
+    out.push(w(
+        obj::HEARTBEAT_TIME,
+        0,
+        c.heartbeat_ms.to_le_bytes().to_vec(),
+        format!("producer heartbeat {} ms", c.heartbeat_ms),
+    ));
     Ok(out)
 }
 
@@ -441,12 +543,27 @@ pub fn configuration_writes(cfg: &CanopenFile) -> Result<Vec<ConfigWrite>, Confi
 pub fn law_from_config(cfg: &CanopenFile) -> Result<Box<dyn Law>, ConfigError> {
     use crate::control::discretize::c2d;
     use crate::control::law::LawContext;
-    let e = |key: &str, m: String| ConfigError { file: String::new(), key: key.into(), msg: m };
+    let e = |key: &str, m: String| ConfigError {
+        file: String::new(),
+        key: key.into(),
+        msg: m,
+    };
     let l = cfg.loop_section()?;
-    let plant = l.plant.build().map_err(|x| e("loop.plant", x.to_string()))?;
+    let plant = l
+        .plant
+        .build()
+        .map_err(|x| e("loop.plant", x.to_string()))?;
     let model = cfg.controlled_model(&plant);
     let disc = c2d(&model, l.h).map_err(|x| e("loop.h", x.to_string()))?;
     let cs = cfg.sliding_gain(&plant)?;
-    let ctx = LawContext { f: disc.f, g: disc.g, cs, h: l.h, a: Some(model.a.clone()), b: Some(model.b.clone()), c: Some(model.c.clone()) };
+    let ctx = LawContext {
+        f: disc.f,
+        g: disc.g,
+        cs,
+        h: l.h,
+        a: Some(model.a.clone()),
+        b: Some(model.b.clone()),
+        c: Some(model.c.clone()),
+    };
     l.law.build(&ctx).map_err(|x| e("loop.law", x.to_string()))
 }

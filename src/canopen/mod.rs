@@ -40,7 +40,11 @@ impl CoFrame {
         let mut data = [0u8; 8];
         let n = payload.len().min(8);
         data[..n].copy_from_slice(&payload[..n]);
-        CoFrame { cob_id: cob_id & 0x7FF, len: n as u8, data }
+        CoFrame {
+            cob_id: cob_id & 0x7FF,
+            len: n as u8,
+            data,
+        }
     }
 
     pub fn data(&self) -> &[u8] {
@@ -151,7 +155,10 @@ pub struct SyncCounter {
 
 impl SyncCounter {
     pub fn new(overflow: u8) -> Self {
-        SyncCounter { next: 1, overflow: overflow.clamp(2, 240) }
+        SyncCounter {
+            next: 1,
+            overflow: overflow.clamp(2, 240),
+        }
     }
     pub fn next_value(&mut self) -> u8 {
         let c = self.next;
@@ -163,7 +170,10 @@ impl SyncCounter {
 /// EMCY frame (CiA 301 §7.2.7): error code, error register (0x1001), 5 manufacturer bytes.
 pub fn emcy_frame(node: u8, code: u16, register: u8, mfr: [u8; 5]) -> CoFrame {
     let c = code.to_le_bytes();
-    CoFrame::new(cob::emcy(node), &[c[0], c[1], register, mfr[0], mfr[1], mfr[2], mfr[3], mfr[4]])
+    CoFrame::new(
+        cob::emcy(node),
+        &[c[0], c[1], register, mfr[0], mfr[1], mfr[2], mfr[3], mfr[4]],
+    )
 }
 
 /// A decoded EMCY frame.

@@ -140,7 +140,10 @@ pub struct HeartbeatProducer {
 
 impl HeartbeatProducer {
     pub fn new(period_ms: u16) -> Self {
-        HeartbeatProducer { period_ns: i64::from(period_ms) * 1_000_000, next_ns: None }
+        HeartbeatProducer {
+            period_ns: i64::from(period_ms) * 1_000_000,
+            next_ns: None,
+        }
     }
 
     /// Change the period (a write to 0x1017); the next beat is one new period after `now`.
@@ -171,7 +174,11 @@ impl HeartbeatProducer {
 
     /// The next deadline (for the event loop's timeout), if the producer is on.
     pub fn next_deadline(&self) -> Option<i64> {
-        if self.period_ns <= 0 { None } else { self.next_ns }
+        if self.period_ns <= 0 {
+            None
+        } else {
+            self.next_ns
+        }
     }
 }
 
@@ -185,7 +192,10 @@ pub enum HeartbeatEvent {
     /// A boot-up message: the node (re)started.
     BootUp,
     /// No heartbeat for longer than the timeout (reported once per loss).
-    Timeout { last_state: Option<NmtState>, silent_ns: i64 },
+    Timeout {
+        last_state: Option<NmtState>,
+        silent_ns: i64,
+    },
 }
 
 /// Heartbeat consumer (0x1016 semantics) for one node. Unlike CiA 301, which
@@ -238,7 +248,10 @@ impl HeartbeatConsumer {
         let silent = now_ns - self.reference_ns;
         if silent > self.timeout_ns {
             self.timed_out = true;
-            return Some(HeartbeatEvent::Timeout { last_state: self.state, silent_ns: silent });
+            return Some(HeartbeatEvent::Timeout {
+                last_state: self.state,
+                silent_ns: silent,
+            });
         }
         None
     }

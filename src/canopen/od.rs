@@ -115,10 +115,26 @@ impl ObjectDictionary {
 
     /// Add a numeric entry.
     #[allow(clippy::too_many_arguments)]
-    pub fn add(&mut self, index: u16, sub: u8, name: &'static str, dtype: DataType, access: Access, pdo: bool, value: i64) {
+    pub fn add(
+        &mut self,
+        index: u16,
+        sub: u8,
+        name: &'static str,
+        dtype: DataType,
+        access: Access,
+        pdo: bool,
+        value: i64,
+    ) {
         self.entries.insert(
             (index, sub),
-            Entry { name, dtype, access, pdo_mappable: pdo, data: encode(dtype, value), limits: None },
+            Entry {
+                name,
+                dtype,
+                access,
+                pdo_mappable: pdo,
+                data: encode(dtype, value),
+                limits: None,
+            },
         );
     }
 
@@ -149,7 +165,10 @@ impl ObjectDictionary {
     }
 
     pub fn has_index(&self, index: u16) -> bool {
-        self.entries.range((index, 0)..=(index, 255)).next().is_some()
+        self.entries
+            .range((index, 0)..=(index, 255))
+            .next()
+            .is_some()
     }
 
     pub fn iter(&self) -> impl Iterator<Item = (&(u16, u8), &Entry)> {
@@ -158,7 +177,11 @@ impl ObjectDictionary {
 
     /// Abort code for a missing (index, sub).
     pub fn missing(&self, index: u16) -> AbortCode {
-        if self.has_index(index) { AbortCode::NO_SUB_INDEX } else { AbortCode::NO_OBJECT }
+        if self.has_index(index) {
+            AbortCode::NO_SUB_INDEX
+        } else {
+            AbortCode::NO_OBJECT
+        }
     }
 
     /// Bus read (SDO upload): checks existence and access.
@@ -183,7 +206,10 @@ impl ObjectDictionary {
             _ => {}
         }
         if let Some((lo, hi)) = e.limits {
-            let probe = Entry { data: data.to_vec(), ..e.clone() };
+            let probe = Entry {
+                data: data.to_vec(),
+                ..e.clone()
+            };
             if let Some(v) = probe.as_i64() {
                 if v > hi {
                     return Err(AbortCode::VALUE_TOO_HIGH);

@@ -19,7 +19,11 @@ impl MapEntry {
         MapEntry { index, sub, bits }
     }
     pub fn from_u32(v: u32) -> Self {
-        MapEntry { index: (v >> 16) as u16, sub: (v >> 8) as u8, bits: v as u8 }
+        MapEntry {
+            index: (v >> 16) as u16,
+            sub: (v >> 8) as u8,
+            bits: v as u8,
+        }
     }
     pub fn to_u32(self) -> u32 {
         (u32::from(self.index) << 16) | (u32::from(self.sub) << 8) | u32::from(self.bits)
@@ -55,7 +59,11 @@ pub enum MapError {
     #[error("object {0} cannot be mapped into a PDO")]
     NotMappable(MapEntry),
     #[error("mapping {entry} has {bits} bits but the object has {size}")]
-    Size { entry: MapEntry, bits: usize, size: usize },
+    Size {
+        entry: MapEntry,
+        bits: usize,
+        size: usize,
+    },
 }
 
 impl MapError {
@@ -79,7 +87,9 @@ pub enum Direction {
 
 impl PdoMap {
     pub fn new(entries: &[MapEntry]) -> Self {
-        PdoMap { entries: entries.to_vec() }
+        PdoMap {
+            entries: entries.to_vec(),
+        }
     }
 
     /// Total length in bytes.
@@ -104,7 +114,11 @@ impl PdoMap {
             }
             let size = obj.dtype.size().unwrap_or(0);
             if size != e.bytes() {
-                return Err(MapError::Size { entry: e, bits: usize::from(e.bits), size: size * 8 });
+                return Err(MapError::Size {
+                    entry: e,
+                    bits: usize::from(e.bits),
+                    size: size * 8,
+                });
             }
         }
         if bits > 64 {
@@ -153,7 +167,10 @@ impl PdoMap {
     pub fn unpack<'a>(&self, data: &'a [u8]) -> Result<Vec<(MapEntry, &'a [u8])>, PdoLengthError> {
         let need = self.len_bytes();
         if data.len() < need {
-            return Err(PdoLengthError { got: data.len(), need });
+            return Err(PdoLengthError {
+                got: data.len(),
+                need,
+            });
         }
         let mut out = Vec::with_capacity(self.entries.len());
         let mut pos = 0;

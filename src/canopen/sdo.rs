@@ -50,7 +50,9 @@ impl AbortCode {
             0x0601_0002 => "attempt to write a read only object",
             0x0602_0000 => "object does not exist in the object dictionary",
             0x0604_0041 => "object cannot be mapped to the PDO",
-            0x0604_0042 => "the number and length of the objects to be mapped would exceed PDO length",
+            0x0604_0042 => {
+                "the number and length of the objects to be mapped would exceed PDO length"
+            }
             0x0604_0043 => "general parameter incompatibility reason",
             0x0604_0047 => "general internal incompatibility in the device",
             0x0606_0000 => "access failed due to a hardware error",
@@ -65,9 +67,15 @@ impl AbortCode {
             0x060A_0023 => "resource not available: SDO connection",
             0x0800_0000 => "general error",
             0x0800_0020 => "data cannot be transferred or stored to the application",
-            0x0800_0021 => "data cannot be transferred or stored to the application because of local control",
-            0x0800_0022 => "data cannot be transferred or stored to the application because of the present device state",
-            0x0800_0023 => "object dictionary dynamic generation fails or no object dictionary is present",
+            0x0800_0021 => {
+                "data cannot be transferred or stored to the application because of local control"
+            }
+            0x0800_0022 => {
+                "data cannot be transferred or stored to the application because of the present device state"
+            }
+            0x0800_0023 => {
+                "object dictionary dynamic generation fails or no object dictionary is present"
+            }
             0x0800_0024 => "no data available",
             _ => "unknown abort code",
         }
@@ -102,24 +110,67 @@ const SCS_INIT_DOWNLOAD: u8 = 3;
 pub enum SdoRequest {
     /// Initiate download; expedited when `len` ≤ 4 bytes are inline (`size` = Some(len)),
     /// segmented otherwise (`data` unused, `size` = total if indicated).
-    InitDownload { index: u16, sub: u8, expedited: bool, size: Option<u32>, data: [u8; 4] },
-    DownloadSegment { toggle: bool, last: bool, len: u8, data: [u8; 7] },
-    InitUpload { index: u16, sub: u8 },
-    UploadSegment { toggle: bool },
-    Abort { index: u16, sub: u8, code: AbortCode },
+    InitDownload {
+        index: u16,
+        sub: u8,
+        expedited: bool,
+        size: Option<u32>,
+        data: [u8; 4],
+    },
+    DownloadSegment {
+        toggle: bool,
+        last: bool,
+        len: u8,
+        data: [u8; 7],
+    },
+    InitUpload {
+        index: u16,
+        sub: u8,
+    },
+    UploadSegment {
+        toggle: bool,
+    },
+    Abort {
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
 }
 
 /// What an SDO server answers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoResponse {
-    DownloadAck { index: u16, sub: u8 },
-    DownloadSegmentAck { toggle: bool },
+    DownloadAck {
+        index: u16,
+        sub: u8,
+    },
+    DownloadSegmentAck {
+        toggle: bool,
+    },
     /// Expedited upload with `len` (1..=4) valid bytes.
-    UploadExpedited { index: u16, sub: u8, len: u8, data: [u8; 4] },
+    UploadExpedited {
+        index: u16,
+        sub: u8,
+        len: u8,
+        data: [u8; 4],
+    },
     /// Segmented upload follows; `size` = total bytes.
-    UploadSegmented { index: u16, sub: u8, size: u32 },
-    UploadSegment { toggle: bool, last: bool, len: u8, data: [u8; 7] },
-    Abort { index: u16, sub: u8, code: AbortCode },
+    UploadSegmented {
+        index: u16,
+        sub: u8,
+        size: u32,
+    },
+    UploadSegment {
+        toggle: bool,
+        last: bool,
+        len: u8,
+        data: [u8; 7],
+    },
+    Abort {
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
 }
 
 /// Frame-level SDO decoding errors.
@@ -144,7 +195,13 @@ impl SdoRequest {
     pub fn encode(&self) -> [u8; 8] {
         let mut o = [0u8; 8];
         match *self {
-            SdoRequest::InitDownload { index, sub, expedited, size, data } => {
+            SdoRequest::InitDownload {
+                index,
+                sub,
+                expedited,
+                size,
+                data,
+            } => {
                 let mut cs = CCS_INIT_DOWNLOAD << 5;
                 if expedited {
                     cs |= 0x02;
@@ -159,15 +216,25 @@ impl SdoRequest {
                 o[0] = cs;
                 put_mux(&mut o, index, sub);
             }
-            SdoRequest::DownloadSegment { toggle, last, len, data } => {
-                o[0] = (CCS_DOWNLOAD_SEGMENT << 5) | (u8::from(toggle) << 4) | ((7 - len.min(7)) << 1) | u8::from(last);
+            SdoRequest::DownloadSegment {
+                toggle,
+                last,
+                len,
+                data,
+            } => {
+                o[0] = (CCS_DOWNLOAD_SEGMENT << 5)
+                    | (u8::from(toggle) << 4)
+                    | ((7 - len.min(7)) << 1)
+                    | u8::from(last);
                 o[1..8].copy_from_slice(&data);
             }
             SdoRequest::InitUpload { index, sub } => {
                 o[0] = CCS_INIT_UPLOAD << 5;
                 put_mux(&mut o, index, sub);
             }
-            SdoRequest::UploadSegment { toggle } => o[0] = (CCS_UPLOAD_SEGMENT << 5) | (u8::from(toggle) << 4),
+            SdoRequest::UploadSegment { toggle } => {
+                o[0] = (CCS_UPLOAD_SEGMENT << 5) | (u8::from(toggle) << 4)
+            }
             SdoRequest::Abort { index, sub, code } => {
                 o[0] = CS_ABORT << 5;
                 put_mux(&mut o, index, sub);
@@ -192,7 +259,13 @@ impl SdoRequest {
                     (false, true) => Some(u32::from_le_bytes(d4)),
                     _ => None,
                 };
-                SdoRequest::InitDownload { index, sub, expedited: e, size, data: d4 }
+                SdoRequest::InitDownload {
+                    index,
+                    sub,
+                    expedited: e,
+                    size,
+                    data: d4,
+                }
             }
             CCS_DOWNLOAD_SEGMENT => {
                 let mut data = [0u8; 7];
@@ -205,8 +278,14 @@ impl SdoRequest {
                 }
             }
             CCS_INIT_UPLOAD => SdoRequest::InitUpload { index, sub },
-            CCS_UPLOAD_SEGMENT => SdoRequest::UploadSegment { toggle: b[0] & 0x10 != 0 },
-            CS_ABORT => SdoRequest::Abort { index, sub, code: AbortCode(u32::from_le_bytes(d4)) },
+            CCS_UPLOAD_SEGMENT => SdoRequest::UploadSegment {
+                toggle: b[0] & 0x10 != 0,
+            },
+            CS_ABORT => SdoRequest::Abort {
+                index,
+                sub,
+                code: AbortCode(u32::from_le_bytes(d4)),
+            },
             _ => return Err(SdoFrameError::Command(b[0])),
         })
     }
@@ -220,8 +299,15 @@ impl SdoResponse {
                 o[0] = SCS_INIT_DOWNLOAD << 5;
                 put_mux(&mut o, index, sub);
             }
-            SdoResponse::DownloadSegmentAck { toggle } => o[0] = (SCS_DOWNLOAD_SEGMENT << 5) | (u8::from(toggle) << 4),
-            SdoResponse::UploadExpedited { index, sub, len, data } => {
+            SdoResponse::DownloadSegmentAck { toggle } => {
+                o[0] = (SCS_DOWNLOAD_SEGMENT << 5) | (u8::from(toggle) << 4)
+            }
+            SdoResponse::UploadExpedited {
+                index,
+                sub,
+                len,
+                data,
+            } => {
                 o[0] = (SCS_INIT_UPLOAD << 5) | ((4 - len.clamp(1, 4)) << 2) | 0x03;
                 put_mux(&mut o, index, sub);
                 o[4..8].copy_from_slice(&data);
@@ -231,8 +317,16 @@ impl SdoResponse {
                 put_mux(&mut o, index, sub);
                 o[4..8].copy_from_slice(&size.to_le_bytes());
             }
-            SdoResponse::UploadSegment { toggle, last, len, data } => {
-                o[0] = (SCS_UPLOAD_SEGMENT << 5) | (u8::from(toggle) << 4) | ((7 - len.min(7)) << 1) | u8::from(last);
+            SdoResponse::UploadSegment {
+                toggle,
+                last,
+                len,
+                data,
+            } => {
+                o[0] = (SCS_UPLOAD_SEGMENT << 5)
+                    | (u8::from(toggle) << 4)
+                    | ((7 - len.min(7)) << 1)
+                    | u8::from(last);
                 o[1..8].copy_from_slice(&data);
             }
             SdoResponse::Abort { index, sub, code } => {
@@ -254,15 +348,26 @@ impl SdoResponse {
         let d4 = [b[4], b[5], b[6], b[7]];
         Ok(match b[0] >> 5 {
             SCS_INIT_DOWNLOAD => SdoResponse::DownloadAck { index, sub },
-            SCS_DOWNLOAD_SEGMENT => SdoResponse::DownloadSegmentAck { toggle: b[0] & 0x10 != 0 },
+            SCS_DOWNLOAD_SEGMENT => SdoResponse::DownloadSegmentAck {
+                toggle: b[0] & 0x10 != 0,
+            },
             SCS_INIT_UPLOAD => {
                 let e = b[0] & 0x02 != 0;
                 let s = b[0] & 0x01 != 0;
                 if e {
                     let len = if s { 4 - ((b[0] >> 2) & 3) } else { 4 };
-                    SdoResponse::UploadExpedited { index, sub, len, data: d4 }
+                    SdoResponse::UploadExpedited {
+                        index,
+                        sub,
+                        len,
+                        data: d4,
+                    }
                 } else {
-                    SdoResponse::UploadSegmented { index, sub, size: if s { u32::from_le_bytes(d4) } else { 0 } }
+                    SdoResponse::UploadSegmented {
+                        index,
+                        sub,
+                        size: if s { u32::from_le_bytes(d4) } else { 0 },
+                    }
                 }
             }
             SCS_UPLOAD_SEGMENT => {
@@ -275,7 +380,11 @@ impl SdoResponse {
                     data,
                 }
             }
-            CS_ABORT => SdoResponse::Abort { index, sub, code: AbortCode(u32::from_le_bytes(d4)) },
+            CS_ABORT => SdoResponse::Abort {
+                index,
+                sub,
+                code: AbortCode(u32::from_le_bytes(d4)),
+            },
             _ => return Err(SdoFrameError::Command(b[0])),
         })
     }
@@ -293,8 +402,20 @@ pub const MAX_SEGMENTED: usize = 1024;
 #[derive(Clone, Debug, PartialEq, Eq)]
 enum Transfer {
     Idle,
-    Upload { index: u16, sub: u8, data: Vec<u8>, pos: usize, toggle: bool },
-    Download { index: u16, sub: u8, buf: Vec<u8>, size: Option<u32>, toggle: bool },
+    Upload {
+        index: u16,
+        sub: u8,
+        data: Vec<u8>,
+        pos: usize,
+        toggle: bool,
+    },
+    Download {
+        index: u16,
+        sub: u8,
+        buf: Vec<u8>,
+        size: Option<u32>,
+        toggle: bool,
+    },
 }
 
 /// SDO server for one channel (one client at a time, as CiA 301 has it).
@@ -315,7 +436,11 @@ impl Default for SdoServer {
 
 impl SdoServer {
     pub fn new() -> Self {
-        SdoServer { transfer: Transfer::Idle, aborts: 0, malformed: 0 }
+        SdoServer {
+            transfer: Transfer::Idle,
+            aborts: 0,
+            malformed: 0,
+        }
     }
 
     /// True while a segmented transfer is in progress.
@@ -352,23 +477,50 @@ impl SdoServer {
                     Err(code) => return Some(self.abort(index, sub, code)),
                     Ok(data) if data.is_empty() => {
                         // zero-length: segmented with size 0, one empty last segment
-                        self.transfer = Transfer::Upload { index, sub, data, pos: 0, toggle: false };
-                        SdoResponse::UploadSegmented { index, sub, size: 0 }
+                        self.transfer = Transfer::Upload {
+                            index,
+                            sub,
+                            data,
+                            pos: 0,
+                            toggle: false,
+                        };
+                        SdoResponse::UploadSegmented {
+                            index,
+                            sub,
+                            size: 0,
+                        }
                     }
                     Ok(data) if data.len() <= 4 => {
                         let mut d = [0u8; 4];
                         d[..data.len()].copy_from_slice(&data);
-                        SdoResponse::UploadExpedited { index, sub, len: data.len() as u8, data: d }
+                        SdoResponse::UploadExpedited {
+                            index,
+                            sub,
+                            len: data.len() as u8,
+                            data: d,
+                        }
                     }
                     Ok(data) => {
                         let size = data.len() as u32;
-                        self.transfer = Transfer::Upload { index, sub, data, pos: 0, toggle: false };
+                        self.transfer = Transfer::Upload {
+                            index,
+                            sub,
+                            data,
+                            pos: 0,
+                            toggle: false,
+                        };
                         SdoResponse::UploadSegmented { index, sub, size }
                     }
                 }
             }
             SdoRequest::UploadSegment { toggle } => match &mut self.transfer {
-                Transfer::Upload { index, sub, data, pos, toggle: expected } => {
+                Transfer::Upload {
+                    index,
+                    sub,
+                    data,
+                    pos,
+                    toggle: expected,
+                } => {
                     let (index, sub) = (*index, *sub);
                     if toggle != *expected {
                         self.transfer = Transfer::Idle;
@@ -383,11 +535,22 @@ impl SdoServer {
                     if last {
                         self.transfer = Transfer::Idle;
                     }
-                    SdoResponse::UploadSegment { toggle, last, len: n as u8, data: seg }
+                    SdoResponse::UploadSegment {
+                        toggle,
+                        last,
+                        len: n as u8,
+                        data: seg,
+                    }
                 }
                 _ => return Some(self.abort(0, 0, AbortCode::BAD_COMMAND)),
             },
-            SdoRequest::InitDownload { index, sub, expedited: true, size, data } => {
+            SdoRequest::InitDownload {
+                index,
+                sub,
+                expedited: true,
+                size,
+                data,
+            } => {
                 self.transfer = Transfer::Idle;
                 let n = size.unwrap_or(4) as usize;
                 match od.sdo_write(index, sub, &data[..n]) {
@@ -395,16 +558,39 @@ impl SdoServer {
                     Err(code) => return Some(self.abort(index, sub, code)),
                 }
             }
-            SdoRequest::InitDownload { index, sub, expedited: false, size, .. } => {
+            SdoRequest::InitDownload {
+                index,
+                sub,
+                expedited: false,
+                size,
+                ..
+            } => {
                 if size.is_some_and(|s| s as usize > MAX_SEGMENTED) {
                     self.transfer = Transfer::Idle;
                     return Some(self.abort(index, sub, AbortCode::OUT_OF_MEMORY));
                 }
-                self.transfer = Transfer::Download { index, sub, buf: Vec::new(), size, toggle: false };
+                self.transfer = Transfer::Download {
+                    index,
+                    sub,
+                    buf: Vec::new(),
+                    size,
+                    toggle: false,
+                };
                 SdoResponse::DownloadAck { index, sub }
             }
-            SdoRequest::DownloadSegment { toggle, last, len, data } => match &mut self.transfer {
-                Transfer::Download { index, sub, buf, size, toggle: expected } => {
+            SdoRequest::DownloadSegment {
+                toggle,
+                last,
+                len,
+                data,
+            } => match &mut self.transfer {
+                Transfer::Download {
+                    index,
+                    sub,
+                    buf,
+                    size,
+                    toggle: expected,
+                } => {
                     let (index, sub) = (*index, *sub);
                     if toggle != *expected {
                         self.transfer = Transfer::Idle;
@@ -445,23 +631,51 @@ impl SdoServer {
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum SdoError {
     #[error("SDO {op} 0x{index:04X}:{sub:02X} aborted by the server: {code}")]
-    Aborted { op: &'static str, index: u16, sub: u8, code: AbortCode },
+    Aborted {
+        op: &'static str,
+        index: u16,
+        sub: u8,
+        code: AbortCode,
+    },
     #[error("SDO {op} 0x{index:04X}:{sub:02X}: no response within {timeout_ms} ms")]
-    Timeout { op: &'static str, index: u16, sub: u8, timeout_ms: u64 },
+    Timeout {
+        op: &'static str,
+        index: u16,
+        sub: u8,
+        timeout_ms: u64,
+    },
     #[error("SDO {op} 0x{index:04X}:{sub:02X}: {what}")]
-    Protocol { op: &'static str, index: u16, sub: u8, what: String },
-    #[error("SDO download 0x{index:04X}:{sub:02X}: {len} bytes; only expedited (1..=4 bytes) downloads are implemented")]
+    Protocol {
+        op: &'static str,
+        index: u16,
+        sub: u8,
+        what: String,
+    },
+    #[error(
+        "SDO download 0x{index:04X}:{sub:02X}: {len} bytes; only expedited (1..=4 bytes) downloads are implemented"
+    )]
     TooLong { index: u16, sub: u8, len: usize },
 }
 
 /// Expedited download request (1..=4 bytes).
 pub fn download_request(index: u16, sub: u8, value: &[u8]) -> Result<[u8; 8], SdoError> {
     if value.is_empty() || value.len() > 4 {
-        return Err(SdoError::TooLong { index, sub, len: value.len() });
+        return Err(SdoError::TooLong {
+            index,
+            sub,
+            len: value.len(),
+        });
     }
     let mut data = [0u8; 4];
     data[..value.len()].copy_from_slice(value);
-    Ok(SdoRequest::InitDownload { index, sub, expedited: true, size: Some(value.len() as u32), data }.encode())
+    Ok(SdoRequest::InitDownload {
+        index,
+        sub,
+        expedited: true,
+        size: Some(value.len() as u32),
+        data,
+    }
+    .encode())
 }
 
 /// Check the server's answer to [`download_request`].
@@ -469,9 +683,24 @@ pub fn check_download_response(index: u16, sub: u8, resp: &[u8]) -> Result<(), S
     let op = "download";
     match SdoResponse::decode(resp) {
         Ok(SdoResponse::DownloadAck { index: i, sub: s }) if (i, s) == (index, sub) => Ok(()),
-        Ok(SdoResponse::Abort { code, .. }) => Err(SdoError::Aborted { op, index, sub, code }),
-        Ok(other) => Err(SdoError::Protocol { op, index, sub, what: format!("unexpected response {other:?}") }),
-        Err(e) => Err(SdoError::Protocol { op, index, sub, what: e.to_string() }),
+        Ok(SdoResponse::Abort { code, .. }) => Err(SdoError::Aborted {
+            op,
+            index,
+            sub,
+            code,
+        }),
+        Ok(other) => Err(SdoError::Protocol {
+            op,
+            index,
+            sub,
+            what: format!("unexpected response {other:?}"),
+        }),
+        Err(e) => Err(SdoError::Protocol {
+            op,
+            index,
+            sub,
+            what: e.to_string(),
+        }),
     }
 }
 
@@ -498,7 +727,14 @@ pub enum UploadStep {
 impl Upload {
     /// Start an upload: send the returned request.
     pub fn start(index: u16, sub: u8) -> (Self, [u8; 8]) {
-        let u = Upload { index, sub, buf: Vec::new(), size: None, toggle: false, started: false };
+        let u = Upload {
+            index,
+            sub,
+            buf: Vec::new(),
+            size: None,
+            toggle: false,
+            started: false,
+        };
         (u, SdoRequest::InitUpload { index, sub }.encode())
     }
 
@@ -508,26 +744,52 @@ impl Upload {
 
     pub fn on_response(&mut self, resp: &[u8]) -> Result<UploadStep, SdoError> {
         let (op, index, sub) = ("upload", self.index, self.sub);
-        let proto = |what: String| SdoError::Protocol { op, index, sub, what };
+        let proto = |what: String| SdoError::Protocol {
+            op,
+            index,
+            sub,
+            what,
+        };
         let r = SdoResponse::decode(resp).map_err(|e| proto(e.to_string()))?;
         if let SdoResponse::Abort { code, .. } = r {
-            return Err(SdoError::Aborted { op, index, sub, code });
+            return Err(SdoError::Aborted {
+                op,
+                index,
+                sub,
+                code,
+            });
         }
         if !self.started {
             self.started = true;
             return match r {
-                SdoResponse::UploadExpedited { index: i, sub: s, len, data } if (i, s) == (index, sub) => {
+                SdoResponse::UploadExpedited {
+                    index: i,
+                    sub: s,
+                    len,
+                    data,
+                } if (i, s) == (index, sub) => {
                     Ok(UploadStep::Done(data[..usize::from(len)].to_vec()))
                 }
-                SdoResponse::UploadSegmented { index: i, sub: s, size } if (i, s) == (index, sub) => {
+                SdoResponse::UploadSegmented {
+                    index: i,
+                    sub: s,
+                    size,
+                } if (i, s) == (index, sub) => {
                     self.size = Some(size);
-                    Ok(UploadStep::Send(SdoRequest::UploadSegment { toggle: false }.encode()))
+                    Ok(UploadStep::Send(
+                        SdoRequest::UploadSegment { toggle: false }.encode(),
+                    ))
                 }
                 other => Err(proto(format!("unexpected response {other:?}"))),
             };
         }
         match r {
-            SdoResponse::UploadSegment { toggle, last, len, data } => {
+            SdoResponse::UploadSegment {
+                toggle,
+                last,
+                len,
+                data,
+            } => {
                 if toggle != self.toggle {
                     return Err(proto("toggle bit not alternated".into()));
                 }
@@ -540,12 +802,20 @@ impl Upload {
                         && s != 0
                         && s as usize != self.buf.len()
                     {
-                        return Err(proto(format!("size {s} announced, {} received", self.buf.len())));
+                        return Err(proto(format!(
+                            "size {s} announced, {} received",
+                            self.buf.len()
+                        )));
                     }
                     return Ok(UploadStep::Done(std::mem::take(&mut self.buf)));
                 }
                 self.toggle = !self.toggle;
-                Ok(UploadStep::Send(SdoRequest::UploadSegment { toggle: self.toggle }.encode()))
+                Ok(UploadStep::Send(
+                    SdoRequest::UploadSegment {
+                        toggle: self.toggle,
+                    }
+                    .encode(),
+                ))
             }
             other => Err(proto(format!("unexpected response {other:?}"))),
         }

@@ -20,8 +20,12 @@ use crate::canopen::cia402::{Goal, State, Statusword};
 use crate::canopen::config::CanopenFile;
 use crate::canopen::drive::{DriveCore, DriveEvent};
 use crate::canopen::master::{MasterCore, Step, configuration_writes, law_from_config};
-use crate::canopen::nmt::{HeartbeatConsumer, HeartbeatEvent, NmtCommand, NmtState, nmt_frame, parse_heartbeat};
-use crate::canopen::sdo::{SdoError, Upload, UploadStep, check_download_response, download_request};
+use crate::canopen::nmt::{
+    HeartbeatConsumer, HeartbeatEvent, NmtCommand, NmtState, nmt_frame, parse_heartbeat,
+};
+use crate::canopen::sdo::{
+    SdoError, Upload, UploadStep, check_download_response, download_request,
+};
 use crate::canopen::{CoFrame, SyncCounter, cob, emcy_code, parse_emcy, sync_frame};
 use crate::cli::CliError;
 use crate::rt::PeriodicTimer;
@@ -81,21 +85,32 @@ pub struct MasterArgs {
 
 /// The CANopen file, with `[loop]` replaced by the loop config when one is given.
 /// (The one place that decides where the plant and law come from.)
-fn load(config: &Option<PathBuf>, loop_config: &Option<PathBuf>, node: Option<u8>) -> anyhow::Result<CanopenFile> {
+fn load(
+    config: &Option<PathBuf>,
+    loop_config: &Option<PathBuf>,
+    node: Option<u8>,
+) -> anyhow::Result<CanopenFile> {
     let Some(path) = config else {
-        return Err(CliError::Config("--canopen FILE is required for the CANopen mode".into()).into());
+        return Err(
+            CliError::Config("--canopen FILE is required for the CANopen mode".into()).into(),
+        );
     };
     // ([loop] may be absent from the file when a loop config is given)
     let mut cfg = CanopenFile::load(path).map_err(|e| CliError::Config(e.to_string()))?;
     if let Some(lp) = loop_config {
-        let lc = crate::config::LoopConfig::from_file(lp).map_err(|e| CliError::Config(e.to_string()))?;
-        cfg.use_loop_config(&lc).map_err(|e| CliError::Config(format!("{} with {}: {e}", path.display(), lp.display())))?;
+        let lc = crate::config::LoopConfig::from_file(lp)
+            .map_err(|e| CliError::Config(e.to_string()))?;
+        cfg.use_loop_config(&lc).map_err(|e| {
+            CliError::Config(format!("{} with {}: {e}", path.display(), lp.display()))
+        })?;
     }
     if let Some(n) = node {
         cfg.canopen.node_id = n;
-        cfg.validate().map_err(|e| CliError::Config(format!("--canopen-node: {e}")))?;
+        cfg.validate()
+            .map_err(|e| CliError::Config(format!("--canopen-node: {e}")))?;
     }
-    cfg.loop_section().map_err(|e| CliError::Config(format!("{}: {e}", path.display())))?;
+    cfg.loop_section()
+        .map_err(|e| CliError::Config(format!("{}: {e}", path.display())))?;
     Ok(cfg)
 }
 
@@ -123,8 +138,17 @@ fn send(bus: &CanBus, f: &CoFrame) -> anyhow::Result<i64> {
     }
 }
 
-fn open_bus(iface: &str, recv_own: bool, filters: Option<Vec<(u32, u32)>>) -> anyhow::Result<CanBus> {
-    let opts = BusOptions { recv_own, filters, error_frames: false, ..BusOptions::default() };
+fn open_bus(
+    iface: &str,
+    recv_own: bool,
+    filters: Option<Vec<(u32, u32)>>,
+) -> anyhow::Result<CanBus> {
+    let opts = BusOptions {
+        recv_own,
+        filters,
+        error_frames: false,
+        ..BusOptions::default()
+    };
     CanBus::open(iface, opts).map_err(|e| e.into_anyhow())
 }
 
@@ -161,14 +185,18 @@ pub fn run_drive(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<()> {
 /// [`run_drive`], returning the summary (for tests and embedding).
 pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveSummary> {
     let cfg = load(&args.config, &args.loop_config, args.node_id)?;
-    let iface = args.iface.clone().unwrap_or_else(|| cfg.canopen.iface.clone());
+    let iface = args
+        .iface
+        .clone()
+        .unwrap_or_else(|| cfg.canopen.iface.clone());
     let mut core = DriveCore::from_config(&cfg).map_err(|e| CliError::Config(e.to_string()))?;
     let bus = open_bus(&iface, false, None)?;
     let node = core.node();
     tracing::info!("CiA 402 drive emulator: node {node} on {iface}");
     let mut trace = match &args.trace {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("create trace {}", p.display()))?;
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("create trace {}", p.display()))?;
             let mut w = std::io::BufWriter::new(f);
             let n = core.x().len();
             let xs: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
@@ -177,7 +205,9 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
         }
         None => None,
     };
-    let end = args.duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+    let end = args
+        .duration
+        .map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
     let mut summary = DriveSummary::default();
     let (mut out, mut ev) = (Vec::new(), Vec::new());
     core.boot(now_realtime_ns(), &mut out, &mut ev);
@@ -193,7 +223,9 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
             break;
         }
         let now = now_realtime_ns();
-        let wait_ns = core.next_deadline().map_or(50_000_000, |d| (d - now).clamp(0, 50_000_000));
+        let wait_ns = core
+            .next_deadline()
+            .map_or(50_000_000, |d| (d - now).clamp(0, 50_000_000));
         let syncs = core.stats.syncs;
         match bus.recv(Some(Duration::from_nanos(wait_ns as u64))) {
             Ok(Some(RxEvent::Frame(r))) => match from_wire(&r.frame) {
@@ -213,7 +245,14 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
         {
             let xs: Vec<String> = core.x().iter().map(|v| format!("{v:.9e}")).collect();
             let st = core.state();
-            writeln!(w, "{},{},{:.6e},{},{st:?}", core.state_time().unwrap_or(0), xs.join(","), core.applied_input(), core.statusword())?;
+            writeln!(
+                w,
+                "{},{},{:.6e},{},{st:?}",
+                core.state_time().unwrap_or(0),
+                xs.join(","),
+                core.applied_input(),
+                core.statusword()
+            )?;
         }
     }
     if let Some(mut w) = trace {
@@ -235,7 +274,10 @@ fn log_drive_event(node: u8, e: &DriveEvent, s: &mut DriveSummary, warn: &mut Ra
         }
         DriveEvent::Fault { code } => {
             s.faults.push(*code);
-            tracing::warn!("drive {node}: FAULT 0x{code:04X} {}", emcy_code::describe(*code));
+            tracing::warn!(
+                "drive {node}: FAULT 0x{code:04X} {}",
+                emcy_code::describe(*code)
+            );
         }
         DriveEvent::ModeChanged(m) => tracing::info!("drive {node}: mode of operation {m}"),
         DriveEvent::Rejected(why) => {
@@ -243,7 +285,9 @@ fn log_drive_event(node: u8, e: &DriveEvent, s: &mut DriveSummary, warn: &mut Ra
                 tracing::warn!("drive {node}: rejected {why} (+{n} more)");
             }
         }
-        DriveEvent::SdoAbort { index, sub, code } => tracing::info!("drive {node}: SDO 0x{index:04X}:{sub:02X} aborted: {code}"),
+        DriveEvent::SdoAbort { index, sub, code } => {
+            tracing::info!("drive {node}: SDO 0x{index:04X}:{sub:02X} aborted: {code}")
+        }
     }
 }
 
@@ -313,30 +357,62 @@ impl Master<'_> {
             && let Some(e) = parse_emcy(f.data())
         {
             self.summary.emcy.push(e.code);
-            tracing::warn!("drive {}: EMCY 0x{:04X} ({}), error register 0x{:02X}", self.node, e.code, emcy_code::describe(e.code), e.register);
+            tracing::warn!(
+                "drive {}: EMCY 0x{:04X} ({}), error register 0x{:02X}",
+                self.node,
+                e.code,
+                emcy_code::describe(e.code),
+                e.register
+            );
         }
     }
 
     /// One SDO request/response exchange.
-    fn exchange(&mut self, req: [u8; 8], op: &'static str, index: u16, sub: u8) -> Result<[u8; 8], SdoError> {
-        send(self.bus, &CoFrame::new(cob::sdo_rx(self.node), &req))
-            .map_err(|e| SdoError::Protocol { op, index, sub, what: e.to_string() })?;
+    fn exchange(
+        &mut self,
+        req: [u8; 8],
+        op: &'static str,
+        index: u16,
+        sub: u8,
+    ) -> Result<[u8; 8], SdoError> {
+        send(self.bus, &CoFrame::new(cob::sdo_rx(self.node), &req)).map_err(|e| {
+            SdoError::Protocol {
+                op,
+                index,
+                sub,
+                what: e.to_string(),
+            }
+        })?;
         let deadline = Instant::now() + self.sdo_timeout();
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Err(SdoError::Timeout { op, index, sub, timeout_ms: self.sdo_timeout().as_millis() as u64 });
+                return Err(SdoError::Timeout {
+                    op,
+                    index,
+                    sub,
+                    timeout_ms: self.sdo_timeout().as_millis() as u64,
+                });
             }
             match self.bus.recv(Some(left)) {
                 Ok(Some(RxEvent::Frame(r))) => {
-                    let Some(f) = from_wire(&r.frame) else { continue };
+                    let Some(f) = from_wire(&r.frame) else {
+                        continue;
+                    };
                     if f.cob_id == cob::sdo_tx(self.node) && f.len == 8 {
                         return Ok(f.data);
                     }
                     self.background(&f, r.t_rx_ns);
                 }
                 Ok(_) => {}
-                Err(e) => return Err(SdoError::Protocol { op, index, sub, what: e.to_string() }),
+                Err(e) => {
+                    return Err(SdoError::Protocol {
+                        op,
+                        index,
+                        sub,
+                        what: e.to_string(),
+                    });
+                }
             }
         }
     }
@@ -380,18 +456,26 @@ impl Master<'_> {
                     break;
                 }
                 Err(e) if i + 1 < tries => tracing::info!("drive {node}: {e}; retrying"),
-                Err(e) => bail!("drive {node} does not answer SDO on {} (node id, bit rate, wiring?): {e}", self.bus.ifname()),
+                Err(e) => bail!(
+                    "drive {node} does not answer SDO on {} (node id, bit rate, wiring?): {e}",
+                    self.bus.ifname()
+                ),
             }
         }
         let dt = device_type.unwrap_or(0);
         if dt & 0xFFFF != 402 {
-            tracing::warn!("drive {node}: device type 0x{dt:08X} is not a CiA 402 drive (profile {})", dt & 0xFFFF);
+            tracing::warn!(
+                "drive {node}: device type 0x{dt:08X} is not a CiA 402 drive (profile {})",
+                dt & 0xFFFF
+            );
         }
         for s in 1..=4u8 {
             self.summary.identity[usize::from(s) - 1] = self.sdo_read_u32(0x1018, s).unwrap_or(0);
         }
         self.summary.device_name = match self.sdo_read(0x1008, 0) {
-            Ok(v) => String::from_utf8_lossy(&v).trim_end_matches('\0').to_string(),
+            Ok(v) => String::from_utf8_lossy(&v)
+                .trim_end_matches('\0')
+                .to_string(),
             Err(e) => format!("(unreadable: {e})"),
         };
         let id = self.summary.identity;
@@ -406,15 +490,27 @@ impl Master<'_> {
         send(self.bus, &nmt_frame(NmtCommand::EnterPreOperational, node))?;
         if self.cfg.canopen.configure {
             for w in configuration_writes(&self.cfg).map_err(|e| CliError::Config(e.to_string()))? {
-                self.sdo_write(w.index, w.sub, &w.data).with_context(|| format!("configuring drive {node}: {}", w.what))?;
+                self.sdo_write(w.index, w.sub, &w.data)
+                    .with_context(|| format!("configuring drive {node}: {}", w.what))?;
                 tracing::debug!("drive {node}: {}", w.what);
             }
-            let shown = self.sdo_read(0x6061, 0).ok().and_then(|v| v.first().copied()).map(|b| b as i8);
+            let shown = self
+                .sdo_read(0x6061, 0)
+                .ok()
+                .and_then(|v| v.first().copied())
+                .map(|b| b as i8);
             let want = self.cfg.canopen.mode.mode();
             if shown != Some(want as i8) {
-                tracing::warn!("drive {node}: modes of operation display is {shown:?}, expected {}", want as i8);
+                tracing::warn!(
+                    "drive {node}: modes of operation display is {shown:?}, expected {}",
+                    want as i8
+                );
             }
-            tracing::info!("drive {node}: configured ({}, PDOs, heartbeat {} ms)", want.name(), self.cfg.canopen.heartbeat_ms);
+            tracing::info!(
+                "drive {node}: configured ({}, PDOs, heartbeat {} ms)",
+                want.name(),
+                self.cfg.canopen.heartbeat_ms
+            );
         }
         send(self.bus, &nmt_frame(NmtCommand::Start, node))?;
         tracing::info!("drive {node}: NMT start");
@@ -425,9 +521,15 @@ impl Master<'_> {
 /// [`run_master`], returning the summary (for tests and embedding).
 pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<MasterSummary> {
     let cfg = load(&args.config, &args.loop_config, args.node_id)?;
-    let iface = args.iface.clone().unwrap_or_else(|| cfg.canopen.iface.clone());
+    let iface = args
+        .iface
+        .clone()
+        .unwrap_or_else(|| cfg.canopen.iface.clone());
     let node = cfg.canopen.node_id;
-    let h = cfg.loop_section().map_err(|e| CliError::Config(e.to_string()))?.h;
+    let h = cfg
+        .loop_section()
+        .map_err(|e| CliError::Config(e.to_string()))?
+        .h;
     let law = law_from_config(&cfg).map_err(|e| CliError::Config(e.to_string()))?;
     let mut core = MasterCore::new(&cfg, law).map_err(|e| CliError::Config(e.to_string()))?;
     let mut ids: Vec<(u32, u32)> = vec![
@@ -439,7 +541,11 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     ids.extend(core.tpdos().iter().map(|p| (u32::from(p.cob_id), 0x7FF)));
     // our own SYNC comes back with its kernel timestamp: the delay reference
     let bus = open_bus(&iface, true, Some(ids))?;
-    tracing::info!("CANopen master: drive node {node} on {iface}, h = {} ms, {:?}", h * 1e3, cfg.canopen.mode);
+    tracing::info!(
+        "CANopen master: drive node {node} on {iface}, h = {} ms, {:?}",
+        h * 1e3,
+        cfg.canopen.mode
+    );
     let hb_timeout = cfg.canopen.heartbeat_timeout_ms;
     let mut m = Master {
         bus: &bus,
@@ -456,11 +562,16 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     }
     let mut trace = match &args.trace {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("create trace {}", p.display()))?;
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("create trace {}", p.display()))?;
             let mut w = std::io::BufWriter::new(f);
             let n = m.cfg.canopen.scaling.state.len();
             let xs: Vec<String> = (0..n).map(|i| format!("x{i}")).collect();
-            writeln!(w, "k,t_sync_ns,tau_sc,statusword,state,{},s,alpha,u,controlword,target", xs.join(","))?;
+            writeln!(
+                w,
+                "k,t_sync_ns,tau_sc,statusword,state,{},s,alpha,u,controlword,target",
+                xs.join(",")
+            )?;
             Some(w)
         }
         None => None,
@@ -469,8 +580,11 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     let sync_missed = AtomicU64::new(0);
     let counter = m.cfg.canopen.sync_counter;
     let period = Duration::from_secs_f64(h);
-    let end = args.duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
-    let enable_deadline = Instant::now() + Duration::from_millis(u64::from(m.cfg.canopen.enable_timeout_ms));
+    let end = args
+        .duration
+        .map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
+    let enable_deadline =
+        Instant::now() + Duration::from_millis(u64::from(m.cfg.canopen.enable_timeout_ms));
     let mut enable_warned = false;
     let result: anyhow::Result<()> = std::thread::scope(|s| {
         let sync = s.spawn(|| -> anyhow::Result<()> {
@@ -483,31 +597,63 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
             }
             Ok(())
         });
-        let run = control_loop(&mut m, &mut core, &stop, end, &mut trace, enable_deadline, &mut enable_warned);
+        let run = control_loop(
+            &mut m,
+            &mut core,
+            &stop,
+            end,
+            &mut trace,
+            enable_deadline,
+            &mut enable_warned,
+        );
         // shutdown: walk the drive back while SYNC still runs
         core.set_goal(Goal::Disabled);
         // (at least 10 control periods, so a stalled machine still gets its steps; at most 5 s)
         let walk_start = Instant::now();
         let steps0 = core.stats.steps;
-        let safe = |st: Option<State>| matches!(st, Some(State::SwitchOnDisabled | State::NotReadyToSwitchOn | State::Fault) | None);
+        let safe = |st: Option<State>| {
+            matches!(
+                st,
+                Some(State::SwitchOnDisabled | State::NotReadyToSwitchOn | State::Fault) | None
+            )
+        };
         let quiet = StopFlag::new();
         let walking = |core: &MasterCore| {
             let t = walk_start.elapsed();
-            t < Duration::from_secs(5) && (t < Duration::from_secs(1).max(period * 10) || core.stats.steps < steps0 + 10)
+            t < Duration::from_secs(5)
+                && (t < Duration::from_secs(1).max(period * 10) || core.stats.steps < steps0 + 10)
         };
         while run.is_ok() && !safe(core.drive_state()) && walking(&core) {
             let t = Instant::now() + period * 2;
-            let _ = control_loop(&mut m, &mut core, &quiet, Some(t), &mut trace, enable_deadline, &mut true);
+            let _ = control_loop(
+                &mut m,
+                &mut core,
+                &quiet,
+                Some(t),
+                &mut trace,
+                enable_deadline,
+                &mut true,
+            );
         }
         if !safe(core.drive_state()) {
-            tracing::warn!("drive {}: still {:?} at shutdown; sending disable voltage", m.node, core.drive_state());
+            tracing::warn!(
+                "drive {}: still {:?} at shutdown; sending disable voltage",
+                m.node,
+                core.drive_state()
+            );
         }
         for f in core.frames(crate::canopen::cia402::cw::DISABLE_VOLTAGE, 0) {
             let _ = send(&bus, &f);
         }
         sync_stop.store(true, Ordering::SeqCst);
-        let sync_result = sync.join().map_err(|_| anyhow::anyhow!("SYNC thread panicked"))?;
-        let cmd = if args.nmt_stop { NmtCommand::Stop } else { NmtCommand::EnterPreOperational };
+        let sync_result = sync
+            .join()
+            .map_err(|_| anyhow::anyhow!("SYNC thread panicked"))?;
+        let cmd = if args.nmt_stop {
+            NmtCommand::Stop
+        } else {
+            NmtCommand::EnterPreOperational
+        };
         let _ = send(&bus, &nmt_frame(cmd, m.node));
         tracing::info!("drive {}: NMT {cmd:?}", m.node);
         run.and(sync_result)
@@ -543,7 +689,10 @@ fn control_loop(
         if m.hb.as_ref().is_some_and(|hb| now > hb.deadline())
             && drained()
             && let Some(hb) = m.hb.as_mut()
-            && let Some(HeartbeatEvent::Timeout { last_state, silent_ns }) = hb.check(now)
+            && let Some(HeartbeatEvent::Timeout {
+                last_state,
+                silent_ns,
+            }) = hb.check(now)
         {
             m.summary.heartbeat_timeouts += 1;
             core.failsafe.heartbeat_lost = true;
@@ -552,9 +701,17 @@ fn control_loop(
                 silent_ns as f64 * 1e-6
             );
         }
-        if !*enable_warned && core.goal() == Goal::Enabled && Instant::now() > enable_deadline && !m.summary.enabled {
+        if !*enable_warned
+            && core.goal() == Goal::Enabled
+            && Instant::now() > enable_deadline
+            && !m.summary.enabled
+        {
             *enable_warned = true;
-            tracing::warn!("drive {node}: not in Operation enabled after {} ms (state {:?})", m.cfg.canopen.enable_timeout_ms, core.drive_state());
+            tracing::warn!(
+                "drive {node}: not in Operation enabled after {} ms (state {:?})",
+                m.cfg.canopen.enable_timeout_ms,
+                core.drive_state()
+            );
         }
         let wait = m.hb.as_ref().map_or(Duration::from_millis(50), |hb| {
             Duration::from_nanos((hb.deadline() - now).clamp(1_000_000, 50_000_000) as u64)
@@ -617,7 +774,9 @@ fn control_loop(
                     }
                 }
                 Some(HeartbeatEvent::BootUp) => {
-                    tracing::warn!("drive {node}: boot-up message (the drive restarted); reconfiguring");
+                    tracing::warn!(
+                        "drive {node}: boot-up message (the drive restarted); reconfiguring"
+                    );
                     core.failsafe.heartbeat_lost = true;
                     m.bring_up(stop)?;
                     core.failsafe.heartbeat_lost = false;
@@ -639,9 +798,17 @@ fn control_loop(
 fn log_status(node: u8, from: Option<State>, to: Option<State>, sw: Statusword) {
     let name = |s: Option<State>| s.map_or("(undefined)", State::name);
     if to == Some(State::Fault) || to == Some(State::FaultReactionActive) {
-        tracing::warn!("drive {node}: {} -> {}: statusword {sw}", name(from), name(to));
+        tracing::warn!(
+            "drive {node}: {} -> {}: statusword {sw}",
+            name(from),
+            name(to)
+        );
     } else {
-        tracing::info!("drive {node}: {} -> {}: statusword {sw}", name(from), name(to));
+        tracing::info!(
+            "drive {node}: {} -> {}: statusword {sw}",
+            name(from),
+            name(to)
+        );
     }
 }
 

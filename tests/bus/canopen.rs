@@ -16,7 +16,9 @@ use dsmc_can::canopen::cia402::{State, decode_statusword};
 use dsmc_can::canopen::nmt::{NmtCommand, nmt_frame};
 use dsmc_can::canopen::sdo::{Upload, UploadStep, check_download_response, download_request};
 use dsmc_can::canopen::{CoFrame, cob, emcy_code, parse_emcy, sync_frame};
-use dsmc_can::daemon::canopen::{DriveArgs, DriveSummary, MasterArgs, run_drive_with, run_master_with};
+use dsmc_can::daemon::canopen::{
+    DriveArgs, DriveSummary, MasterArgs, run_drive_with, run_master_with,
+};
 use dsmc_can::daemon::common::StopFlag;
 use socketcan::{Id, StandardId};
 
@@ -43,7 +45,9 @@ fn config(dir: &Path, name: &str, iface: &str, edits: &[(&str, &str)]) -> PathBu
         text = text.replacen(from, to, 1);
     }
     let p = dir.join(name);
-    std::fs::File::create(&p).and_then(|mut f| f.write_all(text.as_bytes())).expect("write config");
+    std::fs::File::create(&p)
+        .and_then(|mut f| f.write_all(text.as_bytes()))
+        .expect("write config");
     p
 }
 
@@ -57,17 +61,27 @@ impl Drive {
     fn start(iface: &str, cfg: &Path, trace: Option<PathBuf>) -> Drive {
         let before = receivers(iface);
         let stop = StopFlag::new();
-        let args = DriveArgs { config: Some(cfg.to_path_buf()), iface: Some(iface.into()), trace, ..Default::default() };
+        let args = DriveArgs {
+            config: Some(cfg.to_path_buf()),
+            iface: Some(iface.into()),
+            trace,
+            ..Default::default()
+        };
         let s = stop.clone();
         let handle = std::thread::spawn(move || run_drive_with(&args, s));
         wait_for_receivers(iface, before, "the emulated drive");
-        Drive { stop, handle: Some(handle) }
+        Drive {
+            stop,
+            handle: Some(handle),
+        }
     }
 
     fn finish(mut self) -> DriveSummary {
         self.stop.stop();
         let h = self.handle.take().expect("joined twice");
-        h.join().expect("drive thread panicked").expect("run_drive failed")
+        h.join()
+            .expect("drive thread panicked")
+            .expect("run_drive failed")
     }
 }
 
@@ -81,7 +95,14 @@ impl Drop for Drive {
 }
 
 fn bus(iface: &str) -> CanBus {
-    CanBus::open(iface, BusOptions { error_frames: false, ..BusOptions::default() }).expect("open test socket")
+    CanBus::open(
+        iface,
+        BusOptions {
+            error_frames: false,
+            ..BusOptions::default()
+        },
+    )
+    .expect("open test socket")
 }
 
 fn tx(b: &CanBus, f: CoFrame) {
@@ -103,7 +124,13 @@ fn expect(b: &CanBus, cob_id: u16, what: &str) -> CoFrame {
 }
 
 fn sdo_write(b: &CanBus, index: u16, sub: u8, v: &[u8]) {
-    tx(b, CoFrame::new(cob::sdo_rx(NODE), &download_request(index, sub, v).expect("request")));
+    tx(
+        b,
+        CoFrame::new(
+            cob::sdo_rx(NODE),
+            &download_request(index, sub, v).expect("request"),
+        ),
+    );
     let r = expect(b, cob::sdo_tx(NODE), "SDO response");
     check_download_response(index, sub, r.data()).unwrap_or_else(|e| panic!("{e}"));
 }
@@ -190,33 +217,69 @@ fn python_canopen_reads_identity_mode_and_drives_nmt_on_our_drive() {
     let drive = Drive::start(iface, &cfg, None);
     let eds = project_dir().join("dbc/dsmc-drive.eds");
     let out = Command::new(python3())
-        .args(["-c", PY_PEER, iface, eds.to_str().expect("utf-8 path"), &NODE.to_string()])
+        .args([
+            "-c",
+            PY_PEER,
+            iface,
+            eds.to_str().expect("utf-8 path"),
+            &NODE.to_string(),
+        ])
         .stdin(Stdio::null())
         .output()
         .expect("run python3");
     let summary = drive.finish();
-    assert!(out.status.success(), "python canopen peer failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("python output {e}: {}", String::from_utf8_lossy(&out.stdout)));
+    assert!(
+        out.status.success(),
+        "python canopen peer failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "python output {e}: {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    });
     let id = dsmc_can::canopen::drive::default_identity();
     assert_eq!(r["vendor"], id.vendor_id);
     assert_eq!(r["product"], id.product_code);
     assert_eq!(r["revision"], id.revision);
     assert_eq!(r["serial"], id.serial);
     assert_eq!(r["device_type"], 0x0002_0192);
-    assert_eq!(r["name"], id.device_name.as_str(), "0x1008 needs the segmented upload");
+    assert_eq!(
+        r["name"],
+        id.device_name.as_str(),
+        "0x1008 needs the segmented upload"
+    );
     assert_eq!(r["mode_display"], 10);
     assert_eq!(r["mode_after_write"], 9);
-    assert_eq!(r["abort_mode_1"], 0x0609_0030, "profile position (1) is not supported: invalid value");
-    assert_eq!(r["walk"], serde_json::json!(["RTSO", "SO", "OE", "SO", "RTSO", "SOD"]));
-    assert_eq!(r["tpdo1"], serde_json::json!([[0x6041, 0, 16]]), "factory TPDO 1 = statusword");
+    assert_eq!(
+        r["abort_mode_1"], 0x0609_0030,
+        "profile position (1) is not supported: invalid value"
+    );
+    assert_eq!(
+        r["walk"],
+        serde_json::json!(["RTSO", "SO", "OE", "SO", "RTSO", "SOD"])
+    );
+    assert_eq!(
+        r["tpdo1"],
+        serde_json::json!([[0x6041, 0, 16]]),
+        "factory TPDO 1 = statusword"
+    );
     assert_eq!(r["tpdo1_cob"], 0x185);
     let sw = r["tpdo1_statusword"].as_u64().expect("TPDO 1 statusword") as u16;
     assert_eq!(sw & 0x4F, 0x40, "Switch on disabled in the TPDO: {sw:#06X}");
-    assert_eq!(r["nmt"], serde_json::json!(["OPERATIONAL", "STOPPED", "PRE-OPERATIONAL"]));
+    assert_eq!(
+        r["nmt"],
+        serde_json::json!(["OPERATIONAL", "STOPPED", "PRE-OPERATIONAL"])
+    );
     assert_eq!(r["sdo_when_stopped"], "no answer");
     assert!(summary.stats.sdo_requests >= 20, "{:?}", summary.stats);
     assert_eq!(summary.stats.syncs, 1);
-    assert_eq!(summary.stats.tpdos, 2, "TPDO 1 and 2 on the SYNC: {:?}", summary.stats);
+    assert_eq!(
+        summary.stats.tpdos, 2,
+        "TPDO 1 and 2 on the SYNC: {:?}",
+        summary.stats
+    );
 }
 
 #[test]
@@ -258,14 +321,27 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     let frames = parse_log(&log.stdout);
     // identity read by SDO, segmented device name
     let id = dsmc_can::canopen::drive::default_identity();
-    assert_eq!(m.identity, [id.vendor_id, id.product_code, id.revision, id.serial]);
+    assert_eq!(
+        m.identity,
+        [id.vendor_id, id.product_code, id.revision, id.serial]
+    );
     assert_eq!(m.device_name, id.device_name);
     // the state machine was walked up and, at shutdown, back down
-    let up = [State::SwitchOnDisabled, State::ReadyToSwitchOn, State::SwitchedOn, State::OperationEnabled];
+    let up = [
+        State::SwitchOnDisabled,
+        State::ReadyToSwitchOn,
+        State::SwitchedOn,
+        State::OperationEnabled,
+    ];
     let seen: Vec<State> = m.states.iter().flatten().copied().collect();
     assert!(seen.starts_with(&up), "master saw {seen:?}");
     let numbers: Vec<u8> = d.transitions.iter().map(|t| t.2).collect();
-    assert_eq!(&numbers[..4], &[1, 2, 3, 4], "drive transitions {:?}", d.transitions);
+    assert_eq!(
+        &numbers[..4],
+        &[1, 2, 3, 4],
+        "drive transitions {:?}",
+        d.transitions
+    );
     assert!(
         numbers.ends_with(&[5, 6, 7]),
         "shutdown walk 5, 6, 7 expected: {:?}; master: heartbeat timeouts {}, SYNC overruns {}, {:?}",
@@ -275,25 +351,52 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
         m.stats
     );
     assert_eq!(d.final_state, Some(State::SwitchOnDisabled));
-    assert!(d.faults.is_empty(), "faults {:?}, transitions {:?}", d.faults, d.transitions);
+    assert!(
+        d.faults.is_empty(),
+        "faults {:?}, transitions {:?}",
+        d.faults,
+        d.transitions
+    );
     // the loop converged: θ → 1 rad, ω → 0 (true plant state and the master's view)
-    assert!((d.final_x[1] - 1.0).abs() < 0.01 && d.final_x[0].abs() < 0.1, "plant {:?}", d.final_x);
+    assert!(
+        (d.final_x[1] - 1.0).abs() < 0.01 && d.final_x[0].abs() < 0.1,
+        "plant {:?}",
+        d.final_x
+    );
     assert!((m.final_x[1] - 1.0).abs() < 0.01, "master {:?}", m.final_x);
     // the SYNC-relative delay: positive, and within the period
     let h = 0.02;
     assert!(m.stats.steps > 50, "{:?}", m.stats);
-    assert!(m.stats.tau_min > 0.0 && m.stats.tau_mean() < h, "tau_sc {:?}", m.stats);
+    assert!(
+        m.stats.tau_min > 0.0 && m.stats.tau_mean() < h,
+        "tau_sc {:?}",
+        m.stats
+    );
     let trace = std::fs::read_to_string(&master_trace).expect("master trace");
-    let taus: Vec<f64> = trace.lines().skip(1).filter_map(|l| l.split(',').nth(2)?.parse().ok()).collect();
+    let taus: Vec<f64> = trace
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').nth(2)?.parse().ok())
+        .collect();
     assert_eq!(taus.len() as u64, m.stats.steps);
     assert!(taus.iter().all(|t| *t > 0.0), "every tau_sc positive");
     // the trace of the drive has one row per SYNC in operational
-    let drive_rows = std::fs::read_to_string(&drive_trace).expect("drive trace").lines().count() - 1;
+    let drive_rows = std::fs::read_to_string(&drive_trace)
+        .expect("drive trace")
+        .lines()
+        .count()
+        - 1;
     assert_eq!(drive_rows as u64, d.stats.syncs);
     // on the wire: NMT start and stop/pre-op, SYNC at 0x080, TPDOs 0x185/0x285, RPDO 0x205
     let count = |id: u32| frames.iter().filter(|f| f.id == id).count();
-    assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x01, NODE]), "NMT start");
-    assert!(frames.iter().any(|f| f.id == 0 && f.data == [0x80, NODE]), "NMT pre-operational at shutdown");
+    assert!(
+        frames.iter().any(|f| f.id == 0 && f.data == [0x01, NODE]),
+        "NMT start"
+    );
+    assert!(
+        frames.iter().any(|f| f.id == 0 && f.data == [0x80, NODE]),
+        "NMT pre-operational at shutdown"
+    );
     assert!(count(0x080) > 50 && count(0x185) > 50 && count(0x285) > 50 && count(0x205) > 50);
     // the master configured TPDO 2 (factory: statusword + position) to velocity + torque
     let tpdo2 = frames.iter().rev().find(|f| f.id == 0x285).expect("TPDO 2");
@@ -306,7 +409,15 @@ fn state_machine_walk_fault_on_sync_and_rpdo_loss_and_reset() {
     let vcan = TempVcan::new();
     let iface = vcan.name.as_str();
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = config(dir.path(), "sm.toml", iface, &[("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"), ("sync_timeout_ms = 200", "sync_timeout_ms = 150")]);
+    let cfg = config(
+        dir.path(),
+        "sm.toml",
+        iface,
+        &[
+            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
+            ("sync_timeout_ms = 200", "sync_timeout_ms = 150"),
+        ],
+    );
     let b = bus(iface);
     let drive = Drive::start(iface, &cfg, None);
     tx(&b, nmt_frame(NmtCommand::Start, NODE));
@@ -324,18 +435,34 @@ fn state_machine_walk_fault_on_sync_and_rpdo_loss_and_reset() {
     assert_eq!(step(&b, 0x06), Some(State::ReadyToSwitchOn));
     assert_eq!(step(&b, 0x07), Some(State::SwitchedOn));
     assert_eq!(step(&b, 0x0F), Some(State::OperationEnabled));
-    assert_eq!(step(&b, 0x07), Some(State::SwitchedOn), "disable operation (5)");
+    assert_eq!(
+        step(&b, 0x07),
+        Some(State::SwitchedOn),
+        "disable operation (5)"
+    );
     assert_eq!(step(&b, 0x06), Some(State::ReadyToSwitchOn), "shutdown (6)");
-    assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled), "disable voltage (7)");
+    assert_eq!(
+        step(&b, 0x00),
+        Some(State::SwitchOnDisabled),
+        "disable voltage (7)"
+    );
     for cw in [0x06, 0x07, 0x0F] {
         step(&b, cw);
     }
-    assert_eq!(step(&b, 0x02), Some(State::QuickStopActive), "quick stop (11)");
+    assert_eq!(
+        step(&b, 0x02),
+        Some(State::QuickStopActive),
+        "quick stop (11)"
+    );
     assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled), "(12)");
     for cw in [0x06, 0x0F] {
         step(&b, cw);
     }
-    assert_eq!(decode_statusword(status(&b)), Some(State::OperationEnabled), "ready + enable operation: 3 and 4 at once");
+    assert_eq!(
+        decode_statusword(status(&b)),
+        Some(State::OperationEnabled),
+        "ready + enable operation: 3 and 4 at once"
+    );
     // SYNC stops: the drive faults (EMCY 0x8100), visible by SDO without SYNC
     let e = parse_emcy(expect(&b, cob::emcy(NODE), "EMCY").data()).expect("8-byte EMCY");
     assert_eq!(e.code, emcy_code::SYNC_TIMEOUT);
@@ -344,16 +471,26 @@ fn state_machine_walk_fault_on_sync_and_rpdo_loss_and_reset() {
     assert_eq!(sdo_read(&b, 0x603F, 0), 0x8100u16.to_le_bytes());
     // fault reset (edge of bit 7): EMCY 0x0000, Switch on disabled
     tx(&b, CoFrame::new(0x205, &0x80u16.to_le_bytes()));
-    assert_eq!(parse_emcy(expect(&b, cob::emcy(NODE), "EMCY reset").data()).map(|e| e.code), Some(0));
+    assert_eq!(
+        parse_emcy(expect(&b, cob::emcy(NODE), "EMCY reset").data()).map(|e| e.code),
+        Some(0)
+    );
     assert_eq!(decode_statusword(status(&b)), Some(State::SwitchOnDisabled));
     assert_eq!(step(&b, 0x00), Some(State::SwitchOnDisabled));
     sdo_write(&b, 0x6040, 0, &[0x06, 0x00]);
-    assert_eq!(decode_statusword(status(&b)), Some(State::ReadyToSwitchOn), "controlword by SDO works too");
+    assert_eq!(
+        decode_statusword(status(&b)),
+        Some(State::ReadyToSwitchOn),
+        "controlword by SDO works too"
+    );
     let s = drive.finish();
     assert_eq!(s.faults, vec![emcy_code::SYNC_TIMEOUT]);
     let numbers: Vec<u8> = s.transitions.iter().map(|t| t.2).collect();
     // "ready to switch on + enable operation" goes 3 then 4 and is reported as its last step (4)
-    assert_eq!(numbers, vec![1, 2, 3, 4, 5, 6, 7, 2, 3, 4, 11, 12, 2, 4, 13, 14, 15, 2]);
+    assert_eq!(
+        numbers,
+        vec![1, 2, 3, 4, 5, 6, 7, 2, 3, 4, 11, 12, 2, 4, 13, 14, 15, 2]
+    );
 }
 
 #[test]
@@ -365,7 +502,12 @@ fn master_goes_fail_safe_when_the_drive_disappears() {
     let cfg = config(dir.path(), "hb.toml", iface, &[]);
     let drive = Drive::start(iface, &cfg, None);
     let stop = StopFlag::new();
-    let args = MasterArgs { config: Some(cfg.clone()), iface: Some(iface.into()), duration: Some(3.0), ..Default::default() };
+    let args = MasterArgs {
+        config: Some(cfg.clone()),
+        iface: Some(iface.into()),
+        duration: Some(3.0),
+        ..Default::default()
+    };
     let s = stop.clone();
     let master = std::thread::spawn(move || run_master_with(&args, s));
     // let the loop run, then the drive dies (no heartbeat, no TPDO)
@@ -375,6 +517,10 @@ fn master_goes_fail_safe_when_the_drive_disappears() {
     let m = master.join().expect("master thread").expect("run_master");
     assert!(m.enabled, "{:?}", m.states);
     assert!(m.heartbeat_timeouts >= 1, "heartbeat loss detected: {m:?}");
-    assert!(m.stats.failsafe_periods > 10, "fail-safe RPDOs sent: {:?}", m.stats);
+    assert!(
+        m.stats.failsafe_periods > 10,
+        "fail-safe RPDOs sent: {:?}",
+        m.stats
+    );
     assert!(m.stats.incomplete > 10, "{:?}", m.stats);
 }
