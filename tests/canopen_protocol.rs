@@ -1107,3 +1107,34 @@ for obj in od.values():
         "every entry of our dictionary is in the EDS"
     );
 }
+
+#[test]
+fn sync_counter_wraps_and_the_drive_accepts_counted_sync_only() {
+    let mut c = dsmc_can::canopen::SyncCounter::new(3);
+    let seq: Vec<u8> = (0..7).map(|_| c.next_value()).collect();
+    assert_eq!(seq, vec![1, 2, 3, 1, 2, 3, 1]);
+    let (mut d, _) = drive();
+    let mut out = Vec::new();
+    let mut ev = Vec::new();
+    d.handle(&nmt::nmt_frame(NmtCommand::Start, 5), T0, &mut out, &mut ev);
+    out.clear();
+    d.handle(&sync_frame(Some(7)), T0 + MS, &mut out, &mut ev);
+    assert_eq!(
+        out.iter()
+            .filter(|f| f.cob_id == 0x185 || f.cob_id == 0x285)
+            .count(),
+        2,
+        "TPDO 1 and 2: {out:?}"
+    );
+    out.clear();
+    d.handle(
+        &CoFrame::new(0x080, &[1, 2]),
+        T0 + 2 * MS,
+        &mut out,
+        &mut ev,
+    );
+    assert!(out.is_empty(), "a 2-byte SYNC is rejected: {out:?}");
+    assert!(matches!(ev.last(), Some(DriveEvent::Rejected(_))));
+    assert_eq!(d.stats.syncs, 1);
+    assert_eq!(d.stats.rejected, 1);
+}
