@@ -10,7 +10,7 @@ use dsmc_can::canopen::nmt::{NmtCommand, NmtState, nmt_frame};
 use dsmc_can::canopen::sdo::{check_download_response, download_request};
 use dsmc_can::canopen::{CoFrame, cob, sync_frame};
 
-const EXAMPLE: &str = include_str!("../examples/canopen-drive.toml");
+const EXAMPLE: &str = include_str!("../examples/canopen/drive.toml");
 const MS: i64 = 1_000_000;
 
 struct Bench {
@@ -246,4 +246,24 @@ fn plant_and_law_from_the_simulator_loop_config() {
         .use_loop_config(&lc2)
         .unwrap_err();
     assert!(e.to_string().contains("reference.kind"), "{e}");
+}
+
+#[test]
+fn the_loop_config_example_matches_the_canopen_files_loop() {
+    // examples/canopen-dc-motor.toml (a simulator loop config) describes the same loop as [loop]
+    let lc = dsmc_can::config::LoopConfig::from_file(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/canopen-dc-motor.toml"
+    ))
+    .expect("loop config");
+    let own = CanopenFile::parse(EXAMPLE).unwrap();
+    let mut from_lc = CanopenFile::parse(EXAMPLE).unwrap();
+    from_lc.use_loop_config(&lc).unwrap();
+    let (a, b) = (own.loop_section().unwrap(), from_lc.loop_section().unwrap());
+    assert_eq!((a.h, &a.law, &a.reference), (b.h, &b.law, &b.reference));
+    let plant = a.plant.build().unwrap();
+    assert_eq!(
+        own.sliding_gain(&plant).unwrap(),
+        from_lc.sliding_gain(&plant).unwrap()
+    );
 }

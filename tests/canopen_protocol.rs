@@ -21,7 +21,7 @@ use dsmc_can::canopen::sdo::{
 };
 use dsmc_can::canopen::{CoFrame, Service, cob, emcy_code, parse_emcy, service, sync_frame};
 
-const EXAMPLE: &str = include_str!("../examples/canopen-drive.toml");
+const EXAMPLE: &str = include_str!("../examples/canopen/drive.toml");
 const T0: i64 = 1_700_000_000_000_000_000;
 const MS: i64 = 1_000_000;
 

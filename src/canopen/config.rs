@@ -3,7 +3,7 @@
 //! project-wide `LoopConfig` is used, a `[loop]` section with the plant, the
 //! period h, the sliding gain design and the law. Unknown keys are rejected;
 //! [`CanopenFile::validate`] names the offending key. docs/canopen.md lists
-//! every key; examples/canopen-drive.toml is a complete file.
+//! every key; examples/canopen/drive.toml is a complete file.
 
 use std::path::Path;
 

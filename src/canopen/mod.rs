@@ -72,13 +72,13 @@ pub mod cob {
     pub const fn emcy(node: u8) -> u16 {
         0x080 + node as u16
     }
-    /// TPDO `n` (1..=4) of `node` (drive → master).
+    /// TPDO `n` (1..=4; other values wrap into that range) of `node` (drive → master).
     pub const fn tpdo(n: u8, node: u8) -> u16 {
-        0x180 + 0x100 * (n as u16 - 1) + node as u16
+        0x180 + 0x100 * ((n as u16).wrapping_sub(1) & 3) + node as u16
     }
-    /// RPDO `n` (1..=4) of `node` (master → drive).
+    /// RPDO `n` (1..=4; other values wrap into that range) of `node` (master → drive).
     pub const fn rpdo(n: u8, node: u8) -> u16 {
-        0x200 + 0x100 * (n as u16 - 1) + node as u16
+        0x200 + 0x100 * ((n as u16).wrapping_sub(1) & 3) + node as u16
     }
     /// SDO server → client (responses) of `node`.
     pub const fn sdo_tx(node: u8) -> u16 {

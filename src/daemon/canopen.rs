@@ -33,7 +33,7 @@ use crate::rt::PeriodicTimer;
 /// `dsmc plant --canopen FILE`: the emulated CiA 402 drive.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct DriveArgs {
-    /// CANopen config ([canopen] + [loop], see examples/canopen-drive.toml):
+    /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
     /// run as an emulated CiA 402 drive.
     #[arg(long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -58,7 +58,7 @@ pub struct DriveArgs {
 /// `dsmc controller --canopen FILE`: the CANopen master.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct MasterArgs {
-    /// CANopen config ([canopen] + [loop], see examples/canopen-drive.toml):
+    /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
     /// control a CiA 402 drive as CANopen master.
     #[arg(long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,

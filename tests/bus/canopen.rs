@@ -24,7 +24,7 @@ use socketcan::{Id, StandardId};
 
 use crate::common::*;
 
-const EXAMPLE: &str = include_str!("../../examples/canopen-drive.toml");
+const EXAMPLE: &str = include_str!("../../examples/canopen/drive.toml");
 const NODE: u8 = 5;
 
 /// The CANopen tests run one at a time: the VM has one emulated CPU, and the
