@@ -158,6 +158,56 @@ pub struct Gateway {
     /// `network.sc` (a → b) / `network.ca` (b → a).
     #[serde(default)]
     pub rules: Vec<GatewayRule>,
+    /// Loss (and delay) decided per frame, or once per sensor/command sample
+    /// (all packets with the same sequence counter share the decision).
+    #[serde(default)]
+    pub granularity: Granularity,
+    /// Where delay reports go: the egress interface of the frame they
+    /// describe (where its receiver is), or both interfaces.
+    #[serde(default)]
+    pub report_on: ReportOn,
+    /// Heartbeat (status frame) period in seconds on both interfaces; 0 = off.
+    #[serde(default = "default_status_period")]
+    pub status_period: f64,
+    /// Frames the release queue of one direction holds (overflow = counted drop).
+    #[serde(default = "default_queue_capacity")]
+    pub queue_capacity: usize,
+    /// A frame sent later than its scheduled release by more than this (s) counts as late.
+    #[serde(default = "default_late_threshold")]
+    pub late_threshold: f64,
+}
+
+/// Granularity of the gateway's loss/delay decisions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Granularity {
+    /// One loss draw and one delay draw per frame.
+    #[default]
+    Frame,
+    /// One draw per sample: packets of one sensor sample (or one command)
+    /// with the same sequence counter are dropped or delayed together.
+    Sample,
+}
+
+/// Interfaces that carry the gateway's delay reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReportOn {
+    /// The egress interface of the reported frame (its receiver's side).
+    #[default]
+    Egress,
+    /// Both interfaces.
+    Both,
+}
+
+fn default_status_period() -> f64 {
+    0.5
+}
+fn default_queue_capacity() -> usize {
+    4096
+}
+fn default_late_threshold() -> f64 {
+    0.001
 }
 
 fn default_a() -> String {
@@ -172,7 +222,18 @@ fn yes() -> bool {
 
 impl Default for Gateway {
     fn default() -> Self {
-        Gateway { a: default_a(), b: default_b(), fifo_per_id: true, report_delays: true, rules: Vec::new() }
+        Gateway {
+            a: default_a(),
+            b: default_b(),
+            fifo_per_id: true,
+            report_delays: true,
+            rules: Vec::new(),
+            granularity: Granularity::Frame,
+            report_on: ReportOn::Egress,
+            status_period: default_status_period(),
+            queue_capacity: default_queue_capacity(),
+            late_threshold: default_late_threshold(),
+        }
     }
 }
 
@@ -197,6 +258,15 @@ pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> 
     }
     if gw.a == gw.b {
         return Err(ConfigError::invalid("gateway.b", format!("must differ from gateway.a (both are {:?})", gw.a)));
+    }
+    if !(gw.status_period.is_finite() && (0.0..=3600.0).contains(&gw.status_period)) {
+        return Err(ConfigError::range("gateway.status_period", gw.status_period, "0 (off) ..= 3600 (seconds)"));
+    }
+    if gw.queue_capacity == 0 || gw.queue_capacity > 1 << 20 {
+        return Err(ConfigError::range("gateway.queue_capacity", gw.queue_capacity, "1 ..= 1048576 frames"));
+    }
+    if !(gw.late_threshold.is_finite() && gw.late_threshold > 0.0 && gw.late_threshold <= 10.0) {
+        return Err(ConfigError::range("gateway.late_threshold", gw.late_threshold, "> 0 and <= 10 (seconds)"));
     }
     for (i, r) in gw.rules.iter().enumerate() {
         if r.id > MAX_EXT_ID {
