@@ -139,6 +139,8 @@ pub struct DirSummary {
     pub delay: Option<DelayStats>,
     /// Measured − scheduled delay (how late the gateway sent); negatives as 0.
     pub lateness: Option<DelayStats>,
+    /// Release timer wake-up latency (poll return − timer expiry).
+    pub timer_wakeup: Option<DelayStats>,
     pub lateness_min_ms: Option<f64>,
     pub lanes: Vec<LaneSummary>,
 }
@@ -179,6 +181,12 @@ impl GatewaySummary {
                 s += &format!(
                     "  {} lateness ms (measured - scheduled): p50={:.3} p99={:.3} max={:.3}\n",
                     d.direction, x.p50_ms, x.p99_ms, x.max_ms
+                );
+            }
+            if let Some(x) = d.timer_wakeup {
+                s += &format!(
+                    "  {} timer wake-up ms: n={} p50={:.3} p99={:.3} max={:.3}\n",
+                    d.direction, x.count, x.p50_ms, x.p99_ms, x.max_ms
                 );
             }
             for l in &d.lanes {
@@ -228,16 +236,35 @@ impl LogTx {
     }
 }
 
+/// Drains the channel every 20 ms instead of blocking on it: a blocked
+/// receiver would make every forwarded frame pay a futex wake-up and a
+/// context switch in the forwarding thread.
 fn logger(rx: Receiver<LogRec>, file: std::fs::File, names: [String; 2]) -> io::Result<u64> {
     let mut w = DumpWriter::new(BufWriter::with_capacity(1 << 16, file));
-    for r in rx {
-        let name = &names[usize::from(r.iface & 1)];
-        match r.ev {
-            LogEv::Frame(f) => w.write_frame(r.t_ns, name, &f)?,
-            LogEv::Error { class, data } => {
-                w.write_error(name, &crate::can::ErrorReport { class, data, t_rx_ns: r.t_ns })?
+    loop {
+        let mut closed = false;
+        loop {
+            match rx.try_recv() {
+                Ok(r) => {
+                    let name = &names[usize::from(r.iface & 1)];
+                    match r.ev {
+                        LogEv::Frame(f) => w.write_frame(r.t_ns, name, &f)?,
+                        LogEv::Error { class, data } => {
+                            w.write_error(name, &crate::can::ErrorReport { class, data, t_rx_ns: r.t_ns })?
+                        }
+                    }
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    closed = true;
+                    break;
+                }
             }
         }
+        if closed {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
     w.flush()?;
     let n = w.lines();
@@ -399,6 +426,9 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
             return Err(e);
         }
         if fds[1].revents != 0 {
+            if let Some(t) = timer.armed {
+                sh.record_wakeup(MonoTime::now().0.saturating_sub(t));
+            }
             timer.clear();
         }
         if offset_at.elapsed() >= Duration::from_secs(1) {
@@ -474,7 +504,32 @@ fn open_bus(name: &str) -> anyhow::Result<CanBus> {
         .and_then(|s| s.trim().parse().ok())
         .unwrap_or(16);
     let opts = BusOptions { fd: mtu >= libc::CANFD_MTU as u32, ..BusOptions::default() };
-    CanBus::open(name, opts).map_err(|e| e.into_anyhow())
+    let bus = CanBus::open(name, opts).map_err(|e| e.into_anyhow())?;
+    grow_receive_buffer(&bus, RCVBUF_BYTES);
+    Ok(bus)
+}
+
+/// Socket receive buffer the gateway asks for: a burst waits here while the
+/// forwarding thread is descheduled (the kernel's default holds ~200 frames).
+const RCVBUF_BYTES: libc::c_int = 4 << 20;
+
+/// SO_RCVBUFFORCE (root / CAP_NET_ADMIN), else SO_RCVBUF (capped by rmem_max).
+fn grow_receive_buffer(bus: &CanBus, bytes: libc::c_int) {
+    let set = |opt| {
+        // SAFETY: setsockopt with a pointer to a live c_int of the right size.
+        unsafe {
+            libc::setsockopt(
+                bus.as_raw_fd(),
+                libc::SOL_SOCKET,
+                opt,
+                (&bytes as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        }
+    };
+    if set(libc::SO_RCVBUFFORCE) != 0 && set(libc::SO_RCVBUF) != 0 {
+        tracing::debug!("{}: could not enlarge the receive buffer: {}", bus.ifname(), io::Error::last_os_error());
+    }
 }
 
 fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSummary {
@@ -485,6 +540,7 @@ fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSum
         counters: sh.counters().snapshot(),
         delay: sh.delays().summary_ms(),
         lateness: sh.lateness().summary_ms(),
+        timer_wakeup: sh.wakeups().summary_ms(),
         lateness_min_ms: sh.lateness_min_ns().map(|v| v as f64 / 1e6),
         lanes: sh.lane_counts().into_iter().map(|(lane, counts)| LaneSummary { lane, counts }).collect(),
     }
@@ -530,12 +586,16 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         .map_err(|e| CliError::Config(e.to_string()))?;
     let mut sh_ba = Shaper::new(&s.shaper_config(Direction::BtoA), Arc::clone(&counters[1]))
         .map_err(|e| CliError::Config(e.to_string()))?;
+    // Before the sockets exist: mlockall can take long (it faults in every
+    // mapping), and frames arriving meanwhile would wait in the socket buffers.
+    s.rt.apply()?;
     let bus_a = open_bus(&s.a)?;
     let bus_b = open_bus(&s.b)?;
     let log_dropped = Arc::new(AtomicU64::new(0));
     let (log_tx, log_thread) = match &s.log {
         Some(p) => {
             let f = std::fs::File::create(p).with_context(|| format!("cannot create log file {}", p.display()))?;
+            // 20 ms of a saturated 1 Mbit/s bus is ~200 frames; 16k leaves ample room.
             let (tx, rx) = sync_channel::<LogRec>(1 << 14);
             let names = [s.a.clone(), s.b.clone()];
             let h = std::thread::Builder::new().name("gw-log".into()).spawn(move || logger(rx, f, names))?;
@@ -543,7 +603,6 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         }
         None => (None, None),
     };
-    s.rt.apply()?;
     tracing::info!(
         "gateway {} <-> {}: seed {}, {} rule(s), {:?}, {:?} granularity, reports {}, a->b default {:?}, b->a default {:?}",
         s.a,
@@ -587,6 +646,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         let t_ba = std::thread::Builder::new()
             .name("gw-b2a".into())
             .spawn_scoped(scope, || forward_loop(&io_ba, &mut sh_ba))?;
+        tracing::info!("forwarding started");
         let mut summary = RateLimit::new(s.summary_every);
         summary.ready(Instant::now());
         let mut prev = [DirSnapshot::default(); 2];

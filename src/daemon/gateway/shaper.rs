@@ -110,6 +110,7 @@ pub struct Shaper {
     delays: Histogram,
     lateness: Histogram,
     lateness_min_ns: i64,
+    wakeups: Histogram,
 }
 
 fn dir_suffix(d: Direction) -> &'static str {
@@ -200,6 +201,7 @@ impl Shaper {
             delays: Histogram::new(),
             lateness: Histogram::new(),
             lateness_min_ns: i64::MAX,
+            wakeups: Histogram::new(),
         })
     }
 
@@ -422,6 +424,16 @@ impl Shaper {
     /// monotonic conversion put the release slightly early). None before any send.
     pub fn lateness_min_ns(&self) -> Option<i64> {
         (self.lateness_min_ns != i64::MAX).then_some(self.lateness_min_ns)
+    }
+
+    /// Record one release-timer wake-up latency (ns), measured by the I/O loop.
+    pub fn record_wakeup(&mut self, ns: u64) {
+        self.wakeups.record(ns);
+    }
+
+    /// Histogram of release-timer wake-up latencies (ns).
+    pub fn wakeups(&self) -> &Histogram {
+        &self.wakeups
     }
 
     pub fn counters(&self) -> &Arc<DirCounters> {
