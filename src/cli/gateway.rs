@@ -1,12 +1,14 @@
 //! `dsmc gateway --a vcan0 --b vcan1 [--config FILE] [flags]`: forward frames
 //! both ways with modelled delay and loss (see docs/gateway.md).
 
+use crate::can::IdMap;
 use crate::cli::CliError;
 use crate::config::LoopConfig;
 use crate::config::daemon::{Granularity, ReportOn};
 use crate::daemon::common::{RtArgs, StopFlag};
-use crate::daemon::gateway::{self, GatewaySettings, parse_can_id, parse_delay, parse_loss, parse_rule, parse_seconds};
-use crate::can::IdMap;
+use crate::daemon::gateway::{
+    self, GatewaySettings, parse_can_id, parse_delay, parse_loss, parse_rule, parse_seconds,
+};
 use crate::net::{LinkSpec, OrderPolicy};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -31,11 +33,13 @@ pub enum GranularityArg {
 }
 
 #[derive(clap::Args, Debug)]
-#[command(after_help = "DELAY: 6.4ms | constant:V | uniform:MIN:MAX | normal:MEAN:STD[:MIN[:MAX]] | exp:MEAN[:SHIFT[:MAX]] | \
+#[command(
+    after_help = "DELAY: 6.4ms | constant:V | uniform:MIN:MAX | normal:MEAN:STD[:MIN[:MAX]] | exp:MEAN[:SHIFT[:MAX]] | \
 poisson:H[:reversed|:p=P|:lambda=L] | trace:FILE[:s|ms|us] | a TOML table {kind=\"...\", ...}\n\
 LOSS: none | bernoulli:P | ge:P:R[:LOSS_GOOD[:LOSS_BAD]] | per_packet:P0:P1.. | pattern:0010[:once] | lost:I:J..\n\
 RULE: DIR,ID[/MASK][,delay=DELAY][,loss=LOSS] with DIR = ab, ba or both; first match wins, --rule before config rules.\n\
-Interface a is the plant side (sensor, actuator), b the controller side: a->b defaults to network.sc, b->a to network.ca.")]
+Interface a is the plant side (sensor, actuator), b the controller side: a->b defaults to network.sc, b->a to network.ca."
+)]
 pub struct Args {
     /// Interface A (plant side). Default: gateway.a of the config, else vcan0.
     #[arg(long = "a", value_name = "IFACE")]
@@ -127,14 +131,23 @@ pub fn settings(args: &Args) -> anyhow::Result<GatewaySettings> {
         s.b = g.b.clone();
         s.link_ab = cfg.network.sc.clone();
         s.link_ba = cfg.network.ca.clone();
-        s.order = if g.fifo_per_id { OrderPolicy::FifoPerId } else { OrderPolicy::AllowReorder };
+        s.order = if g.fifo_per_id {
+            OrderPolicy::FifoPerId
+        } else {
+            OrderPolicy::AllowReorder
+        };
         s.reports = g.report_delays;
         s.report_on = g.report_on;
         s.granularity = g.granularity;
         s.status_period = Duration::from_secs_f64(g.status_period);
         s.queue_capacity = g.queue_capacity;
         s.late_threshold = Duration::from_secs_f64(g.late_threshold);
-        s.rules = g.rules.iter().enumerate().map(|(i, r)| (format!("gateway.rules[{i}]"), r.clone())).collect();
+        s.rules = g
+            .rules
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (format!("gateway.rules[{i}]"), r.clone()))
+            .collect();
         s.seed = cfg.sim.seed;
         base = cfg.can.base_id;
     } else if !args.set.is_empty() {
@@ -147,9 +160,17 @@ pub fn settings(args: &Args) -> anyhow::Result<GatewaySettings> {
         s.b = b.clone();
     }
     if s.a == s.b {
-        return Err(cfg_err(format!("--a and --b must be different interfaces (both are {:?})", s.a)));
+        return Err(cfg_err(format!(
+            "--a and --b must be different interfaces (both are {:?})",
+            s.a
+        )));
     }
-    let link = |l: &mut LinkSpec, d: &Option<String>, lo: &Option<String>, dn: &str, ln: &str| -> anyhow::Result<()> {
+    let link = |l: &mut LinkSpec,
+                d: &Option<String>,
+                lo: &Option<String>,
+                dn: &str,
+                ln: &str|
+     -> anyhow::Result<()> {
         if let Some(d) = d {
             l.delay = parse_delay(d, dn).map_err(cfg_err)?;
         }
@@ -158,8 +179,20 @@ pub fn settings(args: &Args) -> anyhow::Result<GatewaySettings> {
         }
         Ok(())
     };
-    link(&mut s.link_ab, &args.delay_ab, &args.loss_ab, "--delay-ab", "--loss-ab")?;
-    link(&mut s.link_ba, &args.delay_ba, &args.loss_ba, "--delay-ba", "--loss-ba")?;
+    link(
+        &mut s.link_ab,
+        &args.delay_ab,
+        &args.loss_ab,
+        "--delay-ab",
+        "--loss-ab",
+    )?;
+    link(
+        &mut s.link_ba,
+        &args.delay_ba,
+        &args.loss_ba,
+        "--delay-ba",
+        "--loss-ba",
+    )?;
     let mut rules = Vec::new();
     for (i, r) in args.rules.iter().enumerate() {
         rules.push((format!("--rule #{i}"), parse_rule(r).map_err(cfg_err)?));
@@ -187,8 +220,12 @@ pub fn settings(args: &Args) -> anyhow::Result<GatewaySettings> {
     if let Some(b) = &args.base_id {
         base = parse_can_id(b).map_err(|e| cfg_err(format!("--base-id: {e}")))?;
     }
-    s.ids = if args.extended { IdMap::new_extended(base) } else { IdMap::new(base) }
-        .map_err(|e| cfg_err(format!("--base-id: {e}")))?;
+    s.ids = if args.extended {
+        IdMap::new_extended(base)
+    } else {
+        IdMap::new(base)
+    }
+    .map_err(|e| cfg_err(format!("--base-id: {e}")))?;
     if let Some(p) = &args.status_period {
         s.status_period = time_flag("status-period", p)?;
     }

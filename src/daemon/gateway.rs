@@ -23,11 +23,11 @@ pub mod shaper;
 pub mod spec;
 pub mod stats;
 
+use crate::can::dump::DumpWriter;
 use crate::can::{
     BusOptions, CanBus, DelayReport, Direction, IdMap, NodeKind, NodeState, RxEvent, Status,
     WireFrame, fault,
 };
-use crate::can::dump::DumpWriter;
 use crate::config::daemon::{GatewayRule, Granularity, ReportOn};
 use crate::daemon::common::{RateLimit, RtArgs, StopFlag};
 use crate::net::{LinkSpec, OrderPolicy, STREAM_CA, STREAM_SC};
@@ -168,9 +168,18 @@ pub struct GatewaySummary {
 impl GatewaySummary {
     /// Human-readable final summary (several lines).
     pub fn text(&self) -> String {
-        let mut s = format!("dsmc gateway: final summary after {:.1} s (seed {})\n", self.runtime_s, self.seed);
+        let mut s = format!(
+            "dsmc gateway: final summary after {:.1} s (seed {})\n",
+            self.runtime_s, self.seed
+        );
         for d in [&self.ab, &self.ba] {
-            s += &format!("  {} {}->{}: {}\n", d.direction, d.from, d.to, d.counters.line());
+            s += &format!(
+                "  {} {}->{}: {}\n",
+                d.direction,
+                d.from,
+                d.to,
+                d.counters.line()
+            );
             if let Some(x) = d.delay {
                 s += &format!(
                     "  {} delay ms: n={} min={:.3} p50={:.3} p99={:.3} max={:.3} mean={:.3}\n",
@@ -198,7 +207,10 @@ impl GatewaySummary {
                 }
             }
         }
-        s += &format!("  status frames sent={} log lines={} log dropped={}", self.status_sent, self.log_lines, self.log_dropped);
+        s += &format!(
+            "  status frames sent={} log lines={} log dropped={}",
+            self.status_sent, self.log_lines, self.log_dropped
+        );
         s
     }
 }
@@ -227,7 +239,11 @@ struct LogTx {
 
 impl LogTx {
     fn frame(&self, t_ns: i64, iface: u8, f: &WireFrame) {
-        self.put(LogRec { t_ns, iface, ev: LogEv::Frame(*f) });
+        self.put(LogRec {
+            t_ns,
+            iface,
+            ev: LogEv::Frame(*f),
+        });
     }
     fn put(&self, r: LogRec) {
         if let Err(TrySendError::Full(_)) = self.tx.try_send(r) {
@@ -249,9 +265,14 @@ fn logger(rx: Receiver<LogRec>, file: std::fs::File, names: [String; 2]) -> io::
                     let name = &names[usize::from(r.iface & 1)];
                     match r.ev {
                         LogEv::Frame(f) => w.write_frame(r.t_ns, name, &f)?,
-                        LogEv::Error { class, data } => {
-                            w.write_error(name, &crate::can::ErrorReport { class, data, t_rx_ns: r.t_ns })?
-                        }
+                        LogEv::Error { class, data } => w.write_error(
+                            name,
+                            &crate::can::ErrorReport {
+                                class,
+                                data,
+                                t_rx_ns: r.t_ns,
+                            },
+                        )?,
                     }
                 }
                 Err(std::sync::mpsc::TryRecvError::Empty) => break,
@@ -285,12 +306,20 @@ struct AbsTimer {
 impl AbsTimer {
     fn new() -> io::Result<Self> {
         // SAFETY: plain syscall; the fd is owned right away.
-        let fd = unsafe { libc::timerfd_create(libc::CLOCK_MONOTONIC, libc::TFD_NONBLOCK | libc::TFD_CLOEXEC) };
+        let fd = unsafe {
+            libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            )
+        };
         if fd < 0 {
             return Err(io::Error::last_os_error());
         }
         // SAFETY: fd is a fresh, valid descriptor we own.
-        Ok(AbsTimer { fd: unsafe { OwnedFd::from_raw_fd(fd) }, armed: None })
+        Ok(AbsTimer {
+            fd: unsafe { OwnedFd::from_raw_fd(fd) },
+            armed: None,
+        })
     }
 
     /// Fire at monotonic `t` ns (`None`: disarm). A time in the past fires at once.
@@ -300,14 +329,24 @@ impl AbsTimer {
         }
         let t_ns = t.map_or(0, |t| t.max(1));
         let spec = libc::itimerspec {
-            it_interval: libc::timespec { tv_sec: 0, tv_nsec: 0 },
+            it_interval: libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            },
             it_value: libc::timespec {
                 tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
                 tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
             },
         };
         // SAFETY: valid fd and itimerspec; old value not requested.
-        let r = unsafe { libc::timerfd_settime(self.fd.as_raw_fd(), libc::TFD_TIMER_ABSTIME, &spec, std::ptr::null_mut()) };
+        let r = unsafe {
+            libc::timerfd_settime(
+                self.fd.as_raw_fd(),
+                libc::TFD_TIMER_ABSTIME,
+                &spec,
+                std::ptr::null_mut(),
+            )
+        };
         if r < 0 {
             return Err(io::Error::last_os_error());
         }
@@ -358,7 +397,11 @@ fn send_report(io: &DirIo<'_>, sh: &Shaper, rep: DelayReport) {
             return;
         }
     };
-    let targets: &[(&CanBus, u8)] = if io.report_both { &[(io.tx, io.tx_ix), (io.rx, io.rx_ix)] } else { &[(io.tx, io.tx_ix)] };
+    let targets: &[(&CanBus, u8)] = if io.report_both {
+        &[(io.tx, io.tx_ix), (io.rx, io.rx_ix)]
+    } else {
+        &[(io.tx, io.tx_ix)]
+    };
     for (bus, ix) in targets {
         match bus.send(&frame) {
             Ok(info) => {
@@ -389,7 +432,11 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
             }
             Err(e) => {
                 if let Some(n) = warn.ready(Instant::now()) {
-                    tracing::warn!("{}: frame {} not sent: {e} ({n} similar warnings suppressed)", io.label, r.item.frame.candump_body());
+                    tracing::warn!(
+                        "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
+                        io.label,
+                        r.item.frame.candump_body()
+                    );
                 }
                 if let Some(rep) = sh.send_failed(&r) {
                     send_report(io, sh, rep);
@@ -409,8 +456,16 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
     let mut warn_model = RateLimit::new(Duration::from_secs(5));
     let c = Arc::clone(sh.counters());
     let mut fds = [
-        libc::pollfd { fd: io.rx.as_raw_fd(), events: libc::POLLIN, revents: 0 },
-        libc::pollfd { fd: timer.fd.as_raw_fd(), events: libc::POLLIN, revents: 0 },
+        libc::pollfd {
+            fd: io.rx.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        },
+        libc::pollfd {
+            fd: timer.fd.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        },
     ];
     while !io.stop.is_stopped() {
         fds[0].revents = 0;
@@ -451,7 +506,11 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
                                     send_report(io, sh, rep);
                                 }
                             }
-                            Ingress::ModelError { lane, error, report } => {
+                            Ingress::ModelError {
+                                lane,
+                                error,
+                                report,
+                            } => {
                                 if let Some(n) = warn_model.ready(Instant::now()) {
                                     tracing::warn!(
                                         "{}: delay model of {} failed, frame dropped: {error} ({n} suppressed)",
@@ -472,7 +531,14 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
                     Ok(Some(RxEvent::Error(e))) => {
                         c.error_frames.fetch_add(1, Relaxed);
                         if let Some(l) = &io.log {
-                            l.put(LogRec { t_ns: e.t_rx_ns, iface: io.rx_ix, ev: LogEv::Error { class: e.class, data: e.data } });
+                            l.put(LogRec {
+                                t_ns: e.t_rx_ns,
+                                iface: io.rx_ix,
+                                ev: LogEv::Error {
+                                    class: e.class,
+                                    data: e.data,
+                                },
+                            });
                         }
                     }
                     Ok(None) => break,
@@ -503,7 +569,10 @@ fn open_bus(name: &str) -> anyhow::Result<CanBus> {
         .ok()
         .and_then(|s| s.trim().parse().ok())
         .unwrap_or(16);
-    let opts = BusOptions { fd: mtu >= libc::CANFD_MTU as u32, ..BusOptions::default() };
+    let opts = BusOptions {
+        fd: mtu >= libc::CANFD_MTU as u32,
+        ..BusOptions::default()
+    };
     let bus = CanBus::open(name, opts).map_err(|e| e.into_anyhow())?;
     grow_receive_buffer(&bus, RCVBUF_BYTES);
     Ok(bus)
@@ -528,7 +597,11 @@ fn grow_receive_buffer(bus: &CanBus, bytes: libc::c_int) {
         }
     };
     if set(libc::SO_RCVBUFFORCE) != 0 && set(libc::SO_RCVBUF) != 0 {
-        tracing::debug!("{}: could not enlarge the receive buffer: {}", bus.ifname(), io::Error::last_os_error());
+        tracing::debug!(
+            "{}: could not enlarge the receive buffer: {}",
+            bus.ifname(),
+            io::Error::last_os_error()
+        );
     }
 }
 
@@ -542,12 +615,26 @@ fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSum
         lateness: sh.lateness().summary_ms(),
         timer_wakeup: sh.wakeups().summary_ms(),
         lateness_min_ms: sh.lateness_min_ns().map(|v| v as f64 / 1e6),
-        lanes: sh.lane_counts().into_iter().map(|(lane, counts)| LaneSummary { lane, counts }).collect(),
+        lanes: sh
+            .lane_counts()
+            .into_iter()
+            .map(|(lane, counts)| LaneSummary { lane, counts })
+            .collect(),
     }
 }
 
-fn status_frame(ids: &IdMap, seq: u8, state: NodeState, cur: [DirSnapshot; 2], prev: [DirSnapshot; 2]) -> Option<WireFrame> {
-    let d = |f: fn(&DirSnapshot) -> u64| (0..2).map(|i| f(&cur[i]).saturating_sub(f(&prev[i]))).sum::<u64>();
+fn status_frame(
+    ids: &IdMap,
+    seq: u8,
+    state: NodeState,
+    cur: [DirSnapshot; 2],
+    prev: [DirSnapshot; 2],
+) -> Option<WireFrame> {
+    let d = |f: fn(&DirSnapshot) -> u64| {
+        (0..2)
+            .map(|i| f(&cur[i]).saturating_sub(f(&prev[i])))
+            .sum::<u64>()
+    };
     let mut faults = 0u16;
     if d(|s| s.malformed) > 0 {
         faults |= fault::BAD_FRAMES;
@@ -581,7 +668,10 @@ fn status_frame(ids: &IdMap, seq: u8, state: NodeState, cur: [DirSnapshot; 2], p
 pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummary> {
     use crate::cli::CliError;
     let started = Instant::now();
-    let counters = [Arc::new(DirCounters::default()), Arc::new(DirCounters::default())];
+    let counters = [
+        Arc::new(DirCounters::default()),
+        Arc::new(DirCounters::default()),
+    ];
     let mut sh_ab = Shaper::new(&s.shaper_config(Direction::AtoB), Arc::clone(&counters[0]))
         .map_err(|e| CliError::Config(e.to_string()))?;
     let mut sh_ba = Shaper::new(&s.shaper_config(Direction::BtoA), Arc::clone(&counters[1]))
@@ -594,12 +684,21 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     let log_dropped = Arc::new(AtomicU64::new(0));
     let (log_tx, log_thread) = match &s.log {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("cannot create log file {}", p.display()))?;
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create log file {}", p.display()))?;
             // 20 ms of a saturated 1 Mbit/s bus is ~200 frames; 16k leaves ample room.
             let (tx, rx) = sync_channel::<LogRec>(1 << 14);
             let names = [s.a.clone(), s.b.clone()];
-            let h = std::thread::Builder::new().name("gw-log".into()).spawn(move || logger(rx, f, names))?;
-            (Some(LogTx { tx, dropped: Arc::clone(&log_dropped) }), Some(h))
+            let h = std::thread::Builder::new()
+                .name("gw-log".into())
+                .spawn(move || logger(rx, f, names))?;
+            (
+                Some(LogTx {
+                    tx,
+                    dropped: Arc::clone(&log_dropped),
+                }),
+                Some(h),
+            )
         }
         None => (None, None),
     };
@@ -611,7 +710,11 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         s.rules.len(),
         s.order,
         s.granularity,
-        if s.reports { format!("{:?}", s.report_on).to_lowercase() } else { "off".into() },
+        if s.reports {
+            format!("{:?}", s.report_on).to_lowercase()
+        } else {
+            "off".into()
+        },
         s.link_ab,
         s.link_ba
     );
@@ -725,7 +828,8 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     };
     if let Some(p) = &s.stats_json {
         let text = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(p, text + "\n").with_context(|| format!("cannot write stats JSON {}", p.display()))?;
+        std::fs::write(p, text + "\n")
+            .with_context(|| format!("cannot write stats JSON {}", p.display()))?;
     }
     Ok(summary)
 }

@@ -9,7 +9,9 @@
 use super::stats::{DirCounters, Histogram};
 use crate::can::{DelayReport, Direction, FrameKind, IdMap, Message, WireError, WireFrame};
 use crate::config::daemon::{Direction as RuleDir, GatewayRule, Granularity};
-use crate::net::{Link, LinkSpec, NetError, OrderPolicy, QueueFull, ReleaseQueue, Released, delay_to_ns};
+use crate::net::{
+    Link, LinkSpec, NetError, OrderPolicy, QueueFull, ReleaseQueue, Released, delay_to_ns,
+};
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 
@@ -58,11 +60,21 @@ pub enum Ingress {
     /// Queued; `release` is its scheduled release time (monotonic ns).
     Queued { release: u64, lane: usize },
     /// Lost by the loss model.
-    Dropped { lane: usize, report: Option<DelayReport> },
+    Dropped {
+        lane: usize,
+        report: Option<DelayReport>,
+    },
     /// The release queue was full.
-    Overflow { lane: usize, report: Option<DelayReport> },
+    Overflow {
+        lane: usize,
+        report: Option<DelayReport>,
+    },
     /// The delay model failed (an exhausted trace); the frame is dropped.
-    ModelError { lane: usize, error: NetError, report: Option<DelayReport> },
+    ModelError {
+        lane: usize,
+        error: NetError,
+        report: Option<DelayReport>,
+    },
 }
 
 /// Result of [`Shaper::sent`].
@@ -121,7 +133,10 @@ fn dir_suffix(d: Direction) -> &'static str {
 }
 
 fn applies(rule: RuleDir, d: Direction) -> bool {
-    matches!((rule, d), (RuleDir::Both, _) | (RuleDir::AToB, Direction::AtoB) | (RuleDir::BToA, Direction::BtoA))
+    matches!(
+        (rule, d),
+        (RuleDir::Both, _) | (RuleDir::AToB, Direction::AtoB) | (RuleDir::BToA, Direction::BtoA)
+    )
 }
 
 /// Sequence-counter group of a control frame: packets of one sample share it.
@@ -183,11 +198,31 @@ impl Shaper {
             if !applies(r.direction, cfg.direction) {
                 continue;
             }
-            let link = r.link.build(cfg.seed, &format!("{label}.{suffix}"), &format!("{label}.link"))?;
-            lanes.push(Lane { label: label.clone(), id: r.id, mask: r.mask, link, cache: None, counts: LaneCounts::default() });
+            let link = r.link.build(
+                cfg.seed,
+                &format!("{label}.{suffix}"),
+                &format!("{label}.link"),
+            )?;
+            lanes.push(Lane {
+                label: label.clone(),
+                id: r.id,
+                mask: r.mask,
+                link,
+                cache: None,
+                counts: LaneCounts::default(),
+            });
         }
-        let link = cfg.default_link.build(cfg.seed, &cfg.default_stream, &cfg.default_key)?;
-        lanes.push(Lane { label: cfg.default_key.clone(), id: 0, mask: 0, link, cache: None, counts: LaneCounts::default() });
+        let link = cfg
+            .default_link
+            .build(cfg.seed, &cfg.default_stream, &cfg.default_key)?;
+        lanes.push(Lane {
+            label: cfg.default_key.clone(),
+            id: 0,
+            mask: 0,
+            link,
+            cache: None,
+            counts: LaneCounts::default(),
+        });
         Ok(Shaper {
             direction: cfg.direction,
             lanes,
@@ -212,7 +247,10 @@ impl Shaper {
     /// Lane (rule) of a raw CAN ID: the first matching rule, else the default lane (last).
     pub fn lane_of(&self, raw_id: u32) -> usize {
         let last = self.lanes.len() - 1;
-        self.lanes[..last].iter().position(|l| raw_id & l.mask == l.id & l.mask).unwrap_or(last)
+        self.lanes[..last]
+            .iter()
+            .position(|l| raw_id & l.mask == l.id & l.mask)
+            .unwrap_or(last)
     }
 
     /// Label of a lane (`gateway.rules[0]`, `--rule #1`, `network.sc` ...).
@@ -226,7 +264,10 @@ impl Shaper {
 
     /// (label, counts) of every lane, rules first, the default lane last.
     pub fn lane_counts(&self) -> Vec<(String, LaneCounts)> {
-        self.lanes.iter().map(|l| (l.label.clone(), l.counts)).collect()
+        self.lanes
+            .iter()
+            .map(|l| (l.label.clone(), l.counts))
+            .collect()
     }
 
     fn next_report_seq(&mut self) -> u8 {
@@ -298,7 +339,11 @@ impl Shaper {
                         lane.counts.dropped += 1;
                         c.dropped_model_error.fetch_add(1, Relaxed);
                         let report = self.drop_report(control);
-                        return Ingress::ModelError { lane: lane_ix, error: e, report };
+                        return Ingress::ModelError {
+                            lane: lane_ix,
+                            error: e,
+                            report,
+                        };
                     }
                 };
                 if let Some((g, s)) = key {
@@ -311,7 +356,10 @@ impl Shaper {
             lane.counts.dropped += 1;
             c.dropped_model.fetch_add(1, Relaxed);
             let report = self.drop_report(control);
-            return Ingress::Dropped { lane: lane_ix, report };
+            return Ingress::Dropped {
+                lane: lane_ix,
+                report,
+            };
         }
         let Ok(delay_ns) = delay else {
             lane.counts.dropped += 1;
@@ -322,21 +370,40 @@ impl Shaper {
                 allowed: "a finite delay in 0 ..= 1.8e10 s".into(),
             };
             let report = self.drop_report(control);
-            return Ingress::ModelError { lane: lane_ix, error, report };
+            return Ingress::ModelError {
+                lane: lane_ix,
+                error,
+                report,
+            };
         };
-        let item = Pending { frame, t_rx_ns, requested_ns: delay_ns, lane: lane_ix, control };
-        match self.queue.push(queue_key(&frame), t_rx_mono, delay_ns, item) {
+        let item = Pending {
+            frame,
+            t_rx_ns,
+            requested_ns: delay_ns,
+            lane: lane_ix,
+            control,
+        };
+        match self
+            .queue
+            .push(queue_key(&frame), t_rx_mono, delay_ns, item)
+        {
             Ok(release) => {
                 if release > t_rx_mono.saturating_add(delay_ns) {
                     c.fifo_held.fetch_add(1, Relaxed);
                 }
-                Ingress::Queued { release, lane: lane_ix }
+                Ingress::Queued {
+                    release,
+                    lane: lane_ix,
+                }
             }
             Err(QueueFull { .. }) => {
                 self.lanes[lane_ix].counts.dropped += 1;
                 c.dropped_overflow.fetch_add(1, Relaxed);
                 let report = self.drop_report(control);
-                Ingress::Overflow { lane: lane_ix, report }
+                Ingress::Overflow {
+                    lane: lane_ix,
+                    report,
+                }
             }
         }
     }
@@ -376,7 +443,8 @@ impl Shaper {
         }
         let report = match r.item.control.filter(|_| self.reports) {
             Some((frame, frame_seq)) => {
-                let us = ((measured.max(0) + 500) / 1000).min(i64::from(DelayReport::MAX_DELAY_US)) as u32;
+                let us = ((measured.max(0) + 500) / 1000).min(i64::from(DelayReport::MAX_DELAY_US))
+                    as u32;
                 Some(DelayReport {
                     seq: self.next_report_seq(),
                     frame,
@@ -388,7 +456,12 @@ impl Shaper {
             }
             None => None,
         };
-        Sent { measured_ns: measured, lateness_ns: lateness, late, report }
+        Sent {
+            measured_ns: measured,
+            lateness_ns: lateness,
+            late,
+            report,
+        }
     }
 
     /// Record that `r` could not be sent; returns the drop report, if any.

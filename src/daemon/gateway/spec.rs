@@ -61,9 +61,18 @@ fn toml_value<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
         .map_err(|e| format!("{s}: {}", e.message()))
 }
 
-fn args_n<'a>(kind: &str, args: &'a [&'a str], min: usize, max: usize, usage: &str) -> Result<&'a [&'a str], String> {
+fn args_n<'a>(
+    kind: &str,
+    args: &'a [&'a str],
+    min: usize,
+    max: usize,
+    usage: &str,
+) -> Result<&'a [&'a str], String> {
     if args.len() < min || args.len() > max {
-        return Err(format!("`{kind}` takes {usage}, got {} argument(s)", args.len()));
+        return Err(format!(
+            "`{kind}` takes {usage}, got {} argument(s)",
+            args.len()
+        ));
     }
     Ok(args)
 }
@@ -86,11 +95,27 @@ fn parse_delay_inner(s: &str) -> Result<DelaySpec, String> {
     let mut parts = t.split(':');
     let kind = parts.next().unwrap_or("").trim().to_ascii_lowercase();
     let args: Vec<&str> = parts.collect();
-    if args.is_empty() && !matches!(kind.as_str(), "constant" | "uniform" | "normal" | "exp" | "exponential" | "poisson" | "thesis_poisson" | "trace") {
-        return Ok(DelaySpec::Constant { value: parse_seconds(t)? });
+    if args.is_empty()
+        && !matches!(
+            kind.as_str(),
+            "constant"
+                | "uniform"
+                | "normal"
+                | "exp"
+                | "exponential"
+                | "poisson"
+                | "thesis_poisson"
+                | "trace"
+        )
+    {
+        return Ok(DelaySpec::Constant {
+            value: parse_seconds(t)?,
+        });
     }
     let sec = |i: usize| parse_seconds(args[i]);
-    let opt = |i: usize| -> Result<Option<f64>, String> { args.get(i).map(|a| parse_seconds(a)).transpose() };
+    let opt = |i: usize| -> Result<Option<f64>, String> {
+        args.get(i).map(|a| parse_seconds(a)).transpose()
+    };
     Ok(match kind.as_str() {
         "constant" => {
             args_n(&kind, &args, 1, 1, "VALUE")?;
@@ -98,15 +123,27 @@ fn parse_delay_inner(s: &str) -> Result<DelaySpec, String> {
         }
         "uniform" => {
             args_n(&kind, &args, 2, 2, "MIN:MAX")?;
-            DelaySpec::Uniform { min: sec(0)?, max: sec(1)? }
+            DelaySpec::Uniform {
+                min: sec(0)?,
+                max: sec(1)?,
+            }
         }
         "normal" => {
             args_n(&kind, &args, 2, 4, "MEAN:STD[:MIN[:MAX]]")?;
-            DelaySpec::Normal { mean: sec(0)?, std: sec(1)?, min: opt(2)?, max: opt(3)? }
+            DelaySpec::Normal {
+                mean: sec(0)?,
+                std: sec(1)?,
+                min: opt(2)?,
+                max: opt(3)?,
+            }
         }
         "exp" | "exponential" => {
             args_n(&kind, &args, 1, 3, "MEAN[:SHIFT[:MAX]]")?;
-            DelaySpec::Exponential { mean: sec(0)?, shift: opt(1)?.unwrap_or(0.0), max: opt(2)? }
+            DelaySpec::Exponential {
+                mean: sec(0)?,
+                shift: opt(1)?.unwrap_or(0.0),
+                max: opt(2)?,
+            }
         }
         "poisson" | "thesis_poisson" => {
             args_n(&kind, &args, 1, 2, "H[:reversed|:p=P|:lambda=L]")?;
@@ -117,12 +154,24 @@ fn parse_delay_inner(s: &str) -> Result<DelaySpec, String> {
                 } else if let Some(p) = o.strip_prefix("p=") {
                     p_below = Some(parse_prob(p, "p")?);
                 } else if let Some(l) = o.strip_prefix("lambda=") {
-                    lambda = Some(l.parse::<f64>().map_err(|_| format!("lambda {l:?} is not a number"))?);
+                    lambda = Some(
+                        l.parse::<f64>()
+                            .map_err(|_| format!("lambda {l:?} is not a number"))?,
+                    );
                 } else {
-                    return Err(format!("unknown poisson option {o:?} (reversed, p=P, lambda=L)"));
+                    return Err(format!(
+                        "unknown poisson option {o:?} (reversed, p=P, lambda=L)"
+                    ));
                 }
             }
-            DelaySpec::ThesisPoisson { h: sec(0)?, lambda, p_below, reversed, min: 0.003, max: 0.055 }
+            DelaySpec::ThesisPoisson {
+                h: sec(0)?,
+                lambda,
+                p_below,
+                reversed,
+                min: 0.003,
+                max: 0.055,
+            }
         }
         "trace" => {
             args_n(&kind, &args, 1, 2, "FILE[:s|ms|us]")?;
@@ -132,7 +181,12 @@ fn parse_delay_inner(s: &str) -> Result<DelaySpec, String> {
                 Some("us") => TraceUnit::Us,
                 Some(u) => return Err(format!("trace unit {u:?} is not s, ms or us")),
             };
-            DelaySpec::Trace { path: Some(args[0].into()), values: None, unit, on_end: TraceEnd::Loop }
+            DelaySpec::Trace {
+                path: Some(args[0].into()),
+                values: None,
+                unit,
+                on_end: TraceEnd::Loop,
+            }
         }
         _ => {
             return Err(format!(
@@ -176,7 +230,9 @@ fn parse_loss_inner(s: &str) -> Result<LossSpec, String> {
         }
         "per_packet" | "per-packet" => {
             args_n(&kind, &args, 1, 8, "P0[:P1..]")?;
-            LossSpec::PerPacket { p: (0..args.len()).map(p).collect::<Result<_, _>>()? }
+            LossSpec::PerPacket {
+                p: (0..args.len()).map(p).collect::<Result<_, _>>()?,
+            }
         }
         "pattern" => {
             args_n(&kind, &args, 1, 2, "BITS[:once]")?;
@@ -185,12 +241,19 @@ fn parse_loss_inner(s: &str) -> Result<LossSpec, String> {
                 Some("once") => false,
                 Some(o) => return Err(format!("pattern option {o:?} is not `once` or `repeat`")),
             };
-            LossSpec::Pattern { pattern: args[0].trim().to_string(), repeat }
+            LossSpec::Pattern {
+                pattern: args[0].trim().to_string(),
+                repeat,
+            }
         }
         "lost" | "lost_indices" => {
             let lost = args
                 .iter()
-                .map(|a| a.trim().parse::<u64>().map_err(|_| format!("frame index {a:?} is not an integer")))
+                .map(|a| {
+                    a.trim()
+                        .parse::<u64>()
+                        .map_err(|_| format!("frame index {a:?} is not an integer"))
+                })
                 .collect::<Result<_, _>>()?;
             LossSpec::LostIndices { lost }
         }
@@ -214,7 +277,9 @@ pub fn parse_can_id(s: &str) -> Result<u32, String> {
     }
     .map_err(|_| format!("{s:?} is not a CAN ID (0x108 or 264)"))?;
     if v > MAX_EXT_ID {
-        return Err(format!("CAN ID {v:#x} exceeds the 29-bit range {MAX_EXT_ID:#x}"));
+        return Err(format!(
+            "CAN ID {v:#x} exceeds the 29-bit range {MAX_EXT_ID:#x}"
+        ));
     }
     Ok(v)
 }
@@ -226,28 +291,43 @@ pub fn parse_can_id(s: &str) -> Result<u32, String> {
 pub fn parse_rule(s: &str) -> Result<GatewayRule, String> {
     let err = |m: String| format!("--rule {s:?}: {m}");
     let mut fields = s.split(',');
-    let direction = match fields.next().map(|d| d.trim().to_ascii_lowercase()).as_deref() {
+    let direction = match fields
+        .next()
+        .map(|d| d.trim().to_ascii_lowercase())
+        .as_deref()
+    {
         Some("ab") | Some("a2b") | Some("a-to-b") => RuleDir::AToB,
         Some("ba") | Some("b2a") | Some("b-to-a") => RuleDir::BToA,
         Some("both") => RuleDir::Both,
         other => return Err(err(format!("direction {other:?} is not ab, ba or both"))),
     };
-    let idm = fields.next().ok_or_else(|| err("missing ID[/MASK]".into()))?;
+    let idm = fields
+        .next()
+        .ok_or_else(|| err("missing ID[/MASK]".into()))?;
     let (id, mask) = match idm.split_once('/') {
         Some((i, m)) => (parse_can_id(i).map_err(err)?, parse_can_id(m).map_err(err)?),
         None => (parse_can_id(idm).map_err(err)?, MAX_EXT_ID),
     };
     if mask == 0 {
-        return Err(err("mask 0 would match every frame; use --delay-ab/--loss-ab for that".into()));
+        return Err(err(
+            "mask 0 would match every frame; use --delay-ab/--loss-ab for that".into(),
+        ));
     }
     let mut link = LinkSpec::default();
     for f in fields {
-        let (k, v) = f.split_once('=').ok_or_else(|| err(format!("field {f:?} is not delay=SPEC or loss=SPEC")))?;
+        let (k, v) = f
+            .split_once('=')
+            .ok_or_else(|| err(format!("field {f:?} is not delay=SPEC or loss=SPEC")))?;
         match k.trim() {
             "delay" => link.delay = parse_delay(v, "--rule delay").map_err(err)?,
             "loss" => link.loss = parse_loss(v, "--rule loss").map_err(err)?,
             k => return Err(err(format!("unknown field {k:?} (delay, loss)"))),
         }
     }
-    Ok(GatewayRule { id, mask, direction, link })
+    Ok(GatewayRule {
+        id,
+        mask,
+        direction,
+        link,
+    })
 }

@@ -49,7 +49,13 @@ impl Default for Histogram {
 
 impl Histogram {
     pub fn new() -> Self {
-        Histogram { counts: vec![0; BUCKETS], n: 0, min: u64::MAX, max: 0, sum: 0 }
+        Histogram {
+            counts: vec![0; BUCKETS],
+            n: 0,
+            min: u64::MAX,
+            max: 0,
+            sum: 0,
+        }
     }
 
     pub fn record(&mut self, v: u64) {
@@ -212,7 +218,11 @@ impl DirSnapshot {
 
     /// One-line form used by the periodic and final summaries.
     pub fn line(&self) -> String {
-        let mean = if self.forwarded > 0 { self.delay_sum_ns as f64 / self.forwarded as f64 / 1e6 } else { 0.0 };
+        let mean = if self.forwarded > 0 {
+            self.delay_sum_ns as f64 / self.forwarded as f64 / 1e6
+        } else {
+            0.0
+        };
         format!(
             "rx={} fwd={} drop={} (model={} queue={} model_err={} tx_err={}) late={} fifo_held={} malformed={} \
              foreign={} err_frames={} reports={} delay_mean={:.3}ms delay_max={:.3}ms",
