@@ -446,8 +446,59 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
     }
 }
 
-fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
+/// Runs the forwarding path once on a throwaway shaper (its own counters,
+/// another seed), so the first real frames do not pay for first-touch page
+/// faults and, in the emulated VM, code translation (measured: the first
+/// frames after start-up were ~250 ms late without this).
+fn warm_up(cfg: &ShaperConfig, ids: &IdMap) {
+    let mut cfg = cfg.clone();
+    cfg.seed ^= 0x5EED_0F57_A27E_A5;
+    let Ok(mut sh) = Shaper::new(&cfg, Arc::new(DirCounters::default())) else {
+        return;
+    };
+    let mut frames = vec![WireFrame::new(
+        socketcan::Id::Standard(socketcan::StandardId::ZERO),
+        false,
+        &[0; 8],
+    )];
+    let sensor = crate::can::SensorFrame {
+        seq: 0,
+        index: 0,
+        count: 1,
+        kind: crate::can::SampleKind::State,
+        t_us: 0,
+        value: 0.0,
+    };
+    let command = crate::can::CommandFrame {
+        seq: 0,
+        index: 0,
+        sample_ref: 0,
+        t_us: 0,
+        u: 0.0,
+    };
+    frames.extend(sensor.encode(ids).ok());
+    frames.extend(command.encode(ids).ok());
+    let t0 = MonoTime::now().0;
+    let r0 = crate::can::now_realtime_ns();
+    for (k, f) in frames.iter().cycle().take(16).enumerate() {
+        let _ = sh.ingress(*f, r0 + k as i64, t0 + k as u64);
+    }
+    while let Some(r) = sh.pop_due(u64::MAX) {
+        if let Some(rep) = sh.sent(&r, r0).report {
+            let _ = rep.encode(ids);
+        }
+    }
+    let _ = sh.delays().summary_ms();
+}
+
+fn forward_loop(
+    io: &DirIo<'_>,
+    sh: &mut Shaper,
+    warm: &ShaperConfig,
+    ready: std::sync::mpsc::Sender<()>,
+) -> io::Result<()> {
     set_timer_slack_1ns();
+    warm_up(warm, &io.ids);
     let mut timer = AbsTimer::new()?;
     let mut offset = ClockOffset::measure();
     let mut offset_at = Instant::now();
@@ -467,6 +518,7 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
             revents: 0,
         },
     ];
+    let mut ready = Some(ready);
     while !io.stop.is_stopped() {
         fds[0].revents = 0;
         fds[1].revents = 0;
@@ -490,8 +542,12 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
             offset = ClockOffset::measure();
             offset_at = Instant::now();
         }
-        if fds[0].revents != 0 {
-            // Bounded drain so that due releases are not held up by a flood.
+        // Always try (non-blocking): a frame that arrived after poll returned
+        // for the timer must still be queued before the due releases go out.
+        {
+            // Drain (bounded, so a flood cannot hold up due releases) before
+            // releasing: frames read in one batch then leave in release-time
+            // order even when the thread was descheduled for a while.
             for _ in 0..64 {
                 match io.rx.try_recv() {
                     Ok(Some(RxEvent::Frame(r))) => {
@@ -523,10 +579,6 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
                                 }
                             }
                         }
-                        // Zero-delay frames go out at once.
-                        if sh.next_release().is_some_and(|t| t <= MonoTime::now().0) {
-                            release_due(io, sh, &mut warn_tx);
-                        }
                     }
                     Ok(Some(RxEvent::Error(e))) => {
                         c.error_frames.fetch_add(1, Relaxed);
@@ -556,6 +608,10 @@ fn forward_loop(io: &DirIo<'_>, sh: &mut Shaper) -> io::Result<()> {
         }
         release_due(io, sh, &mut warn_tx);
         timer.arm(sh.next_release())?;
+        // After one full pass (receive, release and timer paths touched).
+        if let Some(r) = ready.take() {
+            let _ = r.send(());
+        }
     }
     let left = sh.discard_pending();
     if left > 0 {
@@ -742,13 +798,26 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         label: "b->a",
     };
     let mut status_sent = 0u64;
+    let (warm_ab, warm_ba) = (
+        s.shaper_config(Direction::AtoB),
+        s.shaper_config(Direction::BtoA),
+    );
+    let (ready_ab, ready_rx) = std::sync::mpsc::channel();
+    let ready_ba = ready_ab.clone();
     let result: anyhow::Result<()> = std::thread::scope(|scope| {
         let t_ab = std::thread::Builder::new()
             .name("gw-a2b".into())
-            .spawn_scoped(scope, || forward_loop(&io_ab, &mut sh_ab))?;
+            .spawn_scoped(scope, || {
+                forward_loop(&io_ab, &mut sh_ab, &warm_ab, ready_ab)
+            })?;
         let t_ba = std::thread::Builder::new()
             .name("gw-b2a".into())
-            .spawn_scoped(scope, || forward_loop(&io_ba, &mut sh_ba))?;
+            .spawn_scoped(scope, || {
+                forward_loop(&io_ba, &mut sh_ba, &warm_ba, ready_ba)
+            })?;
+        // Both threads are in their loops (or gone: then recv fails at once).
+        let _ = ready_rx.recv_timeout(Duration::from_secs(30));
+        let _ = ready_rx.recv_timeout(Duration::from_secs(30));
         tracing::info!("forwarding started");
         let mut summary = RateLimit::new(s.summary_every);
         summary.ready(Instant::now());
