@@ -452,7 +452,7 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
 /// frames after start-up were ~250 ms late without this).
 fn warm_up(cfg: &ShaperConfig, ids: &IdMap) {
     let mut cfg = cfg.clone();
-    cfg.seed ^= 0x5EED_0F57_A27E_A5;
+    cfg.seed ^= 0x005E_ED0F_57A2_7EA5;
     let Ok(mut sh) = Shaper::new(&cfg, Arc::new(DirCounters::default())) else {
         return;
     };
