@@ -855,8 +855,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
                 }
             }
             if summary.ready(now).is_some() {
-                tracing::info!("a->b {}", cur[0].line());
-                tracing::info!("b->a {}", cur[1].line());
+                tracing::info!("a->b {} | b->a {}", cur[0].short(), cur[1].short());
             }
         }
         let r_ab = t_ab.join();

@@ -216,7 +216,25 @@ impl DirSnapshot {
         self.dropped_model + self.dropped_overflow + self.dropped_model_error + self.tx_errors
     }
 
-    /// One-line form used by the periodic and final summaries.
+    /// Compact form for the periodic one-line summary (both directions on one line).
+    pub fn short(&self) -> String {
+        let mean = if self.forwarded > 0 {
+            self.delay_sum_ns as f64 / self.forwarded as f64 / 1e6
+        } else {
+            0.0
+        };
+        format!(
+            "fwd={} drop={} late={} bad={} delay mean/max {:.3}/{:.3} ms",
+            self.forwarded,
+            self.dropped(),
+            self.late,
+            self.malformed + self.error_frames + self.rx_errors,
+            mean,
+            self.delay_max_ns as f64 / 1e6
+        )
+    }
+
+    /// Line form used by the final summary.
     pub fn line(&self) -> String {
         let mean = if self.forwarded > 0 {
             self.delay_sum_ns as f64 / self.forwarded as f64 / 1e6
