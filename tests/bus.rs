@@ -2,12 +2,16 @@
 //! It is run inside one qemu VM when the host kernel has no SocketCAN
 //! (see scripts/vm-run and scripts/test), natively otherwise.
 
+#[path = "bus/canopen.rs"]
+mod canopen;
 #[path = "bus/common.rs"]
 mod common;
 #[path = "bus/daemons.rs"]
 mod daemons;
 #[path = "bus/gateway.rs"]
 mod gateway;
+#[path = "bus/robustness.rs"]
+mod robustness;
 #[path = "bus/smoke.rs"]
 mod smoke;
 #[path = "bus/wire.rs"]
