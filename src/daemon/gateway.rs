@@ -627,38 +627,12 @@ fn open_bus(name: &str) -> anyhow::Result<CanBus> {
         .unwrap_or(16);
     let opts = BusOptions {
         fd: mtu >= libc::CANFD_MTU as u32,
+        // A burst waits here while the forwarding thread is descheduled (the
+        // kernel's default holds ~200 frames); SO_RCVBUFFORCE when permitted.
+        rcvbuf: Some(4 << 20),
         ..BusOptions::default()
     };
-    let bus = CanBus::open(name, opts).map_err(|e| e.into_anyhow())?;
-    grow_receive_buffer(&bus, RCVBUF_BYTES);
-    Ok(bus)
-}
-
-/// Socket receive buffer the gateway asks for: a burst waits here while the
-/// forwarding thread is descheduled (the kernel's default holds ~200 frames).
-const RCVBUF_BYTES: libc::c_int = 4 << 20;
-
-/// SO_RCVBUFFORCE (root / CAP_NET_ADMIN), else SO_RCVBUF (capped by rmem_max).
-fn grow_receive_buffer(bus: &CanBus, bytes: libc::c_int) {
-    let set = |opt| {
-        // SAFETY: setsockopt with a pointer to a live c_int of the right size.
-        unsafe {
-            libc::setsockopt(
-                bus.as_raw_fd(),
-                libc::SOL_SOCKET,
-                opt,
-                (&bytes as *const libc::c_int).cast(),
-                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-            )
-        }
-    };
-    if set(libc::SO_RCVBUFFORCE) != 0 && set(libc::SO_RCVBUF) != 0 {
-        tracing::debug!(
-            "{}: could not enlarge the receive buffer: {}",
-            bus.ifname(),
-            io::Error::last_os_error()
-        );
-    }
+    CanBus::open(name, opts).map_err(|e| e.into_anyhow())
 }
 
 fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSummary {
