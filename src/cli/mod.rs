@@ -40,7 +40,7 @@ pub enum Command {
     /// Controller daemon: reads state frames, measures delays, runs the DSMC law, sends commands.
     Controller(controller::Args),
     /// Gateway daemon: forwards frames between two CAN interfaces with modelled delay and loss.
-    Gateway(gateway::Args),
+    Gateway(Box<gateway::Args>),
     /// Closed loop on vcan: plant, gateway and controller together, with summary and plots.
     Demo(demo::Args),
     /// Benchmarks that print figures and write docs/performance.md.
@@ -108,7 +108,7 @@ pub fn main() -> ExitCode {
         Command::Reproduce(a) => reproduce::run(a),
         Command::Plant(a) => plant::run(a),
         Command::Controller(a) => controller::run(a),
-        Command::Gateway(a) => gateway::run(a),
+        Command::Gateway(a) => gateway::run(*a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),
     };
