@@ -30,6 +30,14 @@ pub struct Can {
     /// candump-format log file (none = no log).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<String>,
+    /// Seconds between heartbeat status frames (> 0); a status frame is also
+    /// sent at once whenever a daemon's state changes.
+    #[serde(default = "default_heartbeat")]
+    pub heartbeat: f64,
+}
+
+fn default_heartbeat() -> f64 {
+    0.1
 }
 
 fn default_iface() -> String {
@@ -41,7 +49,7 @@ fn default_base_id() -> u32 {
 
 impl Default for Can {
     fn default() -> Self {
-        Can { interface: default_iface(), base_id: default_base_id(), fd: false, log: None }
+        Can { interface: default_iface(), base_id: default_base_id(), fd: false, log: None, heartbeat: default_heartbeat() }
     }
 }
 
@@ -81,6 +89,21 @@ pub struct Controller {
     /// Also compute on a local timer, not only on sensor frames.
     #[serde(default)]
     pub time_triggered: bool,
+    /// Per-period CSV log path (`--log-csv` overrides; none = no log).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_csv: Option<String>,
+    /// Send a SYNC frame every h (the controller is the sample trigger; the
+    /// plant then samples on SYNC when `plant_daemon.sample_on_sync`).
+    #[serde(default)]
+    pub sync_producer: bool,
+    /// Sensor-packet sequence window (1 ..= 128): how far back a late packet is
+    /// still recognised as late rather than stale.
+    #[serde(default = "default_window")]
+    pub seq_window: u8,
+}
+
+fn default_window() -> u8 {
+    64
 }
 
 fn two() -> u32 {
@@ -89,7 +112,15 @@ fn two() -> u32 {
 
 impl Default for Controller {
     fn default() -> Self {
-        Controller { delay_source: DelaySource::Timestamp, failsafe_periods: 2, safe_command: SafeCommand::Zero, time_triggered: false }
+        Controller {
+            delay_source: DelaySource::Timestamp,
+            failsafe_periods: 2,
+            safe_command: SafeCommand::Zero,
+            time_triggered: false,
+            log_csv: None,
+            sync_producer: false,
+            seq_window: default_window(),
+        }
     }
 }
 
@@ -100,9 +131,22 @@ pub struct PlantDaemon {
     /// Trace CSV path (columns of `sim::trace`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trace: Option<String>,
-    /// Periods without a command before the actuator goes to zero (≥ 1).
+    /// Periods without a command before the actuator applies `safe_input` (≥ 1);
+    /// until then it holds the last input.
     #[serde(default = "default_hold")]
     pub hold_timeout_periods: u32,
+    /// Input applied after the hold timeout (finite).
+    #[serde(default)]
+    pub safe_input: f64,
+    /// Where the actuator gets τca for α′: `timestamp` (command TX stamp vs
+    /// kernel RX time) or `gateway-report` (latest gateway delay report for
+    /// command frames). `sync` is not meaningful here and is rejected.
+    #[serde(default)]
+    pub delay_source: DelaySource,
+    /// Sample on each received SYNC frame (sequence = SYNC counter) instead of
+    /// the local timer.
+    #[serde(default)]
+    pub sample_on_sync: bool,
 }
 
 fn default_hold() -> u32 {
@@ -111,7 +155,13 @@ fn default_hold() -> u32 {
 
 impl Default for PlantDaemon {
     fn default() -> Self {
-        PlantDaemon { trace: None, hold_timeout_periods: default_hold() }
+        PlantDaemon {
+            trace: None,
+            hold_timeout_periods: default_hold(),
+            safe_input: 0.0,
+            delay_source: DelaySource::Timestamp,
+            sample_on_sync: false,
+        }
     }
 }
 
@@ -178,7 +228,8 @@ impl Default for Gateway {
 
 /// Checks of the daemon sections (key paths relative to the top level).
 pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> Result<(), ConfigError> {
-    let max = if can.fd { MAX_EXT_ID } else { MAX_STD_ID };
+    // The daemons use 11-bit identifiers (IdMap::new), classic or FD alike.
+    let max = MAX_STD_ID;
     if can.interface.is_empty() {
         return Err(ConfigError::range("can.interface", "\"\"", "a non-empty interface name"));
     }
@@ -189,11 +240,26 @@ pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> 
             format!("0 ..= {:#x} (the loop uses {} IDs from base_id)", max - (LOOP_ID_BLOCK - 1), LOOP_ID_BLOCK),
         ));
     }
-    if ctl.failsafe_periods == 0 {
-        return Err(ConfigError::range("controller.failsafe_periods", 0, ">= 1"));
+    if !(can.heartbeat.is_finite() && can.heartbeat > 0.0 && can.heartbeat <= 60.0) {
+        return Err(ConfigError::range("can.heartbeat", can.heartbeat, "> 0 and <= 60 (seconds)"));
     }
-    if pd.hold_timeout_periods == 0 {
-        return Err(ConfigError::range("plant_daemon.hold_timeout_periods", 0, ">= 1"));
+    if !can.base_id.is_multiple_of(LOOP_ID_BLOCK) {
+        return Err(ConfigError::range("can.base_id", format!("{:#x}", can.base_id), format!("a multiple of {LOOP_ID_BLOCK:#x}")));
+    }
+    if ctl.failsafe_periods == 0 || ctl.failsafe_periods > 1000 {
+        return Err(ConfigError::range("controller.failsafe_periods", ctl.failsafe_periods, "1 ..= 1000"));
+    }
+    if ctl.seq_window == 0 || ctl.seq_window > 128 {
+        return Err(ConfigError::range("controller.seq_window", ctl.seq_window, "1 ..= 128"));
+    }
+    if pd.hold_timeout_periods == 0 || pd.hold_timeout_periods > 100_000 {
+        return Err(ConfigError::range("plant_daemon.hold_timeout_periods", pd.hold_timeout_periods, "1 ..= 100000"));
+    }
+    if !pd.safe_input.is_finite() {
+        return Err(ConfigError::range("plant_daemon.safe_input", pd.safe_input, "finite"));
+    }
+    if pd.delay_source == DelaySource::Sync {
+        return Err(ConfigError::range("plant_daemon.delay_source", "\"sync\"", "\"timestamp\" or \"gateway-report\""));
     }
     if gw.a == gw.b {
         return Err(ConfigError::invalid("gateway.b", format!("must differ from gateway.a (both are {:?})", gw.a)));

@@ -1,1 +1,758 @@
-//! (to be written)
+//! `dsmc plant`: the plant emulator (sensor + actuator + exact real-time physics).
+//!
+//! [`PlantCore`] is the whole decision logic without sockets or clocks: exact
+//! propagation between events, sampling, command classification (sequence
+//! counter), the actuator compensator with the *measured* τca, and the
+//! hold → safe state machine. [`run`] is the thin shell around it: the
+//! absolute-time period loop, CAN I/O, status frames, trace file.
+//!
+//! Time: plant time `t` is seconds since the ideal instant of sample 0;
+//! sample k is taken at exactly t_k = k·h (the timer wakes at most a little
+//! late, but the emulated state is computed at t_k itself). A command is
+//! applied at its kernel RX timestamp converted to plant time.
+
+#![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
+
+use std::io::{LineWriter, Write};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+use crate::can::{
+    self, BusOptions, CanBus, CommandFrame, FrameKind, IdMap, Message, NodeKind, NodeState, RxEvent,
+    SensorFdFrame, SensorFrame, SeqClass, SeqTracker, Status, WireFrame, fault,
+};
+use crate::config::daemon::DelaySource;
+use crate::config::{Channel, LoopConfig};
+use crate::control::actuator::ActuatorCompensator;
+use crate::control::discretize::Propagator;
+use crate::control::model::{MAX_STATES, StateSpace};
+use crate::rt::{ClockOffset, MonoTime, PeriodicTimer, sleep_until};
+use crate::sim::signals::{DisturbanceGen, ReferenceGen};
+use crate::sim::trace::{TraceRow, TraceWriter};
+
+use super::common::{RateLimit, StopFlag};
+use super::controller::RejectCounts;
+
+/// What the actuator is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActuatorMode {
+    /// No command received yet: the safe input is applied.
+    Init,
+    /// Commands arrive every period.
+    Running,
+    /// No command for more than 1.5 periods: the last input is held.
+    Hold,
+    /// No command for `hold_timeout_periods`: the safe input is applied.
+    Safe,
+}
+
+impl ActuatorMode {
+    pub fn node_state(self) -> NodeState {
+        match self {
+            ActuatorMode::Init => NodeState::Init,
+            ActuatorMode::Running => NodeState::Running,
+            ActuatorMode::Hold => NodeState::Hold,
+            ActuatorMode::Safe => NodeState::FailSafe,
+        }
+    }
+}
+
+/// Counters of the plant emulator.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PlantStats {
+    pub samples: u64,
+    pub sensor_frames_sent: u64,
+    /// Samples not sent because the loop woke more than a period late.
+    pub samples_skipped: u64,
+    pub commands_applied: u64,
+    /// Commands applied that referred to an older sample than the current one.
+    pub commands_late_sample: u64,
+    pub commands_duplicate: u64,
+    /// Older than the newest command (out of order): never applied.
+    pub commands_out_of_order: u64,
+    pub commands_stale: u64,
+    /// Command counters skipped (commands lost or not sent).
+    pub commands_lost: u64,
+    /// Measured τca < 0 (clock error): clamped to 0.
+    pub delay_negative: u64,
+    /// Measured τca ≥ 16 h (bad stamp): the last good value used.
+    pub delay_implausible: u64,
+    /// τca taken from a gateway report / from the command timestamp.
+    pub delay_from_report: u64,
+    pub delay_from_stamp: u64,
+    pub hold_entries: u64,
+    pub safe_entries: u64,
+    pub recoveries: u64,
+    /// Events whose timestamp was before the emulated time (applied at once).
+    pub events_reordered: u64,
+}
+
+/// Result of handing a command to [`PlantCore::on_command`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CommandOutcome {
+    /// Applied from `t` on: u_a and α′, and the τca used.
+    Applied { u_a: f64, alpha_p: f64, tau_ca: f64, recovered: bool },
+    /// Not applied (duplicate, out of order, stale).
+    Rejected(SeqClass),
+}
+
+/// The plant emulator's logic, transport-free.
+pub struct PlantCore {
+    n: usize,
+    h: f64,
+    prop: Propagator,
+    dist: DisturbanceGen,
+    max_hold: f64,
+    reference: ReferenceGen,
+    c: [f64; MAX_STATES],
+    x: [f64; MAX_STATES],
+    t: f64,
+    u_a: f64,
+    act: Box<dyn ActuatorCompensator>,
+    cmd_seq: SeqTracker,
+    mode: ActuatorMode,
+    last_cmd_t: f64,
+    hold_timeout: f64,
+    safe_input: f64,
+    delay_source: DelaySource,
+    report_tau_ca: Option<f64>,
+    last_tau_ca: f64,
+    row: Option<TraceRow>,
+    row_has_cmd: bool,
+    stats: PlantStats,
+}
+
+impl std::fmt::Debug for PlantCore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlantCore").field("n", &self.n).field("t", &self.t).field("mode", &self.mode).finish_non_exhaustive()
+    }
+}
+
+impl PlantCore {
+    /// Build from a validated config. Relative CSV paths resolve against `base`.
+    pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<PlantCore> {
+        let h = cfg.timing.h;
+        let plant = cfg.plant.spec().build().context("plant")?;
+        let n = plant.n();
+        let dcol = match cfg.disturbance.channel() {
+            Channel::B => plant.b.clone(),
+            Channel::D => plant.d.clone(),
+        };
+        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol).context("plant")?;
+        let prop = Propagator::new(&sim_plant, h).context("propagator")?;
+        let dist = DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?;
+        let max_hold = dist.max_hold(h);
+        let reference = ReferenceGen::new(&cfg.reference, base)?;
+        let act = cfg.actuator.build(h).context("actuator")?;
+        let mut c = [0.0; MAX_STATES];
+        c[..n].copy_from_slice(plant.c.as_slice());
+        let mut x = [0.0; MAX_STATES];
+        x[..n].copy_from_slice(&cfg.plant.x0);
+        let pd = &cfg.plant_daemon;
+        Ok(PlantCore {
+            n,
+            h,
+            prop,
+            dist,
+            max_hold,
+            reference,
+            c,
+            x,
+            t: 0.0,
+            u_a: pd.safe_input,
+            act,
+            cmd_seq: SeqTracker::new(64),
+            mode: ActuatorMode::Init,
+            last_cmd_t: 0.0,
+            hold_timeout: f64::from(pd.hold_timeout_periods) * h,
+            safe_input: pd.safe_input,
+            delay_source: pd.delay_source,
+            report_tau_ca: None,
+            last_tau_ca: 0.0,
+            row: None,
+            row_has_cmd: false,
+            stats: PlantStats::default(),
+        })
+    }
+
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+    /// Emulated time (s since sample 0).
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+    /// True state now.
+    pub fn state(&self) -> &[f64] {
+        &self.x[..self.n]
+    }
+    /// Input applied now.
+    pub fn applied_input(&self) -> f64 {
+        self.u_a
+    }
+    pub fn mode(&self) -> ActuatorMode {
+        self.mode
+    }
+    pub fn stats(&self) -> PlantStats {
+        self.stats
+    }
+    pub fn command_counts(&self) -> can::SeqCounts {
+        self.cmd_seq.counts()
+    }
+
+    /// Exact propagation to `t` with the held input and the disturbance held on
+    /// sub-intervals (as the simulator does). Earlier `t`: nothing (counted).
+    pub fn advance_to(&mut self, t: f64) -> anyhow::Result<()> {
+        if t < self.t {
+            if self.t - t > 1e-9 {
+                self.stats.events_reordered += 1;
+            }
+            return Ok(());
+        }
+        while self.t < t {
+            let end = t.min(self.t + self.max_hold).min(self.dist.next_break(self.t));
+            let end = if end <= self.t { t } else { end };
+            let d = self.dist.at(0.5 * (self.t + end));
+            self.prop
+                .advance(&mut self.x[..self.n], self.u_a, d, end - self.t)
+                .map_err(|e| anyhow::anyhow!("plant propagation at t = {:.6} s: {e}", self.t))?;
+            self.t = end;
+        }
+        if self.x[..self.n].iter().any(|v| !v.is_finite()) {
+            anyhow::bail!("emulated plant state became non-finite at t = {:.6} s", self.t);
+        }
+        Ok(())
+    }
+
+    /// Take sample `k` at `t_k` (propagating to it): returns the finished row of
+    /// the previous sample (if any) and the state to send.
+    pub fn sample(&mut self, k: u64, t_k: f64) -> anyhow::Result<(Option<TraceRow>, [f64; MAX_STATES])> {
+        self.advance_to(t_k)?;
+        let done = self.close_row();
+        let n = self.n;
+        let tk = self.t;
+        let r = self.reference.at(tk);
+        let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
+        let mut row = TraceRow::empty(k, tk);
+        row.r = r;
+        row.x[..n].copy_from_slice(&self.x[..n]);
+        row.y = y;
+        row.e = r - y;
+        row.d = self.dist.at(tk);
+        row.lost_sc = 0;
+        self.row = Some(row);
+        self.row_has_cmd = false;
+        self.stats.samples += 1;
+        Ok((done, self.x))
+    }
+
+    /// Finish the open row (at shutdown or before the next sample).
+    pub fn close_row(&mut self) -> Option<TraceRow> {
+        let mut row = self.row.take()?;
+        if !self.row_has_cmd {
+            row.lost_ca = true;
+            row.u_a = self.u_a;
+        }
+        Some(row)
+    }
+
+    /// A gateway delay report for a command frame (controller → actuator).
+    pub fn on_report(&mut self, delay_s: f64) {
+        if delay_s.is_finite() && delay_s >= 0.0 {
+            self.report_tau_ca = Some(delay_s);
+        }
+    }
+
+    /// Measured τca for a command: per `delay_source`, validated.
+    fn tau_ca(&mut self, stamp_delay: f64) -> f64 {
+        let raw = match (self.delay_source, self.report_tau_ca) {
+            (DelaySource::GatewayReport, Some(d)) => {
+                self.stats.delay_from_report += 1;
+                d
+            }
+            _ => {
+                self.stats.delay_from_stamp += 1;
+                stamp_delay
+            }
+        };
+        if !raw.is_finite() || raw >= 16.0 * self.h {
+            self.stats.delay_implausible += 1;
+            return self.last_tau_ca;
+        }
+        let v = if raw < 0.0 {
+            self.stats.delay_negative += 1;
+            0.0
+        } else {
+            raw
+        };
+        self.last_tau_ca = v;
+        v
+    }
+
+    /// A command received at plant time `t` (its kernel RX timestamp);
+    /// `stamp_delay` = RX time − the command's TX stamp, seconds.
+    pub fn on_command(&mut self, cmd: &CommandFrame, t: f64, stamp_delay: f64) -> anyhow::Result<CommandOutcome> {
+        let class = self.cmd_seq.observe(cmd.seq);
+        match class {
+            SeqClass::Duplicate => {
+                self.stats.commands_duplicate += 1;
+                return Ok(CommandOutcome::Rejected(class));
+            }
+            SeqClass::Late { .. } => {
+                self.stats.commands_out_of_order += 1;
+                return Ok(CommandOutcome::Rejected(class));
+            }
+            SeqClass::Stale { .. } => {
+                self.stats.commands_stale += 1;
+                return Ok(CommandOutcome::Rejected(class));
+            }
+            SeqClass::Gap { lost } => self.stats.commands_lost += u64::from(lost),
+            SeqClass::First | SeqClass::InOrder => {}
+        }
+        self.advance_to(t)?;
+        let recovered = self.mode == ActuatorMode::Safe;
+        if recovered {
+            self.stats.recoveries += 1;
+        }
+        let tau_ca = self.tau_ca(stamp_delay);
+        let out = self.act.apply(Some(f64::from(cmd.u)), tau_ca);
+        if out.u_a.is_finite() {
+            self.u_a = out.u_a;
+        }
+        self.mode = ActuatorMode::Running;
+        self.last_cmd_t = self.t;
+        self.stats.commands_applied += 1;
+        if let Some(row) = self.row.as_mut() {
+            // Only 4 bits of the sample counter travel: lag within 16 periods.
+            let lag = ((row.k as u8) & 0x0F).wrapping_sub(cmd.sample_ref) & 0x0F;
+            if lag == 0 && !self.row_has_cmd {
+                row.u = f64::from(cmd.u);
+                row.u_a = self.u_a;
+                row.tau_ca = tau_ca;
+                row.alpha_p = out.alpha;
+                row.lost_ca = false;
+                self.row_has_cmd = true;
+            } else if lag != 0 {
+                self.stats.commands_late_sample += 1;
+            }
+        }
+        Ok(CommandOutcome::Applied { u_a: self.u_a, alpha_p: out.alpha, tau_ca, recovered })
+    }
+
+    /// Hold / safe transitions at time `t` (call at least once a period).
+    /// Returns the new mode when it changed.
+    pub fn check_timeout(&mut self, t: f64) -> anyhow::Result<Option<ActuatorMode>> {
+        let before = self.mode;
+        if matches!(self.mode, ActuatorMode::Running | ActuatorMode::Hold) {
+            let since = t - self.last_cmd_t;
+            if since >= self.hold_timeout {
+                // The safe input starts exactly at the timeout instant.
+                self.advance_to(self.last_cmd_t + self.hold_timeout)?;
+                self.u_a = self.safe_input;
+                self.act.reset();
+                // A restarted controller counts from 0 again: forget the counters.
+                self.cmd_seq.reset();
+                self.mode = ActuatorMode::Safe;
+                self.stats.safe_entries += 1;
+            } else if since > 1.5 * self.h && self.mode == ActuatorMode::Running {
+                self.mode = ActuatorMode::Hold;
+                self.stats.hold_entries += 1;
+            }
+        }
+        Ok((self.mode != before).then_some(self.mode))
+    }
+}
+
+/// Options of [`run`] beyond the config (command-line flags).
+#[derive(Debug, Clone, Default)]
+pub struct PlantOptions {
+    /// Stop after this long (None: until Ctrl-C / SIGTERM).
+    pub duration: Option<Duration>,
+    /// Trace CSV path (overrides `plant_daemon.trace`).
+    pub trace: Option<String>,
+    /// Seconds between summary log lines.
+    pub summary_every: Duration,
+}
+
+fn status_frame(map: &IdMap, node: NodeKind, seq: u8, state: NodeState, faults: u16, rejected: u64, lost: u64) -> Option<WireFrame> {
+    Status { node, seq, state, faults, rejected: rejected as u16, lost: lost as u16 }.encode(map).ok()
+}
+
+/// Open the bus a daemon uses: the loop's ID block, kernel RX timestamps.
+pub fn open_bus(cfg: &LoopConfig, iface: &str) -> anyhow::Result<(CanBus, IdMap)> {
+    let map = IdMap::new(cfg.can.base_id).map_err(|e| crate::cli::CliError::Config(format!("can.base_id: {e}")))?;
+    let opts = BusOptions { fd: cfg.can.fd, filters: Some(vec![map.block_filter()]), ..BusOptions::default() };
+    let bus = CanBus::open(iface, opts).map_err(|e| e.into_anyhow())?;
+    Ok((bus, map))
+}
+
+/// candump `-L` log of everything a daemon sends and receives (`can.log`).
+pub struct BusLog {
+    w: Option<can::dump::DumpWriter<LineWriter<std::fs::File>>>,
+    iface: String,
+}
+
+impl BusLog {
+    pub fn open(path: Option<&str>, iface: &str) -> anyhow::Result<BusLog> {
+        let w = match path {
+            Some(p) => {
+                let f = std::fs::File::create(p).with_context(|| format!("can.log: cannot create {p}"))?;
+                Some(can::dump::DumpWriter::new(LineWriter::new(f)))
+            }
+            None => None,
+        };
+        Ok(BusLog { w, iface: iface.to_string() })
+    }
+    pub fn rx(&mut self, ev: &RxEvent) {
+        if let Some(w) = &mut self.w {
+            let _ = w.write_event(&self.iface, ev);
+        }
+    }
+    pub fn tx(&mut self, t_ns: i64, f: &WireFrame) {
+        if let Some(w) = &mut self.w {
+            let _ = w.write_frame(t_ns, &self.iface, f);
+        }
+    }
+    pub fn flush(&mut self) {
+        if let Some(w) = &mut self.w {
+            let _ = w.flush();
+        }
+    }
+}
+
+/// Run the plant emulator until `stop` or the duration ends.
+pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &StopFlag) -> anyhow::Result<PlantStats> {
+    let mut core = PlantCore::new(cfg, base)?;
+    let n = core.n();
+    let h = cfg.timing.h;
+    let h_ns = (h * 1e9).round() as i64;
+    let iface = cfg.can.interface.clone();
+    let (bus, map) = open_bus(cfg, &iface)?;
+    let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
+    let trace_path = opts.trace.clone().or_else(|| cfg.plant_daemon.trace.clone());
+    let mut trace = match &trace_path {
+        Some(p) => {
+            let f = std::fs::File::create(p).with_context(|| format!("trace: cannot create {p}"))?;
+            // Line-buffered: every completed row is on disk even after a crash.
+            Some(TraceWriter::new(LineWriter::new(f), n).with_context(|| format!("trace {p}"))?)
+        }
+        None => None,
+    };
+    let fd = cfg.can.fd;
+    let on_sync = cfg.plant_daemon.sample_on_sync;
+    tracing::info!(
+        "plant: {} on {iface} (base 0x{:03X}, {}), h = {h} s, n = {n}, actuator {:?}, tau_ca from {:?}, hold {} periods then u = {}, sampling on {}",
+        cfg.title,
+        map.base(),
+        if fd { "CAN FD, 1 frame/sample" } else { "classic CAN, 1 frame/component" },
+        cfg.actuator,
+        cfg.plant_daemon.delay_source,
+        cfg.plant_daemon.hold_timeout_periods,
+        cfg.plant_daemon.safe_input,
+        if on_sync { "SYNC frames" } else { "the local timer" },
+    );
+
+    let mut rejects = RejectCounts::default();
+    let mut warn_limit = RateLimit::new(Duration::from_secs(1));
+    let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
+    let _ = summary.ready(Instant::now());
+    let heartbeat_ns = (cfg.can.heartbeat * 1e9) as u64;
+    let mut next_hb = MonoTime::now();
+    let mut status_seq = 0u8;
+    let mut last_state = NodeState::Init;
+
+    let start = MonoTime::now().plus(Duration::from_millis(20));
+    let timer = PeriodicTimer::starting_at(start, Duration::from_nanos(h_ns as u64))?;
+    let offset = ClockOffset::measure();
+    let t0_real = offset.to_real(timer.deadline(0)).as_nanos() as i64;
+    let to_plant = |t_ns: i64| (t_ns - t0_real) as f64 * 1e-9;
+    let end = opts.duration.map(|d| start.plus(d));
+    let mut pending: Vec<can::Received> = Vec::with_capacity(64);
+    let mut sync_k: Option<u64> = None;
+
+    // One received frame: commands applied at their RX instant (never before `floor`).
+    let handle = |core: &mut PlantCore,
+                      rejects: &mut RejectCounts,
+                      log: &mut BusLog,
+                      warn: &mut RateLimit,
+                      rx: &can::Received,
+                      floor: f64,
+                      ceil: f64|
+     -> anyhow::Result<Option<(u8, i64)>> {
+        log.rx(&RxEvent::Frame(*rx));
+        match Message::decode_frame(&rx.frame, &map) {
+            Ok(Message::Command(c)) => {
+                let t = to_plant(rx.t_rx_ns).clamp(floor, ceil);
+                let stamp_delay = can::stamp_delay_ns(c.t_us, rx.t_rx_ns) as f64 * 1e-9;
+                if let CommandOutcome::Rejected(class) = core.on_command(&c, t, stamp_delay)?
+                    && let Some(s) = warn.ready(Instant::now())
+                {
+                    tracing::warn!("plant: command seq {} rejected ({class:?}); {s} similar warnings suppressed", c.seq);
+                }
+            }
+            Ok(Message::DelayReport(r)) => {
+                if matches!(r.frame, FrameKind::Command(_))
+                    && let Some(d) = r.delay_us
+                {
+                    core.on_report(f64::from(d) * 1e-6);
+                }
+            }
+            Ok(Message::Sync(s)) => return Ok(Some((s.counter, rx.t_rx_ns))),
+            Ok(Message::Status(_)) => {}
+            Ok(other) => {
+                rejects.unexpected += 1;
+                if let Some(s) = warn.ready(Instant::now()) {
+                    tracing::warn!("plant: unexpected {} frame (another sensor on this loop's IDs?); {s} suppressed", other.kind().name());
+                }
+            }
+            Err(e) => {
+                rejects.record(&e);
+                if let Some(s) = warn.ready(Instant::now()) {
+                    tracing::warn!("plant: rejected frame {}: {e}; {s} similar warnings suppressed", rx.frame.candump_body());
+                }
+            }
+        }
+        Ok(None)
+    };
+
+    let send_sample = |bus: &CanBus, log: &mut BusLog, seq: u8, t_us: u32, x: &[f64; MAX_STATES]| -> (u64, u64) {
+        let (mut sent, mut failed) = (0u64, 0u64);
+        let mut tx = |f: Result<WireFrame, can::WireError>| match f {
+            Ok(f) => match bus.send(&f) {
+                Ok(info) => {
+                    log.tx(info.t_tx_ns, &f);
+                    sent += 1;
+                }
+                Err(_) => failed += 1,
+            },
+            Err(_) => failed += 1,
+        };
+        if fd {
+            let mut values = [0f32; MAX_STATES];
+            for i in 0..n {
+                values[i] = x[i] as f32;
+            }
+            tx(SensorFdFrame { seq, count: n as u8, kind: can::SampleKind::State, t_us, values }.encode(&map));
+        } else {
+            for i in 0..n {
+                tx(SensorFrame { seq, index: i as u8, count: n as u8, kind: can::SampleKind::State, t_us, value: x[i] as f32 }.encode(&map));
+            }
+        }
+        (sent, failed)
+    };
+
+    let mut k: u64 = 0;
+    let mut tx_failed = 0u64;
+    let result: anyhow::Result<()> = (|| {
+        loop {
+            if stop.is_stopped() || end.is_some_and(|e| MonoTime::now() >= e) {
+                return Ok(());
+            }
+            // When (and as what k) the next sample is taken.
+            let (sample_k, t_k, t_k_ns) = if on_sync {
+                // wait for a SYNC frame (heartbeats keep going meanwhile)
+                let mut got = None;
+                let wait_until = MonoTime::now().plus(Duration::from_nanos(h_ns as u64));
+                while got.is_none() && MonoTime::now() < wait_until && !stop.is_stopped() {
+                    let left = wait_until.saturating_since(MonoTime::now());
+                    if let Some(RxEvent::Frame(rx)) = bus.recv(Some(left)).map_err(|e| e.into_anyhow())? {
+                        got = handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, f64::INFINITY)?;
+                    }
+                }
+                match got {
+                    Some((counter, t_ns)) => {
+                        let kk = match sync_k {
+                            None => u64::from(counter),
+                            Some(prev) => prev + u64::from(counter.wrapping_sub(prev as u8).max(1)),
+                        };
+                        sync_k = Some(kk);
+                        (kk, to_plant(t_ns), t_ns)
+                    }
+                    None => {
+                        let t = to_plant(can::now_realtime_ns());
+                        if let Some(m) = core.check_timeout(t)? {
+                            tracing::warn!("plant: actuator {m:?} at t = {t:.3} s");
+                        }
+                        heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false);
+                        continue;
+                    }
+                }
+            } else {
+                let deadline = timer.deadline(k);
+                // Apply commands as they arrive until the sampling instant.
+                loop {
+                    let now = MonoTime::now();
+                    if now >= deadline {
+                        break;
+                    }
+                    match bus.recv(Some(deadline.saturating_since(now))).map_err(|e| e.into_anyhow())? {
+                        Some(RxEvent::Frame(rx)) => {
+                            let t_k = k as f64 * h;
+                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, t_k)?;
+                        }
+                        Some(ev @ RxEvent::Error(_)) => {
+                            rejects.error_frames += 1;
+                            log.rx(&ev);
+                        }
+                        None => {}
+                    }
+                }
+                sleep_until(deadline)?;
+                (k, k as f64 * h, t0_real + k as i64 * h_ns)
+            };
+            // Frames already queued: those received up to t_k act before the sample.
+            pending.clear();
+            while let Some(ev) = bus.try_recv().map_err(|e| e.into_anyhow())? {
+                match ev {
+                    RxEvent::Frame(rx) if rx.t_rx_ns <= t_k_ns => {
+                        handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, t_k)?;
+                    }
+                    RxEvent::Frame(rx) => {
+                        if pending.len() < pending.capacity() {
+                            pending.push(rx);
+                        } else {
+                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+                        }
+                    }
+                    RxEvent::Error(_) => {
+                        rejects.error_frames += 1;
+                        log.rx(&ev);
+                    }
+                }
+            }
+            if let Some(m) = core.check_timeout(t_k)? {
+                match m {
+                    ActuatorMode::Hold => tracing::warn!("plant: no command for {:.1} periods: holding u_a = {}", 1.5, core.applied_input()),
+                    ActuatorMode::Safe => tracing::warn!(
+                        "plant: no command for {} periods: applying the safe input {}",
+                        cfg.plant_daemon.hold_timeout_periods,
+                        cfg.plant_daemon.safe_input
+                    ),
+                    _ => {}
+                }
+            }
+            let (done, x) = core.sample(sample_k, t_k)?;
+            let late = MonoTime::now().saturating_since(timer.deadline(k));
+            if on_sync || late < Duration::from_nanos(h_ns as u64) {
+                let (_, failed) = send_sample(&bus, &mut log, sample_k as u8, can::stamp_us(t_k_ns), &x);
+                tx_failed += failed;
+                core.stats.sensor_frames_sent += if fd { 1 } else { n as u64 };
+            } else {
+                core.stats.samples_skipped += 1;
+            }
+            for rx in pending.drain(..) {
+                handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+            }
+            if let (Some(row), Some(w)) = (done, trace.as_mut()) {
+                w.write(&row).context("writing the trace")?;
+            }
+            let was = core.mode();
+            if was == ActuatorMode::Running && last_state != NodeState::Running {
+                tracing::info!("plant: commands arriving, actuator running");
+            }
+            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false);
+            if let Some(sup) = summary.ready(Instant::now()) {
+                let _ = sup;
+                let s = core.stats();
+                tracing::info!(
+                    "plant: k = {sample_k}, t = {:.2} s, x = {:?}, u_a = {:.4}, {:?}; commands applied {} (lost {}, dup {}, out-of-order {}), rejected frames {}",
+                    core.time(),
+                    &x[..n],
+                    core.applied_input(),
+                    core.mode(),
+                    s.commands_applied,
+                    s.commands_lost,
+                    s.commands_duplicate,
+                    s.commands_out_of_order,
+                    rejects.total()
+                );
+            }
+            if !on_sync {
+                k += 1;
+            }
+        }
+    })();
+    // Clean stop: last row, stopping status, files flushed.
+    if let (Some(row), Some(w)) = (core.close_row(), trace.as_mut()) {
+        let _ = w.write(&row);
+    }
+    if let Some(w) = trace.as_mut() {
+        let _ = w.flush();
+    }
+    if let Some(f) = status_frame(&map, NodeKind::Plant, status_seq, NodeState::Stopping, 0, rejects.total(), core.stats().commands_lost)
+        && let Ok(info) = bus.send(&f)
+    {
+        log.tx(info.t_tx_ns, &f);
+    }
+    log.flush();
+    let s = core.stats();
+    tracing::info!(
+        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
+        s.samples,
+        s.commands_applied,
+        s.commands_lost,
+        s.commands_duplicate,
+        s.commands_out_of_order,
+        s.commands_stale,
+        s.hold_entries,
+        s.safe_entries,
+        s.recoveries,
+        rejects.total(),
+        rejects.summary()
+    );
+    result.map(|_| s)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn heartbeat(
+    bus: &CanBus,
+    map: &IdMap,
+    core: &PlantCore,
+    rejects: &RejectCounts,
+    log: &mut BusLog,
+    next: &mut MonoTime,
+    every_ns: u64,
+    seq: &mut u8,
+    last_state: &mut NodeState,
+    force: bool,
+) {
+    let now = MonoTime::now();
+    let state = core.mode().node_state();
+    if !(force || now >= *next || state != *last_state) {
+        return;
+    }
+    let mut faults = 0;
+    if core.mode() == ActuatorMode::Safe {
+        faults |= fault::COMMAND_TIMEOUT;
+    }
+    if rejects.total() > 0 {
+        faults |= fault::BAD_FRAMES;
+    }
+    let s = core.stats();
+    if s.commands_duplicate + s.commands_out_of_order + s.commands_stale > 0 {
+        faults |= fault::SEQ_ANOMALY;
+    }
+    if let Some(f) = status_frame(map, NodeKind::Plant, *seq, state, faults, rejects.total(), s.commands_lost)
+        && let Ok(info) = bus.send(&f)
+    {
+        log.tx(info.t_tx_ns, &f);
+    }
+    *seq = seq.wrapping_add(1);
+    *last_state = state;
+    *next = now.plus(Duration::from_nanos(every_ns));
+}
+
+/// Write a row to any writer (for tests and tools that want the trace format).
+pub fn write_rows<W: Write>(w: W, n: usize, rows: &[TraceRow]) -> std::io::Result<W> {
+    let mut t = TraceWriter::new(w, n)?;
+    for r in rows {
+        t.write(r)?;
+    }
+    t.flush()?;
+    Ok(t.into_inner())
+}
