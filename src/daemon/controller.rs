@@ -424,8 +424,8 @@ impl ControllerCore {
             && pk == k
             && let Some(s) = self.assembler.take()
         {
-            self.pending = None;
             let rx = self.pending_rx(k, due);
+            self.pending = None;
             return Some(self.decide(k, Some(&s), rx));
         }
         Some(self.decide(k, None, 0))
@@ -436,18 +436,18 @@ impl ControllerCore {
     }
 
     /// Time-triggered mode: one step per local tick at `now_ns`.
-    pub fn on_tick(&mut self, now_ns: i64) -> Option<Step> {
+    pub fn on_tick(&mut self, _now_ns: i64) -> Option<Step> {
         if !self.time_triggered || self.mode == CtlMode::Init {
             return None;
         }
         if let Some((k, s, rx)) = self.ready.take() {
             return Some(self.decide(k, Some(&s), rx));
         }
-        if let Some((k, _)) = self.pending
+        if let Some((k, rx)) = self.pending
             && let Some(s) = self.assembler.take()
         {
             self.pending = None;
-            return Some(self.decide(k, Some(&s), now_ns));
+            return Some(self.decide(k, Some(&s), rx));
         }
         let k = self.last_decided.map_or(0, |k| k + 1);
         Some(self.decide(k, None, 0))
