@@ -235,7 +235,9 @@ impl PlantCore {
         self.advance_to(t_k)?;
         let done = self.close_row();
         let n = self.n;
-        let tk = self.t;
+        // The row is labelled with the ideal instant; x is exact at max(t_k, t)
+        // (later only if an event was applied past t_k after an overrun).
+        let tk = t_k;
         let r = self.reference.at(tk);
         let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
         let mut row = TraceRow::empty(k, tk);
@@ -616,7 +618,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                         if pending.len() < pending.capacity() {
                             pending.push(rx);
                         } else {
-                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, t_k + h)?;
                         }
                     }
                     RxEvent::Error(_) => {
@@ -645,8 +647,9 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
             } else {
                 core.stats.samples_skipped += 1;
             }
+            // After an overrun, late-read frames are applied by the next sample instant.
             for rx in pending.drain(..) {
-                handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+                handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, t_k + h)?;
             }
             if let (Some(row), Some(w)) = (done, trace.as_mut()) {
                 w.write(&row).context("writing the trace")?;

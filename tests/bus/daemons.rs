@@ -1,1 +1,432 @@
-// (to be written)
+//! `dsmc plant` and `dsmc controller` on a real (virtual) CAN bus, no gateway:
+//! the DC-motor loop closes and settles like the simulation of the same
+//! config; τsc measured from kernel timestamps is small and positive; killing
+//! the controller makes the plant hold, then go safe, and a new controller
+//! recovers the loop; the controller's fail-safe fires when the plant stops
+//! and recovers when it restarts; a candump -L capture decodes with cantools.
+//!
+//! Each test uses its own vcan interface (TempVcan), so other bus tests never
+//! see these frames. Runs are a few seconds long; timings are not asserted.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use dsmc_can::can::{IdMap, Message, NodeKind, NodeState, WireFrame, fault};
+use dsmc_can::config::LoopConfig;
+use dsmc_can::sim::metrics::{max_abs_from, settling_time};
+use dsmc_can::sim::trace::{TraceRow, read_trace};
+
+use crate::common::*;
+
+const H: f64 = 0.03;
+
+fn loop_toml(extra: &str) -> String {
+    format!(
+        r#"title = "bus test: DC motor, non-switching DSMC, no gateway"
+[plant]
+preset = "dc-motor"
+x0 = [0.0, 0.0]
+[timing]
+h = 0.03
+[design]
+cs = [2.5156, 31.6288]
+[law]
+kind = "bartoszewicz"
+psi = 1500.0
+compensator = "thesis-thiran"
+[actuator]
+kind = "thesis-3.33"
+[disturbance]
+kind = "sine"
+amplitude = 0.2
+freq = 0.5
+[reference]
+kind = "step"
+value = 1.0
+[sim]
+duration = 3.0
+[can]
+heartbeat = 0.05
+{extra}
+"#
+    )
+}
+
+/// The dsmc binary, copied once to the temp dir: in the VM the project tree
+/// is a 9p share and every exec of the ~100 MB debug binary re-reads it
+/// (seconds per start under emulation); /tmp there is tmpfs.
+fn fast_dsmc() -> PathBuf {
+    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BIN.get_or_init(|| {
+        let dst = std::env::temp_dir().join(format!("dsmc-bus-{}", std::process::id()));
+        match std::fs::copy(dsmc_bin(), &dst) {
+            Ok(_) => dst,
+            Err(_) => dsmc_bin(),
+        }
+    })
+    .clone()
+}
+
+struct Run {
+    dir: tempfile::TempDir,
+    iface: TempVcan,
+    config: PathBuf,
+}
+
+impl Run {
+    fn new(extra: &str) -> Run {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let config = dir.path().join("loop.toml");
+        std::fs::write(&config, loop_toml(extra)).expect("write config");
+        Run { dir, iface: TempVcan::new(), config }
+    }
+    fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+    fn iface(&self) -> &str {
+        &self.iface.name
+    }
+    /// Start `dsmc <what> --config .. --can <iface> <args>`, stderr to <name>.err;
+    /// returns once it listens on the bus.
+    fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
+        let before = receivers(self.iface());
+        let err = std::fs::File::create(self.path(&format!("{name}.err"))).expect("stderr file");
+        let g = ChildGuard::spawn(
+            Command::new(fast_dsmc())
+                .arg(what)
+                .arg("--config")
+                .arg(&self.config)
+                .args(["--can", self.iface()])
+                .args(args)
+                .env("RUST_LOG", "info")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(err),
+        );
+        let t = Instant::now();
+        let d = Daemon { g: Some(g), err: self.path(&format!("{name}.err")), name: name.to_string() };
+        // a daemon registers two receivers: its ID filter and the error filter
+        while receivers(self.iface()) < before + 2 {
+            assert!(t.elapsed() < PATIENCE * 3, "{name} never started listening on {}:\n{}", self.iface(), d.stderr());
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        eprintln!("{name} listening after {:.2} s", t.elapsed().as_secs_f64());
+        d
+    }
+}
+
+struct Daemon {
+    g: Option<ChildGuard>,
+    err: PathBuf,
+    name: String,
+}
+
+impl Daemon {
+    fn signal(&self, sig: i32) {
+        let pid = self.g.as_ref().map_or(0, |g| g.pid()) as i32;
+        assert!(pid > 0);
+        // SAFETY: plain kill(2) on our own child.
+        unsafe { libc::kill(pid, sig) };
+    }
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.err).unwrap_or_default()
+    }
+    /// Wait for it to exit (after --duration or a signal); panics unless it exits 0.
+    fn finish(mut self) -> String {
+        let (out, exited) = self.g.take().expect("running").finish(PATIENCE);
+        let err = self.stderr();
+        assert!(exited, "{} did not stop in time:\n{err}", self.name);
+        assert!(out.status.success(), "{} failed ({}):\n{err}", self.name, out.status);
+        err
+    }
+    /// SIGKILL: a crash, no clean stop.
+    fn kill(mut self) {
+        self.signal(libc::SIGKILL);
+        let _ = self.g.take().expect("running").finish(PATIENCE);
+    }
+}
+
+fn trace(p: &Path) -> Vec<TraceRow> {
+    let f = std::fs::File::open(p).unwrap_or_else(|e| panic!("trace {}: {e}", p.display()));
+    read_trace(std::io::BufReader::new(f)).expect("trace parses").1
+}
+
+/// Controller CSV: header + rows as maps.
+fn ctl_log(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("log {}: {e}", p.display()));
+    let mut lines = text.lines();
+    let head: Vec<String> = lines.next().expect("header").split(',').map(str::to_string).collect();
+    lines.map(|l| head.iter().cloned().zip(l.split(',').map(str::to_string)).collect()).collect()
+}
+
+fn num(r: &std::collections::HashMap<String, String>, k: &str) -> f64 {
+    r.get(k).unwrap_or_else(|| panic!("column {k}")).parse().unwrap_or(f64::NAN)
+}
+
+/// Status frames of `node` in a candump capture, in order.
+fn statuses(log: &[LogFrame], node: NodeKind) -> Vec<(NodeState, u16)> {
+    let map = IdMap::default();
+    log.iter()
+        .filter_map(|f| {
+            let id = socketcan::Id::Standard(socketcan::StandardId::new(f.id as u16)?);
+            match Message::decode_frame(&WireFrame::new(id, false, &f.data), &map) {
+                Ok(Message::Status(s)) if s.node == node => Some((s.state, s.faults)),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// Consecutive distinct states.
+fn transitions(s: &[(NodeState, u16)]) -> Vec<NodeState> {
+    let mut v: Vec<NodeState> = Vec::new();
+    for (st, _) in s {
+        if v.last() != Some(st) {
+            v.push(*st);
+        }
+    }
+    v
+}
+
+fn commands(log: &[LogFrame]) -> Vec<(f64, f32)> {
+    let map = IdMap::default();
+    log.iter()
+        .filter_map(|f| {
+            let id = socketcan::Id::Standard(socketcan::StandardId::new(f.id as u16)?);
+            match Message::decode_frame(&WireFrame::new(id, false, &f.data), &map) {
+                Ok(Message::Command(c)) => Some((f.time, c.u)),
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// The loop closes on vcan and settles into the band the simulation reaches.
+/// Tolerance: the bus run may settle up to 0.3 s (10 periods) later than the
+/// simulation (start-up of two processes under emulation loses a few
+/// samples), and its steady-state error may exceed the simulation's by
+/// 0.01 (1 % of the step; the bus run has real, varying delays the config
+/// does not model).
+#[test]
+fn loop_closes_and_settles_like_the_simulation() {
+    let run = Run::new("");
+    // the simulation of the same config
+    let cfg = LoopConfig::from_file(&run.config).expect("config");
+    let sim = dsmc_can::sim::simulate(&cfg, None).expect("sim");
+    let st: Vec<f64> = sim.rows.iter().map(|r| r.t).collect();
+    let se: Vec<f64> = sim.rows.iter().map(|r| r.e).collect();
+    let band = 0.02;
+    let ts_sim = settling_time(&st, &se, band).expect("metric").expect("simulation settles");
+    let steady_sim = max_abs_from(&st, &se, ts_sim).expect("m").expect("steady window");
+
+    let dump = candump(run.iface(), &[]);
+    let ctl_csv = run.path("ctl.csv");
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8"), "--summary-every", "1"]);
+    let plant_csv = run.path("plant.csv");
+    let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "4"]);
+    let plant_err = plant.finish();
+    ctl.signal(libc::SIGTERM);
+    let ctl_err = ctl.finish();
+    std::thread::sleep(Duration::from_millis(100));
+    let (out, _) = dump.finish(Duration::from_millis(10));
+    let rows = trace(&plant_csv);
+    assert!(rows.len() >= 100, "{} rows\n{plant_err}", rows.len());
+    let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
+    let e: Vec<f64> = rows.iter().map(|r| r.e).collect();
+    let ts_bus = settling_time(&t, &e, band).expect("metric");
+    let steady_bus = ts_bus.and_then(|ts| max_abs_from(&t, &e, ts_sim.max(ts)).ok().flatten());
+    eprintln!("settling (2 %): sim {ts_sim:.3} s, bus {ts_bus:?}; steady |e|: sim {steady_sim:.5}, bus {steady_bus:?}");
+    let ts_bus = ts_bus.unwrap_or_else(|| panic!("bus run never settled into +-{band}\n{plant_err}\n{ctl_err}"));
+    // The loop is closed from the first applied command on (process start-up
+    // under emulation costs a few periods); settling counts from there.
+    let t_closed = rows.iter().find(|r| !r.lost_ca).map(|r| r.t).expect("a command was applied");
+    eprintln!("loop closed at t = {t_closed:.3} s");
+    assert!(t_closed < 1.0, "first command only at {t_closed} s");
+    assert!(ts_bus - t_closed <= ts_sim + 0.15, "bus settles {:.3} s after closing, simulation at {ts_sim:.3} s\n{ctl_err}", ts_bus - t_closed);
+    let steady_bus = max_abs_from(&t, &e, t_closed + ts_sim + 0.15).expect("m").expect("window");
+    assert!(steady_bus <= steady_sim + 0.01, "steady |e| {steady_bus} vs simulation {steady_sim}");
+    // (no assertion on how many periods got their own command: on a loaded
+    // 2-core host the emulated VM breaks tau < h now and then)
+    let applied = rows.iter().filter(|r| !r.lost_ca).count();
+    eprintln!("{applied} of {} periods got their command in time", rows.len());
+
+    // τsc from kernel timestamps: small and positive
+    let log = ctl_log(&ctl_csv);
+    let taus: Vec<f64> = log.iter().filter(|r| r["kind"] == "sample" && r["tau_source"] == "timestamp").map(|r| num(r, "tau_sc")).collect();
+    assert!(taus.len() >= 90, "{} measured samples", taus.len());
+    assert!(taus.iter().all(|t| *t >= 0.0 && *t < H), "tau_sc outside [0, h): {taus:?}");
+    let mut sorted = taus.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    eprintln!("tau_sc median {:.3} ms, max {:.3} ms", median * 1e3, sorted[sorted.len() - 1] * 1e3);
+    assert!(median > 0.0 && median < 0.01, "median tau_sc {median}");
+    // alpha(k) follows the measured delay every period: alpha = tau'/(tau'+1)
+    for r in log.iter().filter(|r| r["kind"] == "sample") {
+        let tp = num(r, "tau_sc") / H;
+        assert!((num(r, "alpha") - tp / (tp + 1.0)).abs() < 1e-9, "{r:?}");
+    }
+
+    // clean stop: the controller's last command is its safe command (zero), last status Stopping
+    let frames = parse_log(&out.stdout);
+    let cmds = commands(&frames);
+    assert_eq!(cmds.last().map(|c| c.1), Some(0.0), "last command {:?}", cmds.last());
+    assert_eq!(statuses(&frames, NodeKind::Controller).last().map(|s| s.0), Some(NodeState::Stopping));
+    assert_eq!(statuses(&frames, NodeKind::Plant).last().map(|s| s.0), Some(NodeState::Stopping));
+
+    // the capture decodes with python cantools and our DBC
+    let capture = run.path("capture.log");
+    std::fs::write(&capture, &out.stdout).expect("write capture");
+    cantools_decode(&capture, &frames);
+}
+
+/// Every frame of a candump -L capture decodes with cantools; the decoded
+/// sensor values and commands equal what our codec reads.
+fn cantools_decode(capture: &Path, frames: &[LogFrame]) {
+    let dbc = project_dir().join("dbc/dsmc.dbc");
+    let script = r#"
+import sys, json, cantools
+db = cantools.database.load_file(sys.argv[1])
+out = {"n": 0, "names": {}, "u": [], "value": []}
+for line in open(sys.argv[2]):
+    parts = line.split()
+    if len(parts) < 3: continue
+    ident, data = parts[2].split('#')
+    msg = db.get_message_by_frame_id(int(ident, 16))
+    sig = msg.decode(bytes.fromhex(data))
+    out["n"] += 1
+    out["names"][msg.name] = out["names"].get(msg.name, 0) + 1
+    if msg.name.startswith("COMMAND"): out["u"].append(sig["u"])
+    if msg.name == "SENSOR_1": out["value"].append(sig["value"])
+print(json.dumps(out))
+"#;
+    let o = Command::new(python3()).arg("-c").arg(script).arg(&dbc).arg(capture).output().expect("python3");
+    assert!(o.status.success(), "cantools failed: {}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["n"].as_u64(), Some(frames.len() as u64), "cantools decoded {v}");
+    for name in ["SENSOR_0", "SENSOR_1", "COMMAND_0", "STATUS_CONTROLLER", "STATUS_PLANT"] {
+        assert!(v["names"][name].as_u64().unwrap_or(0) > 0, "no {name} frames decoded: {}", v["names"]);
+    }
+    let ours: Vec<f64> = commands(frames).iter().map(|c| f64::from(c.1)).collect();
+    let theirs: Vec<f64> = v["u"].as_array().expect("u").iter().map(|x| x.as_f64().expect("num")).collect();
+    assert_eq!(ours.len(), theirs.len());
+    // (JSON float text may differ in the last ulp)
+    for (a, b) in ours.iter().zip(&theirs) {
+        assert!((a - b).abs() <= 1e-12 * (1.0 + a.abs()), "command decoded as {b}, ours {a}");
+    }
+}
+
+/// Poll `cond` every 20 ms until it holds; panics with `what` after `limit`.
+fn wait_until(what: &str, limit: Duration, diag: &[&Daemon], mut cond: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !cond() {
+        if t.elapsed() >= limit {
+            let logs: Vec<String> = diag.iter().map(|d| format!("--- {} ---\n{}", d.name, d.stderr())).collect();
+            panic!("timed out waiting for {what}\n{}", logs.join("\n"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Rows of a trace being written (complete lines only).
+fn trace_now(p: &Path) -> Vec<TraceRow> {
+    let text = std::fs::read_to_string(p).unwrap_or_default();
+    let end = text.rfind('\n').map_or(0, |i| i + 1);
+    read_trace(text[..end].as_bytes()).map(|t| t.1).unwrap_or_default()
+}
+
+/// Kill -9 the controller: the plant holds the last input, then after
+/// hold_timeout_periods applies the safe input and reports FailSafe with
+/// COMMAND_TIMEOUT; a new controller brings it back to Running.
+#[test]
+fn killed_controller_plant_holds_then_goes_safe_and_a_new_controller_recovers() {
+    let run = Run::new("[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.25\n");
+    let dump = candump(run.iface(), &[]);
+    let plant_csv = run.path("plant.csv");
+    let ctl1 = run.daemon("controller", "controller1", &[]);
+    let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "60"]);
+    let limit = Duration::from_secs(30);
+    wait_until("30 periods with commands", limit, &[&ctl1, &plant], || trace_now(&plant_csv).iter().filter(|r| !r.lost_ca).count() >= 30);
+    ctl1.kill();
+    let n_kill = trace_now(&plant_csv).len();
+    let safe_rows = |rows: &[TraceRow]| rows.iter().skip(n_kill).filter(|r| r.lost_ca && r.u_a == 0.25).count();
+    wait_until("the safe input in the trace", limit, &[&plant], || safe_rows(&trace_now(&plant_csv)) >= 5);
+    let n_safe = trace_now(&plant_csv).len();
+    let ctl2 = run.daemon("controller", "controller2", &[]);
+    wait_until("commands again after the restart", limit, &[&ctl2, &plant], || {
+        trace_now(&plant_csv).iter().skip(n_safe).filter(|r| !r.lost_ca).count() >= 10
+    });
+    plant.signal(libc::SIGTERM);
+    let plant_err = plant.finish();
+    ctl2.signal(libc::SIGTERM);
+    ctl2.finish();
+    std::thread::sleep(Duration::from_millis(100));
+    let (out, _) = dump.finish(Duration::from_millis(10));
+    let frames = parse_log(&out.stdout);
+    let st = statuses(&frames, NodeKind::Plant);
+    let tr = transitions(&st);
+    eprintln!("plant states: {tr:?}");
+    // (start-up under emulation may add Running/Hold flaps before the kill)
+    let safe = tr
+        .windows(3)
+        .position(|w| w == [NodeState::Running, NodeState::Hold, NodeState::FailSafe])
+        .unwrap_or_else(|| panic!("no Running -> Hold -> FailSafe: {tr:?}\n{plant_err}"))
+        + 2;
+    assert!(tr[safe..].contains(&NodeState::Running), "no recovery after FailSafe: {tr:?}\n{plant_err}");
+    assert!(st.iter().any(|(s, f)| *s == NodeState::FailSafe && f & fault::COMMAND_TIMEOUT != 0), "FailSafe without COMMAND_TIMEOUT");
+    // the trace: held input, then exactly the safe input, then commands again
+    let rows = trace(&plant_csv);
+    // (before the first command the plant applies the safe input too)
+    let first_safe = n_kill
+        + rows[n_kill..].iter().position(|r| r.u_a == 0.25 && r.lost_ca).expect("the safe input appears in the trace after the kill");
+    let last_cmd = rows[..first_safe].iter().rposition(|r| !r.lost_ca).expect("commands before the kill");
+    let held = &rows[last_cmd + 1..first_safe];
+    assert!(!held.is_empty() && held.len() <= 6, "held {} periods (timeout 5)", held.len());
+    assert!(held.iter().all(|r| r.u_a == rows[last_cmd].u_a), "input not held: {held:?}");
+    assert!(rows[first_safe..].iter().any(|r| !r.lost_ca && r.u_a != 0.25), "no command applied after the restart");
+}
+
+/// Stop the plant: after failsafe_periods the controller sends its safe
+/// command and reports FailSafe with SENSOR_TIMEOUT; a restarted plant
+/// (counters from 0 again) brings it back.
+#[test]
+fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
+    let run = Run::new("[controller]\nfailsafe_periods = 2\nsafe_command = \"zero\"\n");
+    let dump = candump(run.iface(), &[]);
+    let ctl_csv = run.path("ctl.csv");
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
+    let kinds_now = || -> Vec<String> { ctl_log(&ctl_csv).iter().map(|r| r["kind"].clone()).collect() };
+    let samples = |k: &[String]| k.iter().filter(|x| *x == "sample").count();
+    let limit = Duration::from_secs(30);
+    let p1 = run.daemon("plant", "plant1", &["--duration", "60"]);
+    wait_until("30 samples from plant 1", limit, &[&ctl, &p1], || samples(&kinds_now()) >= 30);
+    p1.signal(libc::SIGTERM);
+    p1.finish();
+    wait_until("fail-safe periods", limit, &[&ctl], || kinds_now().iter().rev().take(5).all(|k| k == "failsafe"));
+    let mark = kinds_now().len();
+    let p2 = run.daemon("plant", "plant2", &["--duration", "60"]);
+    wait_until("20 samples from plant 2", limit, &[&ctl, &p2], || samples(&kinds_now()[mark..]) >= 20);
+    p2.signal(libc::SIGTERM);
+    p2.finish();
+    ctl.signal(libc::SIGTERM);
+    let ctl_err = ctl.finish();
+    std::thread::sleep(Duration::from_millis(100));
+    let (out, _) = dump.finish(Duration::from_millis(10));
+    let log = ctl_log(&ctl_csv);
+    let kinds: Vec<&str> = log.iter().map(|r| r["kind"].as_str()).collect();
+    // the episode caused by stopping plant 1: the last fail-safe run before `mark`
+    let first_fs = (0..mark).rev().take_while(|i| kinds[*i] == "failsafe").last().expect("fail-safe run before plant 2");
+    assert_eq!(kinds[first_fs - 1], "lost", "failsafe_periods - 1 = 1 lost period (held law step) first: {:?}", &kinds[first_fs - 3..first_fs + 1]);
+    assert!(matches!(kinds[first_fs - 2], "sample" | "partial"), "{:?}", &kinds[first_fs - 3..first_fs + 1]);
+    assert!(log[first_fs..mark].iter().all(|r| num(r, "u") == 0.0 && r["mode"] == "failsafe"), "safe command is zero");
+    let back = kinds[mark..].iter().position(|k| *k == "sample").expect("recovery") + mark;
+    assert_eq!(log[back]["mode"], "running");
+    let frames = parse_log(&out.stdout);
+    let st = statuses(&frames, NodeKind::Controller);
+    let tr = transitions(&st);
+    eprintln!("controller states: {tr:?}");
+    let fpos = tr.iter().rposition(|s| *s == NodeState::FailSafe).expect("FailSafe status");
+    assert!(tr[..fpos].contains(&NodeState::Running) && tr[fpos..].contains(&NodeState::Running), "{tr:?}");
+    assert!(st.iter().any(|(s, f)| *s == NodeState::FailSafe && f & fault::SENSOR_TIMEOUT != 0));
+    assert!(ctl_err.contains("fail-safe") && ctl_err.contains("samples back"), "{ctl_err}");
+}
