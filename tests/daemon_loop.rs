@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
 //! The daemons' logic closes the loop exactly like the simulator: PlantCore
 //! and ControllerCore wired together through the real wire codec (f32
 //! values, µs stamps), with the configured constant delays applied to the

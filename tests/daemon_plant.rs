@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
 //! Host tests of the plant emulator's logic (`PlantCore`), no sockets:
 //! exact propagation between events against scipy's c2d / split-input
 //! matrices (tests/data/references.json, scripts/gen-references.py), the

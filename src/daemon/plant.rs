@@ -695,13 +695,17 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     log.flush();
     let s = core.stats();
     tracing::info!(
-        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
+        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
         s.samples,
         s.commands_applied,
         s.commands_lost,
         s.commands_duplicate,
         s.commands_out_of_order,
         s.commands_stale,
+        s.delay_from_stamp,
+        s.delay_from_report,
+        s.delay_negative,
+        s.delay_implausible,
         s.hold_entries,
         s.safe_entries,
         s.recoveries,

@@ -225,6 +225,11 @@ fn loop_closes_and_settles_like_the_simulation() {
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8"), "--summary-every", "1"]);
     let plant_csv = run.path("plant.csv");
     let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "4"]);
+    // Junk on the loop's IDs once the loop runs: counted by kind, loop unaffected.
+    wait_until("40 trace rows", Duration::from_secs(30), &[&ctl, &plant], || trace_now(&plant_csv).len() >= 40);
+    cansend(run.iface(), "108#0102"); // SENSOR_0 with 2 bytes
+    cansend(run.iface(), "109#000000100000C07F"); // SENSOR_1 carrying NaN
+    cansend(run.iface(), "11F#00"); // reserved offset of the block
     let plant_err = plant.finish();
     ctl.signal(libc::SIGTERM);
     let ctl_err = ctl.finish();
@@ -250,6 +255,11 @@ fn loop_closes_and_settles_like_the_simulation() {
     // 2-core host the emulated VM breaks tau < h now and then)
     let applied = rows.iter().filter(|r| !r.lost_ca).count();
     eprintln!("{applied} of {} periods got their command in time", rows.len());
+
+    for (who, err) in [("controller", &ctl_err), ("plant", &plant_err)] {
+        assert!(err.contains("rejected frames 3 (unknown_id=1 dlc=1 not_finite=1)"), "{who} final summary:\n{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
 
     // τsc from kernel timestamps: small and positive
     let log = ctl_log(&ctl_csv);
@@ -287,23 +297,29 @@ fn cantools_decode(capture: &Path, frames: &[LogFrame]) {
     let script = r#"
 import sys, json, cantools
 db = cantools.database.load_file(sys.argv[1])
-out = {"n": 0, "names": {}, "u": [], "value": []}
+out = {"n": 0, "bad": [], "names": {}, "u": []}
 for line in open(sys.argv[2]):
     parts = line.split()
     if len(parts) < 3: continue
     ident, data = parts[2].split('#')
-    msg = db.get_message_by_frame_id(int(ident, 16))
-    sig = msg.decode(bytes.fromhex(data))
+    try:
+        msg = db.get_message_by_frame_id(int(ident, 16))
+        sig = msg.decode(bytes.fromhex(data))
+    except Exception:
+        out["bad"].append(parts[2])
+        continue
     out["n"] += 1
     out["names"][msg.name] = out["names"].get(msg.name, 0) + 1
     if msg.name.startswith("COMMAND"): out["u"].append(sig["u"])
-    if msg.name == "SENSOR_1": out["value"].append(sig["value"])
 print(json.dumps(out))
 "#;
     let o = Command::new(python3()).arg("-c").arg(script).arg(&dbc).arg(capture).output().expect("python3");
     assert!(o.status.success(), "cantools failed: {}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-    assert_eq!(v["n"].as_u64(), Some(frames.len() as u64), "cantools decoded {v}");
+    // the two junk frames the test injected are the only ones cantools rejects too
+    // (the NaN sensor value is a valid float32 to a DBC decoder)
+    assert_eq!(v["bad"], serde_json::json!(["108#0102", "11F#00"]), "cantools rejected {}", v["bad"]);
+    assert_eq!(v["n"].as_u64(), Some(frames.len() as u64 - 2), "cantools decoded {}", v["n"]);
     for name in ["SENSOR_0", "SENSOR_1", "COMMAND_0", "STATUS_CONTROLLER", "STATUS_PLANT"] {
         assert!(v["names"][name].as_u64().unwrap_or(0) > 0, "no {name} frames decoded: {}", v["names"]);
     }
@@ -332,7 +348,7 @@ fn wait_until(what: &str, limit: Duration, diag: &[&Daemon], mut cond: impl FnMu
 fn trace_now(p: &Path) -> Vec<TraceRow> {
     let text = std::fs::read_to_string(p).unwrap_or_default();
     let end = text.rfind('\n').map_or(0, |i| i + 1);
-    read_trace(text[..end].as_bytes()).map(|t| t.1).unwrap_or_default()
+    read_trace(&text.as_bytes()[..end]).map(|t| t.1).unwrap_or_default()
 }
 
 /// Kill -9 the controller: the plant holds the last input, then after
@@ -429,4 +445,47 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
     assert!(tr[..fpos].contains(&NodeState::Running) && tr[fpos..].contains(&NodeState::Running), "{tr:?}");
     assert!(st.iter().any(|(s, f)| *s == NodeState::FailSafe && f & fault::SENSOR_TIMEOUT != 0));
     assert!(ctl_err.contains("fail-safe") && ctl_err.contains("samples back"), "{ctl_err}");
+}
+
+/// Inside the VM (kernel with CAN) a missing interface exits 3 naming it.
+#[test]
+fn missing_interface_exits_3() {
+    let run = Run::new("");
+    for what in ["plant", "controller"] {
+        let out = Command::new(fast_dsmc())
+            .arg(what)
+            .arg("--config")
+            .arg(&run.config)
+            .args(["--can", "vcan99", "--duration", "1"])
+            .output()
+            .expect("run dsmc");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(3), "{what}: {err}");
+        assert!(err.contains("CAN interface `vcan99` does not exist"), "{what}: {err}");
+    }
+}
+
+/// SYNC mode: the controller produces SYNC every h, the plant samples on it,
+/// τsc is measured SYNC-relative on the controller's clock alone.
+#[test]
+fn sync_mode_closes_the_loop_with_sync_relative_delays() {
+    let run = Run::new("[controller]\nsync_producer = true\ndelay_source = \"sync\"\n[plant_daemon]\nsample_on_sync = true\n");
+    let ctl_csv = run.path("ctl.csv");
+    let plant_csv = run.path("plant.csv");
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
+    let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "60"]);
+    wait_until("60 SYNC-timed samples", Duration::from_secs(30), &[&ctl, &plant], || {
+        ctl_log(&ctl_csv).iter().filter(|r| r["tau_source"] == "sync").count() >= 60
+    });
+    plant.signal(libc::SIGTERM);
+    plant.finish();
+    ctl.signal(libc::SIGTERM);
+    ctl.finish();
+    let log = ctl_log(&ctl_csv);
+    let taus: Vec<f64> = log.iter().filter(|r| r["tau_source"] == "sync").map(|r| num(r, "tau_sc")).collect();
+    assert!(taus.iter().all(|t| *t >= 0.0 && *t < H), "{taus:?}");
+    let rows = trace(&plant_csv);
+    let e: Vec<f64> = rows.iter().map(|r| r.e.abs()).collect();
+    let tail = &e[e.len().saturating_sub(20)..];
+    assert!(tail.iter().all(|v| *v < 0.05), "SYNC-driven loop does not track the step: {tail:?}");
 }
