@@ -305,3 +305,23 @@ fn time_triggered_mode_steps_on_ticks_only() {
     let s = h.c.on_tick(t_k(1) + 10_000_000).expect("tick step");
     assert_eq!((s.k, s.kind), (1, StepKind::Lost));
 }
+
+#[test]
+fn can_fd_samples_arrive_whole_and_classic_packets_are_unexpected_then() {
+    use dsmc_can::can::SensorFdFrame;
+    let mut h = Harness::new(&format!("{}[can]\nfd = true\n", bart()));
+    let map = IdMap::default();
+    let mut values = [0f32; 8];
+    values[0] = 0.5;
+    values[1] = 0.25;
+    let f = SensorFdFrame { seq: 3, count: 2, kind: SampleKind::State, t_us: stamp_us(t_k(3)), values }.encode(&map).expect("e");
+    let m = Message::decode_frame(&f, &map).expect("d");
+    let st = h.deliver(&m, t_k(3) + 2_500_000);
+    assert_eq!(st.len(), 1);
+    assert_eq!((st[0].k, st[0].kind, st[0].lost_packets), (3, StepKind::Sample, 0));
+    assert!((st[0].tau_sc - 0.0025).abs() < 1e-12);
+    // a classic packet on an FD loop is counted, not used
+    let p = packets(4, [1.0, 1.0]);
+    assert!(h.deliver(&p[0], t_k(4) + 1_000_000).is_empty());
+    assert_eq!(h.rej.unexpected, 1);
+}
