@@ -13,7 +13,7 @@
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 
-use std::io::{LineWriter, Write};
+use std::io::LineWriter;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -752,14 +752,4 @@ fn heartbeat(
     *seq = seq.wrapping_add(1);
     *last_state = state;
     *next = now.plus(Duration::from_nanos(every_ns));
-}
-
-/// Write a row to any writer (for tests and tools that want the trace format).
-pub fn write_rows<W: Write>(w: W, n: usize, rows: &[TraceRow]) -> std::io::Result<W> {
-    let mut t = TraceWriter::new(w, n)?;
-    for r in rows {
-        t.write(r)?;
-    }
-    t.flush()?;
-    Ok(t.into_inner())
 }

@@ -449,8 +449,9 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
     let st = statuses(&frames, NodeKind::Controller);
     let tr = transitions(&st);
     eprintln!("controller states: {tr:?}");
-    let fpos = tr.iter().rposition(|s| *s == NodeState::FailSafe).expect("FailSafe status");
-    assert!(tr[..fpos].contains(&NodeState::Running) && tr[fpos..].contains(&NodeState::Running), "{tr:?}");
+    // Running, then FailSafe, then Running again (the last FailSafe is plant 2
+    // stopping before the controller; a loaded host may add flaps)
+    assert!(tr.windows(3).any(|w| w == [NodeState::Running, NodeState::FailSafe, NodeState::Running]), "{tr:?}");
     assert!(st.iter().any(|(s, f)| *s == NodeState::FailSafe && f & fault::SENSOR_TIMEOUT != 0));
     assert!(ctl_err.contains("fail-safe") && ctl_err.contains("samples back"), "{ctl_err}");
 }
