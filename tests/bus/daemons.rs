@@ -134,7 +134,10 @@ impl Daemon {
         unsafe { libc::kill(pid, sig) };
     }
     fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.err).unwrap_or_default()
+        match std::fs::read(&self.err) {
+            Ok(b) => String::from_utf8_lossy(&b).into_owned(),
+            Err(e) => format!("(cannot read {}: {e})", self.err.display()),
+        }
     }
     /// Wait for it to exit (after --duration or a signal); panics unless it exits 0.
     fn finish(mut self) -> String {
@@ -343,7 +346,15 @@ fn wait_until(what: &str, limit: Duration, diag: &[&Daemon], mut cond: impl FnMu
     let t = Instant::now();
     while !cond() {
         if t.elapsed() >= limit {
-            let logs: Vec<String> = diag.iter().map(|d| format!("--- {} ---\n{}", d.name, d.stderr())).collect();
+            let logs: Vec<String> = diag
+                .iter()
+                .map(|d| {
+                    let alive = d.g.as_ref().and_then(|g| g.child.as_ref()).map(|c| c.id()).map(|pid| {
+                        std::fs::read_to_string(format!("/proc/{pid}/status")).ok().and_then(|s| s.lines().find(|l| l.starts_with("State:")).map(str::to_string)).unwrap_or_else(|| "gone".into())
+                    });
+                    format!("--- {} ({:?}) ---\n{}", d.name, alive, d.stderr())
+                })
+                .collect();
             panic!("timed out waiting for {what}\n{}", logs.join("\n"));
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -424,6 +435,7 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
     let limit = Duration::from_secs(60);
     let p1 = run.daemon("plant", "plant1", &["--duration", "60"]);
     wait_until("30 samples from plant 1", limit, &[&ctl, &p1], || samples(&kinds_now()) >= 30);
+    eprintln!("plant 1: {} samples", samples(&kinds_now()));
     p1.signal(libc::SIGTERM);
     p1.finish();
     wait_until("fail-safe periods", limit, &[&ctl], || kinds_now().iter().rev().take(5).all(|k| k == "failsafe"));
