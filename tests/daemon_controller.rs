@@ -325,3 +325,18 @@ fn can_fd_samples_arrive_whole_and_classic_packets_are_unexpected_then() {
     assert!(h.deliver(&p[0], t_k(4) + 1_000_000).is_empty());
     assert_eq!(h.rej.unexpected, 1);
 }
+
+#[test]
+fn samples_returning_on_the_same_grid_keep_their_period_number() {
+    let mut h = Harness::new(&bart());
+    for k in 0..3 {
+        h.sample(k, [0.5, 0.5], 1_000_000);
+    }
+    // silence: lost, then fail-safe up to k = 9
+    let st = h.until(t_k(10) + 1);
+    assert_eq!(st.last().map(|s| (s.k, s.kind)), Some((9, StepKind::FailSafe)));
+    // the same sensor (same grid and counter) resumes with sample 12
+    let out = h.sample(12, [0.5, 0.5], 1_000_000);
+    let last = out.last().expect("step");
+    assert_eq!((last.k, last.kind, last.mode), (12, StepKind::Sample, CtlMode::Running), "{out:?}");
+}

@@ -396,21 +396,23 @@ impl ControllerCore {
             let d = seq.wrapping_sub(est as u8) as i8;
             (est + i64::from(d)).max(0) as u64
         };
-        if self.mode == CtlMode::FailSafe
-            && let Some(l) = self.last_decided
-        {
-            // A restarted sensor: its counter says nothing about our k; the
-            // packet is fresh (checked by the caller), so it is the next period.
-            return l + 1 + u64::from(seq.wrapping_sub((l + 1) as u8));
-        }
-        match (self.base, self.newest_k) {
+        let on_grid = match (self.base, self.newest_k) {
             (Some((k0, t0)), _) => {
                 let periods = ((stamp_ns - t0) as f64 / self.h_ns as f64).round() as i64;
                 near(k0 as i64 + periods)
             }
             (None, Some(nk)) => near(nk as i64),
             (None, None) => u64::from(seq),
+        };
+        if self.mode == CtlMode::FailSafe
+            && let Some(l) = self.last_decided
+            && on_grid <= l
+        {
+            // A restarted sensor (new counter, new grid): the packet is fresh
+            // (checked by the caller), so it is the next period with its counter.
+            return l + 1 + u64::from(seq.wrapping_sub((l + 1) as u8));
         }
+        on_grid
     }
 
     /// Deadline steps due at `now_ns` (call until it returns None).
@@ -907,11 +909,57 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         Ok(())
     };
 
+    // One received event: deadlines due by its RX time, then the frame.
+    #[allow(clippy::type_complexity)]
+    let on_event = |core: &mut ControllerCore,
+                    log: &mut BusLog,
+                    csv: &mut Option<StepLog<LineWriter<std::fs::File>>>,
+                    rejects: &mut RejectCounts,
+                    warn: &mut RateLimit,
+                    send_cmd: &mut dyn FnMut(&mut ControllerCore, &mut BusLog, &mut Option<StepLog<LineWriter<std::fs::File>>>, &RejectCounts, &Step) -> anyhow::Result<()>,
+                    ev: RxEvent|
+     -> anyhow::Result<()> {
+        match ev {
+            RxEvent::Frame(rx) => {
+                log.rx(&RxEvent::Frame(rx));
+                while let Some(st) = core.poll_deadline(rx.t_rx_ns) {
+                    send_cmd(core, log, csv, rejects, &st)?;
+                }
+                match Message::decode_frame(&rx.frame, &map) {
+                    Ok(msg) => {
+                        for st in core.on_message(&msg, rx.t_rx_ns, rejects).into_iter().flatten() {
+                            send_cmd(core, log, csv, rejects, &st)?;
+                        }
+                    }
+                    Err(e) => {
+                        rejects.record(&e);
+                        if let Some(s) = warn.ready(Instant::now()) {
+                            tracing::warn!("controller: rejected frame {}: {e}; {s} similar warnings suppressed", rx.frame.candump_body());
+                        }
+                    }
+                }
+            }
+            RxEvent::Error(_) => {
+                rejects.error_frames += 1;
+                log.rx(&ev);
+                if let Some(s) = warn.ready(Instant::now()) {
+                    tracing::warn!("controller: CAN error frame on {iface}; {s} suppressed");
+                }
+            }
+        }
+        Ok(())
+    };
+
     let result: anyhow::Result<()> = (|| {
         let mut prev_mode = core.mode();
         loop {
             if stop.is_stopped() || end.is_some_and(|e| MonoTime::now() >= e) {
                 return Ok(());
+            }
+            // Frames already queued first (by their RX time), so that a period
+            // whose packets sit in our queue is not declared lost by "now".
+            while let Some(ev) = bus.try_recv().map_err(|e| e.into_anyhow())? {
+                on_event(&mut core, &mut log, &mut csv, &mut rejects, &mut warn, &mut send_cmd, ev)?;
             }
             let now_ns = can::now_realtime_ns();
             while let Some(st) = core.poll_deadline(now_ns) {
@@ -981,34 +1029,8 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 wait_ns = wait_ns.min(timer.deadline(timer.next_k()).signed_since(MonoTime::now()));
             }
             let wait = Duration::from_nanos(wait_ns.max(0) as u64);
-            match bus.recv(Some(wait)).map_err(|e| e.into_anyhow())? {
-                Some(RxEvent::Frame(rx)) => {
-                    log.rx(&RxEvent::Frame(rx));
-                    while let Some(st) = core.poll_deadline(rx.t_rx_ns) {
-                        send_cmd(&mut core, &mut log, &mut csv, &rejects, &st)?;
-                    }
-                    match Message::decode_frame(&rx.frame, &map) {
-                        Ok(msg) => {
-                            for st in core.on_message(&msg, rx.t_rx_ns, &mut rejects).into_iter().flatten() {
-                                send_cmd(&mut core, &mut log, &mut csv, &rejects, &st)?;
-                            }
-                        }
-                        Err(e) => {
-                            rejects.record(&e);
-                            if let Some(s) = warn.ready(Instant::now()) {
-                                tracing::warn!("controller: rejected frame {}: {e}; {s} similar warnings suppressed", rx.frame.candump_body());
-                            }
-                        }
-                    }
-                }
-                Some(ev @ RxEvent::Error(_)) => {
-                    rejects.error_frames += 1;
-                    log.rx(&ev);
-                    if let Some(s) = warn.ready(Instant::now()) {
-                        tracing::warn!("controller: CAN error frame on {iface}; {s} suppressed");
-                    }
-                }
-                None => {}
+            if let Some(ev) = bus.recv(Some(wait)).map_err(|e| e.into_anyhow())? {
+                on_event(&mut core, &mut log, &mut csv, &mut rejects, &mut warn, &mut send_cmd, ev)?;
             }
         }
     })();
