@@ -13,9 +13,9 @@ use crate::daemon::controller::{self, ControllerOptions};
 /// samples stop; per-period CSV log.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Loop configuration (TOML, the same file `dsmc sim` runs).
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    /// Loop configuration (TOML, the same file `dsmc sim` runs). Not needed with --canopen.
+    #[arg(long, value_name = "FILE", required_unless_present = "canopen")]
+    pub config: Option<PathBuf>,
     /// CAN interface (overrides can.interface).
     #[arg(long, value_name = "IFACE")]
     pub can: Option<String>,
@@ -42,9 +42,19 @@ pub struct Args {
     pub set: Vec<String>,
     #[command(flatten)]
     pub rt: RtArgs,
+    /// CANopen (CiA 402) mode: see docs/canopen.md.
+    #[command(flatten, next_help_heading = "CANopen (CiA 402) mode")]
+    pub canopen: crate::daemon::canopen::MasterArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.canopen.config.is_some() {
+        args.rt.apply()?;
+        return crate::daemon::canopen::run_master(&args.canopen, StopFlag::from_signals());
+    }
+    let Some(config) = args.config.clone() else {
+        return Err(CliError::Config("--config FILE is required (or --canopen FILE for CANopen mode)".into()).into());
+    };
     use super::plant::toml_str;
     let mut overrides = args.set.clone();
     if let Some(i) = &args.can {
@@ -59,13 +69,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.time_triggered {
         overrides.push("controller.time_triggered=true".into());
     }
-    let cfg = load_config(&args.config, &overrides)?;
+    let cfg = load_config(&config, &overrides)?;
     let duration = duration_arg(args.duration)?;
     let summary_every = duration_arg(Some(args.summary_every))?.unwrap_or(Duration::from_secs(5));
     args.rt.apply()?;
     let stop = StopFlag::from_signals();
     let opts = ControllerOptions { duration, log_csv: args.log_csv.clone(), summary_every };
-    controller::run(&cfg, args.config.parent(), &opts, &stop)?;
+    controller::run(&cfg, config.parent(), &opts, &stop)?;
     Ok(())
 }
 

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::cli::CliError;
 use crate::daemon::common::{RtArgs, StopFlag};
 use crate::daemon::plant::{self, PlantOptions};
 
@@ -11,9 +12,9 @@ use crate::daemon::plant::{self, PlantOptions};
 /// hold then go safe when commands stop, write the simulator's trace CSV.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Loop configuration (TOML, the same file `dsmc sim` runs).
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    /// Loop configuration (TOML, the same file `dsmc sim` runs). Not needed with --canopen.
+    #[arg(long, value_name = "FILE", required_unless_present = "canopen")]
+    pub config: Option<PathBuf>,
     /// CAN interface (overrides can.interface).
     #[arg(long, value_name = "IFACE")]
     pub can: Option<String>,
@@ -34,9 +35,19 @@ pub struct Args {
     pub set: Vec<String>,
     #[command(flatten)]
     pub rt: RtArgs,
+    /// CANopen (CiA 402) mode: see docs/canopen.md.
+    #[command(flatten, next_help_heading = "CANopen (CiA 402) mode")]
+    pub canopen: crate::daemon::canopen::DriveArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.canopen.config.is_some() {
+        args.rt.apply()?;
+        return crate::daemon::canopen::run_drive(&args.canopen, StopFlag::from_signals());
+    }
+    let Some(config) = args.config.clone() else {
+        return Err(CliError::Config("--config FILE is required (or --canopen FILE for CANopen mode)".into()).into());
+    };
     let mut overrides = args.set.clone();
     if let Some(i) = &args.can {
         overrides.push(format!("can.interface={}", toml_str(i)));
@@ -44,13 +55,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(l) = &args.candump_log {
         overrides.push(format!("can.log={}", toml_str(l)));
     }
-    let cfg = super::controller::load_config(&args.config, &overrides)?;
+    let cfg = super::controller::load_config(&config, &overrides)?;
     let duration = super::controller::duration_arg(args.duration)?;
     let summary_every = super::controller::duration_arg(Some(args.summary_every))?.unwrap_or(Duration::from_secs(5));
     args.rt.apply()?;
     let stop = StopFlag::from_signals();
     let opts = PlantOptions { duration, trace: args.trace.clone(), summary_every };
-    plant::run(&cfg, args.config.parent(), &opts, &stop)?;
+    plant::run(&cfg, config.parent(), &opts, &stop)?;
     Ok(())
 }
 

@@ -35,23 +35,23 @@ use crate::rt::PeriodicTimer;
 pub struct DriveArgs {
     /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
     /// run as an emulated CiA 402 drive.
-    #[arg(long = "canopen", value_name = "FILE")]
+    #[arg(id = "canopen", long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// CAN interface (default: canopen.iface from the file).
-    #[arg(long = "canopen-iface", value_name = "IFACE")]
+    #[arg(id = "canopen-iface", long = "canopen-iface", value_name = "IFACE")]
     pub iface: Option<String>,
     /// Take plant, h, design, law, reference and x0 from this loop config (the
     /// simulator's TOML) instead of the CANopen file's [loop].
-    #[arg(long = "canopen-loop", value_name = "LOOP_TOML")]
+    #[arg(id = "canopen-loop", long = "canopen-loop", value_name = "LOOP_TOML")]
     pub loop_config: Option<PathBuf>,
     /// Node id (default: canopen.node_id).
-    #[arg(long = "canopen-node", value_name = "ID")]
+    #[arg(id = "canopen-node", long = "canopen-node", value_name = "ID")]
     pub node_id: Option<u8>,
     /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(long = "canopen-duration", value_name = "SECS")]
+    #[arg(id = "canopen-duration", long = "canopen-duration", value_name = "SECS")]
     pub duration: Option<f64>,
     /// Write the true plant state at every SYNC to this CSV file.
-    #[arg(long = "canopen-trace", value_name = "FILE")]
+    #[arg(id = "canopen-trace", long = "canopen-trace", value_name = "FILE")]
     pub trace: Option<PathBuf>,
 }
 
@@ -60,26 +60,26 @@ pub struct DriveArgs {
 pub struct MasterArgs {
     /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
     /// control a CiA 402 drive as CANopen master.
-    #[arg(long = "canopen", value_name = "FILE")]
+    #[arg(id = "canopen", long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// CAN interface (default: canopen.iface from the file).
-    #[arg(long = "canopen-iface", value_name = "IFACE")]
+    #[arg(id = "canopen-iface", long = "canopen-iface", value_name = "IFACE")]
     pub iface: Option<String>,
     /// Take plant, h, design, law and reference from this loop config (the
     /// simulator's TOML) instead of the CANopen file's [loop].
-    #[arg(long = "canopen-loop", value_name = "LOOP_TOML")]
+    #[arg(id = "canopen-loop", long = "canopen-loop", value_name = "LOOP_TOML")]
     pub loop_config: Option<PathBuf>,
     /// Node id of the drive (default: canopen.node_id).
-    #[arg(long = "canopen-node", value_name = "ID")]
+    #[arg(id = "canopen-node", long = "canopen-node", value_name = "ID")]
     pub node_id: Option<u8>,
     /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(long = "canopen-duration", value_name = "SECS")]
+    #[arg(id = "canopen-duration", long = "canopen-duration", value_name = "SECS")]
     pub duration: Option<f64>,
     /// Write one CSV row per control period to this file.
-    #[arg(long = "canopen-trace", value_name = "FILE")]
+    #[arg(id = "canopen-trace", long = "canopen-trace", value_name = "FILE")]
     pub trace: Option<PathBuf>,
     /// At shutdown send NMT Stop instead of Enter pre-operational.
-    #[arg(long = "canopen-nmt-stop")]
+    #[arg(id = "canopen-nmt-stop", long = "canopen-nmt-stop")]
     pub nmt_stop: bool,
 }
 

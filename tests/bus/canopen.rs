@@ -524,3 +524,71 @@ fn master_goes_fail_safe_when_the_drive_disappears() {
     );
     assert!(m.stats.incomplete > 10, "{:?}", m.stats);
 }
+
+/// The same loop through the command line: `dsmc plant --canopen` (drive) and
+/// `dsmc controller --canopen` (master) as separate processes, as a user runs them.
+#[test]
+fn cli_plant_and_controller_in_canopen_mode_close_the_loop() {
+    let _one_at_a_time = serial();
+    let vcan = TempVcan::new();
+    let iface = vcan.name.as_str();
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Same relaxed timing as the library-level loop test above (one emulated CPU).
+    let cfg = config(
+        dir.path(),
+        "loop.toml",
+        iface,
+        &[
+            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
+            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
+            ("h = 0.01", "h = 0.02"),
+        ],
+    );
+    let trace = dir.path().join("master.csv");
+    let drive_log = std::fs::File::create(dir.path().join("drive.log")).expect("drive log");
+    let before = receivers(iface);
+    let mut drive = ChildGuard::spawn(
+        Command::new(dsmc_bin())
+            .args(["plant", "--canopen"])
+            .arg(&cfg)
+            .args(["--canopen-duration", "60"])
+            .stdout(Stdio::null())
+            .stderr(drive_log),
+    );
+    wait_for_receivers(iface, before, "dsmc plant --canopen");
+    let master = Command::new(dsmc_bin())
+        .args(["controller", "--canopen"])
+        .arg(&cfg)
+        .args(["--canopen-duration", "3", "--canopen-trace"])
+        .arg(&trace)
+        .output()
+        .expect("run dsmc controller --canopen");
+    let drive_stderr = || std::fs::read_to_string(dir.path().join("drive.log")).unwrap_or_default();
+    assert!(
+        master.status.success(),
+        "dsmc controller --canopen failed: {}\ndrive log:\n{}",
+        String::from_utf8_lossy(&master.stderr),
+        drive_stderr()
+    );
+    // The drive runs until told to stop (its duration is 60 s), then exits cleanly on SIGTERM.
+    let child = drive.child.as_mut().expect("drive child");
+    assert!(child.try_wait().expect("try_wait").is_none(), "the drive exited early:\n{}", drive_stderr());
+    nix::sys::signal::kill(nix::unistd::Pid::from_raw(drive.pid() as i32), nix::sys::signal::Signal::SIGTERM)
+        .expect("SIGTERM the drive");
+    let (out, exited) = drive.finish(Duration::from_secs(20));
+    assert!(exited && out.status.success(), "drive did not stop cleanly on SIGTERM: {:?}\n{}", out.status, drive_stderr());
+    let text = std::fs::read_to_string(&trace).expect("read master trace");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let theta_col = header.iter().position(|c| *c == "x1").expect("x1 column");
+    let state_col = header.iter().position(|c| *c == "state").expect("state column");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.len() > 50, "only {} periods logged", rows.len());
+    // the last rows may be the shutdown walk (disable): judge the loop a second before the end
+    let judged = &rows[rows.len() - 20];
+    let theta: f64 = judged[theta_col].parse().expect("theta");
+    // reference theta = 1 rad (examples/canopen/drive.toml); the loop settles in ~0.3 s
+    assert!((theta - 1.0).abs() < 0.02, "theta near the end {theta}, want 1 rad");
+    assert!(judged[state_col].contains("OperationEnabled"), "drive state near the end: {}", judged[state_col]);
+}
