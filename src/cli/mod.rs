@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 pub mod bench;
 pub mod controller;
+pub mod daemon_args;
 pub mod demo;
 pub mod design;
 pub mod gateway;
