@@ -17,6 +17,7 @@
 //! | [`daemon`]  | the plant emulator, controller and gateway daemons, and the demo      | CAN  |
 //! | [`cli`]     | the `dsmc` command line                                               | all  |
 
+pub mod bench;
 pub mod can;
 pub mod canopen;
 pub mod cli;
