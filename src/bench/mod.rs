@@ -435,13 +435,15 @@ pub fn goals(r: &Report) -> Vec<Goal> {
     for label in ["native", "vm"] {
         g.push(goal_row(
             r,
-            &format!("timer wake-up p99 ≤ 100 µs at h = 1 ms ({label})"),
+            &format!("timer wake-up p99 ≤ 100 µs at h = 1 ms ({label}; judged with --rt)"),
             |r| {
                 let s = r.sections.iter().find(|s| s.id == "timer" && s.machine == label && s.status == Status::Measured)?;
-                let row = s.rows.iter().find(|x| x.name.starts_with("PeriodicTimer h = 1 ms"))?;
-                let v = row.get("p99")?;
+                let rt = s.rows.iter().find(|x| x.name == "PeriodicTimer h = 1 ms, --rt").and_then(|x| x.get("p99"));
+                let plain = s.rows.iter().find(|x| x.name == "PeriodicTimer h = 1 ms, no --rt").and_then(|x| x.get("p99"));
+                let best = rt.or(plain)?;
                 let ctx = if label == "vm" { "vm (qemu TCG software emulation: expected worse)".to_string() } else { "native".to_string() };
-                Some((format!("{} µs ({})", fmt_num(v), row.name), v <= 100.0, ctx))
+                let m = format!("{} µs with --rt, {} µs without", rt.map(fmt_num).unwrap_or("–".into()), plain.map(fmt_num).unwrap_or("–".into()));
+                Some((m, best <= 100.0, ctx))
             },
             if label == "native" { "timer not run natively" } else { "timer not run in the VM" },
         ));

@@ -57,7 +57,7 @@ fn run_cyclictest(h: Duration, total: Duration, rt: bool) -> Result<(Vec<f64>, u
     let interval_us = h.as_micros();
     let hist_max = (interval_us.max(1000) * 4).min(100_000);
     let mut cmd = Command::new("cyclictest");
-    cmd.args(["-q", "-n", "-t", "1"]).arg(format!("-i{interval_us}")).arg(format!("-l{loops}")).arg(format!("-h{hist_max}"));
+    cmd.args(["-q", "--default-system", "-t", "1"]).arg(format!("-i{interval_us}")).arg(format!("-l{loops}")).arg(format!("-h{hist_max}"));
     if rt {
         cmd.arg(format!("-p{RT_PRIORITY}")).arg("-m");
     }
@@ -104,7 +104,7 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
         "Lateness = woke − scheduled per tick of `rt::PeriodicTimer` (absolute deadlines start + k·h), {:.1} s per run. \
          `--rt` = SCHED_FIFO {RT_PRIORITY} + mlockall via `rt::RtRequest::apply`. Anchor: {}.",
         total.as_secs_f64(),
-        if cyc { "`cyclictest -q -n -t 1 -i h -l N -h max` (rt-tests; `-p 80 -m` with --rt), same h and duration, histogram in 1 µs bins" } else { "the goal p99 ≤ 100 µs (cyclictest not installed: `apt-get install rt-tests`)" }
+        if cyc { "`cyclictest -q --default-system -t 1 -i h -l N -h max` (rt-tests; clock_nanosleep TIMER_ABSTIME like ours; `-p 80 -m` with --rt; `--default-system` so it does not tune power management, which our timer does not either), same h and duration, histogram in 1 µs bins" } else { "the goal p99 ≤ 100 µs (cyclictest not installed: `apt-get install rt-tests`)" }
     ));
     if machine.label == "vm" {
         sec.notes.push("Inside the qemu TCG VM: timer interrupts are emulated in software; expect far worse figures than natively.".into());
