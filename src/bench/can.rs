@@ -208,10 +208,8 @@ pub fn gateway_available(opts: &Options) -> Result<(), String> {
     if !out.status.success() {
         return Err("this build has no `dsmc gateway`".into());
     }
-    // the placeholder accepts --help but fails on run; probe it
-    let probe = Command::new(opts.dsmc_exe()).args(["gateway"]).stdin(Stdio::null()).output().map_err(|e| e.to_string())?;
-    if String::from_utf8_lossy(&probe.stderr).contains("not implemented") {
-        return Err("`dsmc gateway` is not implemented in this build (branch `gateway` not merged)".into());
+    if !String::from_utf8_lossy(&out.stdout).contains("--delay-ab") {
+        return Err("`dsmc gateway` in this build has no --delay-ab (the `gateway` branch is not merged)".into());
     }
     Ok(())
 }
@@ -232,17 +230,18 @@ fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
     Ok(Gateway(child))
 }
 
-/// Interface arguments of `dsmc gateway`.
+/// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
+/// only the test frames cross (as with cangw).
 fn gateway_args() -> Vec<String> {
-    vec!["--a".into(), A.into(), "--b".into(), B.into()]
+    ["--a", A, "--b", B, "--reports", "none", "--status-period", "0", "--summary-every", "3600s"].iter().map(|s| s.to_string()).collect()
 }
 
 /// Delay-model arguments of `dsmc gateway` (A→B direction).
 fn gateway_delay_args(spec: &GwDelay) -> Vec<String> {
     match spec {
-        GwDelay::Zero => vec![],
-        GwDelay::Constant(s) => vec!["--delay".into(), format!("{{ kind = \"constant\", value = {s:?} }}")],
-        GwDelay::Uniform(lo, hi) => vec!["--delay".into(), format!("{{ kind = \"uniform\", min = {lo:?}, max = {hi:?} }}")],
+        GwDelay::Zero => vec!["--delay-ab".into(), "0".into()],
+        GwDelay::Constant(s) => vec!["--delay-ab".into(), format!("{}ms", s * 1e3)],
+        GwDelay::Uniform(lo, hi) => vec!["--delay-ab".into(), format!("uniform:{}ms:{}ms", lo * 1e3, hi * 1e3)],
     }
 }
 
@@ -681,8 +680,93 @@ pub fn controller(opts: &Options, machine: &Machine) -> Section {
             Err(e) => sec.notes.push(format!("stand-in h = {h_ms} ms: {e}")),
         }
     }
-    sec.notes.push("`dsmc controller` (daemon, from its per-period CSV log): not measured: the `daemons` branch is not merged into this build.".into());
+    for h_ms in [30u64, 1] {
+        let name = format!("dsmc controller (daemon) + dsmc plant on {A}, h = {h_ms} ms");
+        match daemon_controller(opts, Duration::from_millis(h_ms), total_of(h_ms)) {
+            Ok((lat, rows)) => sec.rows.push(
+                Row::dist(name, "µs", Summary::of(&lat)).note(format!("compute_us column of --log-csv ({rows} rows): command TX time − kernel RX of the sample's last packet")),
+            ),
+            Err(e) => sec.rows.push(Row::dist(name, "µs", None).note(format!("not measured: {e}"))),
+        }
+    }
     sec
+}
+
+/// A minimal loop config for the daemons (DC motor, Bartoszewicz + Thiran, no modelled network).
+fn daemon_config(h: Duration) -> String {
+    format!(
+        "title = \"dsmc bench controller latency\"\n[plant]\npreset = \"dc-motor\"\nx0 = [0.0, 0.0]\n[timing]\nh = {:?}\n\
+         [design]\nmethod = \"dlqr\"\n[law]\nkind = \"bartoszewicz\"\npsi = 1500.0\ncompensator = \"thesis-thiran\"\n\
+         [reference]\nkind = \"step\"\nvalue = 1.0\n[can]\ninterface = \"{A}\"\n",
+        h.as_secs_f64()
+    )
+}
+
+fn has_subcommand(opts: &Options, name: &str, flag: &str) -> bool {
+    Command::new(opts.dsmc_exe()).args([name, "--help"]).output().is_ok_and(|o| o.status.success() && String::from_utf8_lossy(&o.stdout).contains(flag))
+}
+
+/// Run `dsmc plant` and `dsmc controller` on vcan0 for `total`; the controller's
+/// per-period CSV gives compute_us = command TX − sample kernel RX.
+fn daemon_controller(opts: &Options, h: Duration, total: Duration) -> Result<(Vec<f64>, usize), String> {
+    if !has_subcommand(opts, "controller", "--log-csv") || !has_subcommand(opts, "plant", "--config") {
+        return Err("this build has no `dsmc controller`/`dsmc plant` (the `daemons` branch is not merged)".into());
+    }
+    let dir = std::env::temp_dir().join(format!("dsmc-bench-ctl-{}-{}", std::process::id(), h.as_millis()));
+    std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+    let cfg = dir.join("loop.toml");
+    std::fs::write(&cfg, daemon_config(h)).map_err(|e| e.to_string())?;
+    let csv = dir.join("controller.csv");
+    let secs = total.as_secs_f64();
+    let spawn = |args: Vec<String>| {
+        Command::new(opts.dsmc_exe()).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().map_err(|e| e.to_string())
+    };
+    let cfgs = cfg.to_string_lossy().to_string();
+    let mut ctl = spawn(vec!["controller".into(), "--config".into(), cfgs.clone(), "--log-csv".into(), csv.to_string_lossy().into(), "--duration".into(), format!("{}", secs + 0.5)])?;
+    std::thread::sleep(Duration::from_millis(300));
+    let plant = spawn(vec!["plant".into(), "--config".into(), cfgs, "--duration".into(), format!("{secs}")])?;
+    let p = plant.wait_with_output().map_err(|e| e.to_string())?;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let status = loop {
+        if let Ok(Some(st)) = ctl.try_wait() {
+            break Some(st);
+        }
+        if Instant::now() > deadline {
+            let _ = ctl.kill();
+            let _ = ctl.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let text = std::fs::read_to_string(&csv).unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let Some(col) = header.iter().position(|c| *c == "compute_us") else {
+        let mut err = String::new();
+        if let Some(mut e) = ctl.stderr.take() {
+            use std::io::Read;
+            let _ = e.read_to_string(&mut err);
+        }
+        return Err(format!(
+            "no compute_us column in the controller CSV (controller {status:?}: {}; plant {}: {})",
+            err.lines().last().unwrap_or(""),
+            p.status,
+            String::from_utf8_lossy(&p.stderr).lines().last().unwrap_or("")
+        ));
+    };
+    let mut rows = 0;
+    let lat: Vec<f64> = lines
+        .filter_map(|l| {
+            rows += 1;
+            l.split(',').nth(col)?.parse::<f64>().ok()
+        })
+        .filter(|v| v.is_finite())
+        .collect();
+    if lat.is_empty() {
+        return Err(format!("the controller logged {rows} periods but no latency (plant exit {})", p.status));
+    }
+    Ok((lat, rows))
 }
 
 /// Attach the cangw anchor to the controller rows once both sections ran.

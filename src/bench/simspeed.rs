@@ -185,8 +185,12 @@ fn reproduce(opts: &Options, sec: &mut Section) {
     };
     let mut cmd = std::process::Command::new(&exe);
     cmd.arg("reproduce").current_dir(&dir).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
-    if help.contains("--out") {
-        cmd.args(["--out", &dir.join("results.md").to_string_lossy()]);
+    if help.contains("--results") {
+        cmd.args(["--results", &dir.join("results.md").to_string_lossy()]);
+    } else {
+        sec.notes.push("`dsmc reproduce` wall time: not measured (this build's reproduce has no --results option)".into());
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
     }
     let t0 = Instant::now();
     let out = cmd.output();
