@@ -10,7 +10,21 @@ use crate::control::law::{Compensator, LawSpec, Observation};
 
 /// Profiler findings on the per-period path (file, line, what to change); kept
 /// here so docs/performance.md is regenerated with them.
-pub const FINDINGS: &[&str] = &[];
+pub const FINDINGS: &[&str] = &[
+    "Profiler: valgrind --tool=callgrind on `examples/bench_sim` (30 000 periods, DC motor, Poisson delays, 10 % loss, sine disturbance) and on the law/codec paths; \
+     strace -c on `dsmc gateway` inside the VM. Nothing on the per-period path is in the bench owner's files, so these are reported to the owners, not changed here.",
+    "law (src/control/predictor.rs:171, `Predictor::advance`): every step computes a matrix exponential (`zoh_fixed`: Taylor degree 14 plus squarings of the (n+1)² matrix) per input segment. \
+     It is the only law above 1 µs (p50 ≈ 0.8 µs at n = 2, ≈ 20–24 µs at n = 8, section 1). Change: build a `discretize::Propagator` (max_dt = h) in `Predictor::new` and call `advance` per segment; \
+     the rows above measure both per segment (the proposed figure is the 'after').",
+    "sim (src/control/discretize.rs:437–470, `Propagator::chunk`): 63 % of the simulator's instructions; about 30 % of that is iterator/bounds overhead (`range`/`take` adaptors with runtime n) and `copy_from_slice` of runtime length, \
+     which compiles to `memcpy` calls (7 % of all instructions). Change: monomorphise on n (const generic or a match over n = 1..=8) so the loops unroll and the copies become moves.",
+    "sim (src/sim/signals.rs:140, `DisturbanceGen::max_hold`): a sine disturbance is held for at most h/4, so every period costs ≥ 4 propagation chunks plus the event splits, and `sin` is 6 % of the time; \
+     the no-disturbance row of section 2 shows the engine without it. Change (exact and cheaper): propagate the sine exactly by augmenting the plant with the 2-state oscillator ẇ = [[0, ω], [−ω, 0]] w, so one chunk covers any interval.",
+    "controller/gateway (src/can/socket.rs:359–363, `CanBus::recv`): every received frame costs two syscalls, ppoll then recvmsg. Change: try the non-blocking recvmsg first and ppoll only on EAGAIN (one syscall per frame when frames are queued).",
+    "controller (src/daemon/controller.rs:833): the per-period CSV uses a LineWriter, one write(2) per period after the command is sent (not on the latency path, but a syscall per period); a BufWriter flushed with the summary would remove it at the cost of losing the last rows on a crash.",
+    "gateway (src/daemon/gateway.rs, forward loop): idle it wakes ~40×/s (strace: clock_nanosleep from the main thread) and uses < 2 % CPU, so the large errors of sections 5–7 in the VM are not a busy loop; under load in the 1-vCPU TCG guest its p99 is 10–100 ms and frames were lost at 500 frames/s with 6.4 ms delay. \
+     This needs a native CAN host (or `perf sched`) to attribute; the gateway owner should check the release path under load (timerfd re-arm per frame, ClockOffset::measure each second).",
+];
 
 pub fn run(opts: &Options, machine: &Machine) -> Section {
     let mut sec = Section::new("profile", super::title_of("profile"), machine);
@@ -69,6 +83,36 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
     sec.rows.push(Row::dist("Message::decode_frame (one SENSOR packet)", "ns/call", Summary::of(&decode)));
     sec.rows.push(Row::dist("CommandFrame::encode", "ns/call", Summary::of(&encode)));
     sec.rows.push(Row::dist("one period, pure part: 2 × decode + SampleAssembler + Law::step + encode", "ns/period", Summary::of(&full)));
+    // The predictor's per-segment exponential vs the table-based Propagator (what it could use).
+    for (name, sys) in [("n=2", plant.sys.clone()), ("n=8", super::law::mass_chain8())] {
+        let n = sys.n();
+        let af: Vec<f64> = (0..n * n).map(|i| sys.a[(i / n, i % n)]).collect();
+        let bf: Vec<f64> = sys.b.iter().copied().collect();
+        let dts = super::law::inputs(256, 1, 5);
+        let mut phi = [0.0; 64];
+        let mut gam = [0.0; 8];
+        let z = super::law::time_batches(batches, steps / 4, |i| {
+            let dt = 0.004 + 0.02 * dts[i % 256][0].abs();
+            crate::control::predictor::zoh_fixed(&af, &bf, n, black_box(dt), &mut phi, &mut gam);
+            black_box(&phi);
+        });
+        sec.rows.push(Row::dist(format!("predictor segment today: zoh_fixed (expm of [[A,B],[0,0]]·dt), {name}"), "ns/segment", Summary::of(&z)));
+        if let Ok(prop) = crate::control::discretize::Propagator::new(&sys, 0.03) {
+            let mut x = vec![0.1; n];
+            let pz = Summary::of(&z).map(|s| s.p50);
+            let p = super::law::time_batches(batches, steps / 4, |i| {
+                let dt = 0.004 + 0.02 * dts[i % 256][0].abs();
+                let _ = prop.advance(&mut x, 0.5, 0.0, black_box(dt));
+                if x[0].abs() > 1e6 {
+                    x.iter_mut().for_each(|v| *v = 0.1);
+                }
+            });
+            sec.rows.push(
+                Row::dist(format!("proposed: discretize::Propagator::advance (precomputed table), {name}"), "ns/segment", Summary::of(&p))
+                    .against("zoh_fixed per segment", pz, "p50"),
+            );
+        }
+    }
     for f in FINDINGS {
         sec.notes.push((*f).to_string());
     }

@@ -55,17 +55,20 @@ value = 1.0
 "#
         )
     };
+    let no_dist = dc("[network.sc]\ndelay = { kind = \"uniform\", min = 0.0, max = 0.0128 }\n[network.ca]\ndelay = { kind = \"uniform\", min = 0.0, max = 0.0128 }\n")
+        .replace("[disturbance]\nkind = \"sine\"\namplitude = 0.2\nfreq = 0.5\n", "");
     vec![
+        ("dc-motor n=2, uniform delays 0–12.8 ms both links, no disturbance", no_dist),
         (
-            "dc-motor n=2, uniform delays 0–12.8 ms both links",
+            "dc-motor n=2, uniform delays 0–12.8 ms both links, sine disturbance",
             dc("[network.sc]\ndelay = { kind = \"uniform\", min = 0.0, max = 0.0128 }\n[network.ca]\ndelay = { kind = \"uniform\", min = 0.0, max = 0.0128 }\n"),
         ),
         (
-            "dc-motor n=2, thesis-poisson delay + 10 % Bernoulli loss",
+            "dc-motor n=2, thesis-poisson delay + 10 % Bernoulli loss, sine disturbance",
             dc("[network.sc]\ndelay = { kind = \"thesis_poisson\", h = 0.03 }\nloss = { kind = \"bernoulli\", p = 0.1 }\n[network.ca]\ndelay = { kind = \"uniform\", min = 0.0, max = 0.0128 }\nloss = { kind = \"bernoulli\", p = 0.1 }\n"),
         ),
         (
-            "mass-chain n=8, uniform delays 0–4 ms both links",
+            "mass-chain n=8, uniform delays 0–4 ms both links, sine disturbance",
             format!(
                 "[plant]\n{}[timing]\nh = 0.01\n[design]\nmethod = \"dlqr\"\n[law]\nkind = \"bartoszewicz\"\npsi = 1500.0\ncompensator = \"thesis-thiran\"\n\
                  [network.sc]\ndelay = {{ kind = \"uniform\", min = 0.0, max = 0.004 }}\n[network.ca]\ndelay = {{ kind = \"uniform\", min = 0.0, max = 0.004 }}\n\
@@ -127,7 +130,8 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
     let (periods, reps) = if opts.quick { (100_000u64, 3usize) } else { (1_000_000u64, 7usize) };
     sec.notes.push(format!(
         "`sim::engine::Simulation::run` (event-driven, exact propagation of the plant between events, trace rows to a no-op sink), \
-         {periods} periods per run, {reps} runs (distribution over runs); one thread. Anchor: the goal of 10⁶ periods/s."
+         {periods} periods per run, {reps} runs (distribution over runs); one thread. Anchor: the goal of 10⁶ periods/s. \
+         A sine disturbance is held piecewise constant over at most h/4 (`DisturbanceGen::max_hold`), so it costs ≥ 4 propagation chunks per period."
     ));
     for (name, toml) in configs() {
         let h = h_of(&toml);
