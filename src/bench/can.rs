@@ -185,8 +185,34 @@ fn trial(count: usize, gap: Duration, burst: usize, settle: Duration) -> Result<
 
 /// `dsmc gateway` as a child process, if this build has it.
 struct Gateway(Child);
+impl Gateway {
+    /// Stop it and return its final a->b counter line (rx, fwd, drops, late, ...).
+    fn finish(mut self) -> String {
+        // SAFETY: plain kill(2) of our own child.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut err = String::new();
+        use std::io::Read;
+        if let Some(mut o) = self.0.stdout.take() {
+            let _ = o.read_to_string(&mut err);
+        }
+        if let Some(mut e) = self.0.stderr.take() {
+            let _ = e.read_to_string(&mut err);
+        }
+        err.lines().find(|l| l.trim_start().starts_with("a->b vcan")).map(|l| format!("gateway: {}", l.trim())).unwrap_or_default()
+    }
+}
 impl Drop for Gateway {
     fn drop(&mut self) {
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return;
+        }
         // SAFETY: plain kill(2) of our own child.
         unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
         let t0 = Instant::now();
@@ -216,7 +242,7 @@ pub fn gateway_available(opts: &Options) -> Result<(), String> {
 
 fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
     let mut cmd = Command::new(opts.dsmc_exe());
-    cmd.arg("gateway").args(gateway_args()).args(args).stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::piped());
+    cmd.arg("gateway").args(gateway_args()).args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
     let mut child = cmd.spawn().map_err(|e| format!("spawning dsmc gateway: {e}"))?;
     std::thread::sleep(Duration::from_millis(400));
     if let Ok(Some(st)) = child.try_wait() {
@@ -325,10 +351,12 @@ pub fn gateway_latency(opts: &Options, machine: &Machine) -> Section {
         Ok(()) => match spawn_gateway(opts, &gateway_delay_args(&GwDelay::Zero)) {
             Ok(g) => {
                 let t = trial(n, gap, 1, Duration::from_millis(300));
-                drop(g);
+                let counters = g.finish();
                 match t {
                     Ok(t) => sec.rows.push(
-                        Row::dist("dsmc gateway, zero delay", "µs", Summary::of(&t.latency_us)).against(anchor, cangw_p99, "p99").note(format!("{} of {} received", t.received_b, t.sent)),
+                        Row::dist("dsmc gateway, zero delay", "µs", Summary::of(&t.latency_us))
+                            .against(anchor, cangw_p99, "p99")
+                            .note(format!("{} of {} received; {counters}", t.received_b, t.sent)),
                     ),
                     Err(e) => sec.notes.push(format!("dsmc gateway trial failed: {e}")),
                 }
@@ -437,12 +465,17 @@ pub fn delay_accuracy(opts: &Options, machine: &Machine) -> Section {
             match spawn_gateway(opts, &gateway_delay_args(&gd)) {
                 Ok(g) => {
                     let t = trial(n, gap, 1, settle);
-                    drop(g);
+                    let counters = g.finish();
                     match t {
                         Ok(t) => sec.rows.push(
                             Row::dist(format!("dsmc gateway: {name}"), "µs", Summary::of(&errs(&t.latency_us)))
                                 .against("netem (same delay)", netem_p99, "p99")
-                                .note(format!("actual p50 {:.0} µs; {} of {} received", Summary::of(&t.latency_us).map(|x| x.p50).unwrap_or(f64::NAN), t.received_b, t.sent)),
+                                .note(format!(
+                                    "actual p50 {:.0} µs; {} of {} received; {counters}",
+                                    Summary::of(&t.latency_us).map(|x| x.p50).unwrap_or(f64::NAN),
+                                    t.received_b,
+                                    t.sent
+                                )),
                         ),
                         Err(e) => sec.notes.push(format!("dsmc gateway {name}: {e}")),
                     }
@@ -536,8 +569,13 @@ pub fn throughput(opts: &Options, machine: &Machine) -> Section {
                                 peak = peak.max(hwm);
                             }
                         });
-                        drop(g);
+                        let counters = g.finish();
                         let best = sweep_rows(&mut sec, name, &r, if ceiling > 0.0 { Some(("cangw (same run)", ceiling)) } else { None });
+                        if let Some(last) = sec.rows.last_mut()
+                            && !counters.is_empty()
+                        {
+                            last.note = Some(format!("{}; {counters}", last.note.clone().unwrap_or_default()));
+                        }
                         if let Some((rss0, _)) = before {
                             let in_flight = match gd {
                                 GwDelay::Constant(d) => best * d,

@@ -14,7 +14,7 @@ pub const FINDINGS: &[&str] = &[
     "Profiler: valgrind --tool=callgrind on `examples/bench_sim` (30 000 periods, DC motor, Poisson delays, 10 % loss, sine disturbance) and on the law/codec paths; \
      strace -c on `dsmc gateway` inside the VM. Nothing on the per-period path is in the bench owner's files, so these are reported to the owners, not changed here.",
     "law (src/control/predictor.rs:171, `Predictor::advance`): every step computes a matrix exponential (`zoh_fixed`: Taylor degree 14 plus squarings of the (n+1)² matrix) per input segment. \
-     It is the only law above 1 µs (p50 ≈ 0.8 µs at n = 2, ≈ 20–24 µs at n = 8, section 1). Change: build a `discretize::Propagator` (max_dt = h) in `Predictor::new` and call `advance` per segment; \
+     It makes the predictor variants the slowest laws by far: p50 ≈ 0.8 µs at n = 2 and ≈ 20–24 µs at n = 8 (the only figures over 1 µs, section 1), against 20–70 ns for every other law. Change: build a `discretize::Propagator` (max_dt = h) in `Predictor::new` and call `advance` per segment; \
      the rows above measure both per segment (the proposed figure is the 'after').",
     "sim (src/control/discretize.rs:437–470, `Propagator::chunk`): 63 % of the simulator's instructions; about 30 % of that is iterator/bounds overhead (`range`/`take` adaptors with runtime n) and `copy_from_slice` of runtime length, \
      which compiles to `memcpy` calls (7 % of all instructions). Change: monomorphise on n (const generic or a match over n = 1..=8) so the loops unroll and the copies become moves.",
@@ -22,8 +22,10 @@ pub const FINDINGS: &[&str] = &[
      the no-disturbance row of section 2 shows the engine without it. Change (exact and cheaper): propagate the sine exactly by augmenting the plant with the 2-state oscillator ẇ = [[0, ω], [−ω, 0]] w, so one chunk covers any interval.",
     "controller/gateway (src/can/socket.rs:359–363, `CanBus::recv`): every received frame costs two syscalls, ppoll then recvmsg. Change: try the non-blocking recvmsg first and ppoll only on EAGAIN (one syscall per frame when frames are queued).",
     "controller (src/daemon/controller.rs:833): the per-period CSV uses a LineWriter, one write(2) per period after the command is sent (not on the latency path, but a syscall per period); a BufWriter flushed with the summary would remove it at the cost of losing the last rows on a crash.",
-    "gateway (src/daemon/gateway.rs, forward loop): idle it wakes ~40×/s (strace: clock_nanosleep from the main thread) and uses < 2 % CPU, so the large errors of sections 5–7 in the VM are not a busy loop; under load in the 1-vCPU TCG guest its p99 is 10–100 ms and frames were lost at 500 frames/s with 6.4 ms delay. \
-     This needs a native CAN host (or `perf sched`) to attribute; the gateway owner should check the release path under load (timerfd re-arm per frame, ClockOffset::measure each second).",
+    "gateway (src/daemon/gateway.rs, `forward_loop`): idle it wakes ~40×/s (strace -c: clock_nanosleep from the main thread) and uses < 2 % CPU, so it does not spin. \
+     Under load in the 1-vCPU VM its own counters agree with section 5 (late > 1 ms for about a third of the frames at zero delay), and in section 7 its a->b `rx` counter stays below the frames written while `drop=0`: \
+     frames are lost in the kernel receive queue of its ingress socket before it reads them. Change: raise SO_RCVBUF (SO_RCVBUFFORCE as root) on the ingress sockets and enable SO_RXQ_OVFL to count those drops; \
+     per frame it does ppoll + recvmsg + clock reads + up to one timerfd_settime + sendmsg, which a native CAN host (perf) should attribute.",
 ];
 
 pub fn run(opts: &Options, machine: &Machine) -> Section {
