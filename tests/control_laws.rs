@@ -225,7 +225,7 @@ fn predictor_matches_expm_propagation() {
     pr.push(10, -3.0, 0.004); // at 0.004 s
     pr.push(11, 5.0, -0.01); // at 0.02 s
     let mut out = [0.0; 2];
-    pr.advance(&vecf(&p["x0"]), 10, 0.025, &mut out);
+    pr.advance(&vecf(&p["x0"]), 10, 0.025, &mut out).unwrap();
     let want = vecf(&p["x"]);
     for i in 0..2 {
         assert!(close(out[i], want[i], 1e-11), "x[{i}] = {} want {}", out[i], want[i]);

@@ -13,9 +13,9 @@ use crate::control::law::{Compensator, LawSpec, Observation};
 pub const FINDINGS: &[&str] = &[
     "Profiler: valgrind --tool=callgrind on `examples/bench_sim` (30 000 periods, DC motor, Poisson delays, 10 % loss, sine disturbance) and on the law/codec paths; \
      strace -c on `dsmc gateway` inside the VM. Nothing on the per-period path is in the bench owner's files, so these are reported to the owners, not changed here.",
-    "law (src/control/predictor.rs:171, `Predictor::advance`): every step computes a matrix exponential (`zoh_fixed`: Taylor degree 14 plus squarings of the (n+1)² matrix) per input segment. \
-     It makes the predictor variants the slowest laws by far: p50 ≈ 0.8 µs at n = 2 and ≈ 20–24 µs at n = 8 (the only figures over 1 µs, section 1), against 20–70 ns for every other law. Change: build a `discretize::Propagator` (max_dt = h) in `Predictor::new` and call `advance` per segment; \
-     the rows above measure both per segment (the proposed figure is the 'after').",
+    "law (src/control/predictor.rs, `Predictor::advance`) — CHANGED: it used to compute a matrix exponential (`zoh_fixed`: Taylor degree 14 plus squarings of the (n+1)² matrix) per input segment, \
+     which made the predictor variants the slowest laws by far (before: p50 ≈ 0.8 µs at n = 2 and ≈ 20–24 µs at n = 8, against 20–70 ns for every other law). It now builds a `discretize::Propagator` (max_dt = h) in `Predictor::new` and calls `advance` per segment; \
+     the two rows above measure both per segment ('before' = zoh_fixed, 'after' = Propagator), and section 1 shows the predictor laws after the change.",
     "sim (src/control/discretize.rs:437–470, `Propagator::chunk`): 63 % of the simulator's instructions; about 30 % of that is iterator/bounds overhead (`range`/`take` adaptors with runtime n) and `copy_from_slice` of runtime length, \
      which compiles to `memcpy` calls (7 % of all instructions). Change: monomorphise on n (const generic or a match over n = 1..=8) so the loops unroll and the copies become moves.",
     "sim (src/sim/signals.rs:140, `DisturbanceGen::max_hold`): a sine disturbance is held for at most h/4, so every period costs ≥ 4 propagation chunks plus the event splits, and `sin` is 6 % of the time; \
@@ -98,7 +98,7 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
             crate::control::predictor::zoh_fixed(&af, &bf, n, black_box(dt), &mut phi, &mut gam);
             black_box(&phi);
         });
-        sec.rows.push(Row::dist(format!("predictor segment today: zoh_fixed (expm of [[A,B],[0,0]]·dt), {name}"), "ns/segment", Summary::of(&z)));
+        sec.rows.push(Row::dist(format!("predictor segment before: zoh_fixed (expm of [[A,B],[0,0]]·dt), {name}"), "ns/segment", Summary::of(&z)));
         if let Ok(prop) = crate::control::discretize::Propagator::new(&sys, 0.03) {
             let mut x = vec![0.1; n];
             let pz = Summary::of(&z).map(|s| s.p50);
@@ -110,7 +110,7 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
                 }
             });
             sec.rows.push(
-                Row::dist(format!("proposed: discretize::Propagator::advance (precomputed table), {name}"), "ns/segment", Summary::of(&p))
+                Row::dist(format!("predictor segment after: discretize::Propagator::advance (precomputed table), {name}"), "ns/segment", Summary::of(&p))
                     .against("zoh_fixed per segment", pz, "p50"),
             );
         }

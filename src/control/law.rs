@@ -400,7 +400,8 @@ impl Law for SmcLaw {
         let mut xp = [0.0; MAX_N];
         if let Some(p) = &self.predictor {
             let horizon = (obs.k.saturating_sub(self.sample_k)) as f64 * self.h + obs.tau_sc + obs.tau_ca;
-            p.advance(&self.x, self.sample_k, horizon, &mut xp);
+            p.advance(&self.x, self.sample_k, horizon, &mut xp)
+                .map_err(|e| LawError::Design(format!("predictor: {e}")))?;
         } else {
             xp[..n].copy_from_slice(&self.x[..n]);
         }

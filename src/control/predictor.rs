@@ -9,12 +9,16 @@
 //! model and no disturbance), so that with a constant delay
 //! x̂(k+1) = F x̂(k) + G u(k) and the delay-free design applies unchanged.
 //!
-//! The hot path does no heap allocation: the ZOH matrices of each segment
-//! come from [`zoh_fixed`], a scaling-and-squaring Taylor matrix exponential
-//! on stack arrays (n ≤ [`MAX_N`]). It duplicates `discretize::c2d` on
-//! purpose, because that one works on heap matrices.
+//! The hot path does no heap allocation: each segment is propagated with the
+//! plant's table-based [`Propagator`] (built once, max_dt = h), which is 3–13×
+//! cheaper than an exponential per segment (docs/performance.md, profile).
+//! [`zoh_fixed`], a stack-array matrix exponential, stays for the multirate
+//! estimator's design-time matrices.
 
 #![allow(clippy::needless_range_loop)] // index loops read like the equations
+
+use crate::control::discretize::{DiscretizeError, Propagator};
+use crate::control::model::StateSpace;
 
 /// Largest state dimension supported by the fixed-size buffers.
 pub const MAX_N: usize = 8;
@@ -95,8 +99,7 @@ fn matmul(x: &[f64], y: &[f64], out: &mut [f64], m: usize) {
 pub struct Predictor {
     n: usize,
     h: f64,
-    a: [f64; MAX_N * MAX_N],
-    b: [f64; MAX_N],
+    prop: Propagator,
     /// ring of (period j, u(j), actuation offset τ_sc(j) + τ_ca(j) after j h)
     hist: [(u64, f64, f64); HIST],
     len: usize,
@@ -116,11 +119,12 @@ impl Predictor {
         if a.iter().chain(b).any(|v| !v.is_finite()) {
             return Err(LawError::Design("predictor: A or B contains a non-finite entry".into()));
         }
-        let mut aa = [0.0; MAX_N * MAX_N];
-        aa[..n * n].copy_from_slice(a);
-        let mut bb = [0.0; MAX_N];
-        bb[..n].copy_from_slice(b);
-        Ok(Predictor { n, h, a: aa, b: bb, hist: [(0, 0.0, 0.0); HIST], len: 0, head: 0 })
+        let rows: Vec<Vec<f64>> = a.chunks(n).map(<[f64]>::to_vec).collect();
+        let zeros = vec![0.0; n];
+        let sys = StateSpace::from_rows(&rows, b, &zeros, &zeros)
+            .map_err(|e| LawError::Design(format!("predictor: {e}")))?;
+        let prop = Propagator::new(&sys, h).map_err(|e| LawError::Design(format!("predictor: {e}")))?;
+        Ok(Predictor { n, h, prop, hist: [(0, 0.0, 0.0); HIST], len: 0, head: 0 })
     }
 
     /// Forget the inputs sent.
@@ -140,12 +144,13 @@ impl Predictor {
     /// `sample_k` h, from the sampled state `x`, writing it into `out`.
     /// The input in effect at each instant is the one that arrived last
     /// (0 before the first); arrival = j h + offset(j).
-    /// Panics if `x` or `out` is shorter than n.
-    pub fn advance(&self, x: &[f64], sample_k: u64, horizon: f64, out: &mut [f64]) {
+    /// Panics if `x` or `out` is shorter than n. Errors only for a horizon or an
+    /// input the propagator refuses (not finite, or > 10^6 h).
+    pub fn advance(&self, x: &[f64], sample_k: u64, horizon: f64, out: &mut [f64]) -> Result<(), DiscretizeError> {
         let n = self.n;
         out[..n].copy_from_slice(&x[..n]);
         if horizon.is_nan() || horizon <= 0.0 {
-            return;
+            return Ok(());
         }
         // (arrival time relative to the sample, value), sorted by arrival
         let mut ev = [(0.0f64, 0.0f64); HIST];
@@ -164,20 +169,7 @@ impl Predictor {
         }
         let mut u_now = 0.0;
         let mut t = 0.0;
-        let mut phi = [0.0; MAX_N * MAX_N];
-        let mut gam = [0.0; MAX_N];
-        let mut tmp = [0.0; MAX_N];
-        let mut seg = |dt: f64, u: f64, out: &mut [f64]| {
-            zoh_fixed(&self.a[..n * n], &self.b[..n], n, dt, &mut phi, &mut gam);
-            for r in 0..n {
-                let mut acc = gam[r] * u;
-                for c in 0..n {
-                    acc += phi[r * n + c] * out[c];
-                }
-                tmp[r] = acc;
-            }
-            out[..n].copy_from_slice(&tmp[..n]);
-        };
+        let out = &mut out[..n];
         for &(te, u) in ev.iter() {
             if te <= 0.0 {
                 u_now = u;
@@ -186,12 +178,13 @@ impl Predictor {
             if te >= horizon {
                 break;
             }
-            seg(te - t, u_now, out);
+            self.prop.advance(out, u_now, 0.0, te - t)?;
             t = te;
             u_now = u;
         }
         if horizon > t {
-            seg(horizon - t, u_now, out);
+            self.prop.advance(out, u_now, 0.0, horizon - t)?;
         }
+        Ok(())
     }
 }
