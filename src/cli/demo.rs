@@ -1,8 +1,59 @@
-//! `dsmc demo` (not built yet; see the open issues).
+//! `dsmc demo`: the closed loop on vcan (plant, gateway, controller), with
+//! summary, plots and the offline simulation beside it. Logic: `daemon::demo`.
 
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+
+use crate::daemon::demo::{self, DemoOptions};
+
+/// Run plant (interface A), gateway (A <-> B) and controller (B) as child
+/// processes for N seconds, stop them (controller first, so the plant sees
+/// the safe command), then print tracking metrics, measured delays vs
+/// configured, frame counters, and how closely the bus run matches the
+/// offline simulation of the same config. Needs vcan0/vcan1 (created when
+/// run as root) or run it through `scripts/demo`, which uses a VM when the
+/// host kernel has no SocketCAN.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+#[command(after_help = "Default config: examples/demo.toml (built in): DC motor, h = 30 ms, tau = 12.8 ms split 6.4/6.4 ms, \
+Bartoszewicz law, psi = 1500, 10 s.\n\nExamples:\n  dsmc demo --out out/demo\n  dsmc demo --seconds 3 --set network.sc.loss='{kind=\"bernoulli\",p=0.2}'\n  \
+dsmc demo --config examples/ch4_dc_motor_tau12.8.toml --set network.sc.delay.value=0.012")]
+pub struct Args {
+    /// Loop config (TOML); default: the built-in examples/demo.toml.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Run length in seconds (overrides sim.duration).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Output directory (created; previous results in it are replaced).
+    #[arg(long, short, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Override a config key, value parsed as TOML (repeatable), as in `dsmc sim`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Pass --rt to the daemons (SCHED_FIFO, mlockall; falls back with a warning).
+    #[arg(long)]
+    pub rt: bool,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Seconds a daemon may take to start listening or to stop.
+    #[arg(long, default_value_t = 10.0, value_name = "SECS")]
+    pub patience: f64,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`dsmc demo` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find the dsmc binary to start the daemons from")?;
+    let mut opts = DemoOptions::new(args.out, exe);
+    opts.config = args.config;
+    opts.seconds = args.seconds;
+    opts.set = args.set;
+    opts.rt = args.rt;
+    opts.no_plots = args.no_plots;
+    opts.patience = Duration::try_from_secs_f64(args.patience)
+        .map_err(|e| crate::cli::CliError::Config(format!("--patience {}: {e}", args.patience)))?;
+    let report = demo::run(&opts)?;
+    print!("{}", report.text());
+    Ok(())
 }

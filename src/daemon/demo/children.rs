@@ -1,0 +1,166 @@
+//! Child daemons of `dsmc demo`: spawned from the same binary, logs to files,
+//! stopped with SIGTERM, and failures reported with the tail of their stderr.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+/// One running daemon.
+pub struct Daemon {
+    pub name: String,
+    pub cmdline: String,
+    pub log: PathBuf,
+    child: Option<Child>,
+    status: Option<ExitStatus>,
+}
+
+impl Daemon {
+    /// Start `exe ARGS...` with stdout and stderr appended to `log`.
+    pub fn spawn(name: &str, exe: &Path, args: &[String], log: &Path) -> anyhow::Result<Daemon> {
+        let out = File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        let err = out.try_clone().with_context(|| format!("duplicating {}", log.display()))?;
+        let cmdline = std::iter::once(exe.display().to_string()).chain(args.iter().cloned()).collect::<Vec<_>>().join(" ");
+        let child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .env("NO_COLOR", "1")
+            .spawn()
+            .with_context(|| format!("cannot start the {name}: {cmdline}"))?;
+        tracing::debug!("started {name} (pid {}): {cmdline}", child.id());
+        Ok(Daemon { name: name.into(), cmdline, log: log.to_path_buf(), child: Some(child), status: None })
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// The exit status if it has exited (reaps it).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none()
+            && let Some(c) = self.child.as_mut()
+            && let Ok(Some(st)) = c.try_wait()
+        {
+            self.status = Some(st);
+        }
+        self.status
+    }
+
+    /// Fails (with the log tail) if the daemon has exited.
+    pub fn check_running(&mut self) -> anyhow::Result<()> {
+        match self.poll() {
+            None => Ok(()),
+            Some(st) => Err(self.failure(&format!("exited early ({st})"))),
+        }
+    }
+
+    /// SIGTERM, then wait up to `patience`; SIGKILL after that (an error).
+    pub fn terminate(&mut self, patience: Duration) -> anyhow::Result<ExitStatus> {
+        if let Some(st) = self.poll() {
+            return Ok(st);
+        }
+        if let Some(pid) = self.pid() {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGTERM);
+        }
+        let deadline = Instant::now() + patience;
+        while Instant::now() < deadline {
+            if let Some(st) = self.poll() {
+                return Ok(st);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.kill();
+        Err(self.failure(&format!("did not stop within {:.1} s of SIGTERM (killed)", patience.as_secs_f64())))
+    }
+
+    /// SIGKILL and reap (no error).
+    pub fn kill(&mut self) {
+        if let Some(c) = self.child.as_mut()
+            && self.status.is_none()
+        {
+            let _ = c.kill();
+            if let Ok(st) = c.wait() {
+                self.status = Some(st);
+            }
+        }
+    }
+
+    /// An error naming the daemon, its command line and the tail of its log.
+    pub fn failure(&self, what: &str) -> anyhow::Error {
+        anyhow::anyhow!(
+            "the {} {what}\n  command: {}\n  log: {}\n  last lines:\n{}",
+            self.name,
+            self.cmdline,
+            self.log.display(),
+            indent(&tail(&self.log, 15), "    | ")
+        )
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        // Never leave a daemon behind (a failed demo must not keep the bus busy).
+        if self.poll().is_none()
+            && let Some(pid) = self.pid()
+        {
+            let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGTERM);
+            let deadline = Instant::now() + Duration::from_secs(2);
+            while Instant::now() < deadline && self.poll().is_none() {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            self.kill();
+        }
+    }
+}
+
+/// The last `n` lines of a text file ("" if unreadable).
+pub fn tail(path: &Path, n: usize) -> String {
+    let s = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = s.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+fn indent(s: &str, prefix: &str) -> String {
+    if s.is_empty() {
+        return format!("{prefix}(empty)");
+    }
+    s.lines().map(|l| format!("{prefix}{l}")).collect::<Vec<_>>().join("\n")
+}
+
+/// Number of CAN receivers (sockets, filters) registered on `iface`
+/// (/proc/net/can/rcvlist_*); None if the kernel does not show them.
+pub fn receivers(iface: &str) -> Option<usize> {
+    let mut seen = false;
+    let mut n = 0;
+    for l in ["all", "fil", "inv", "sff", "eff", "err"] {
+        if let Ok(s) = std::fs::read_to_string(format!("/proc/net/can/rcvlist_{l}")) {
+            seen = true;
+            n += s.lines().filter(|line| line.split_whitespace().next() == Some(iface)).count();
+        }
+    }
+    seen.then_some(n)
+}
+
+/// Wait until `d` has registered more receivers on each of `ifaces` than
+/// `before`, i.e. it is listening. Without /proc/net/can: a fixed 0.5 s.
+pub fn wait_listening(d: &mut Daemon, ifaces: &[(&str, Option<usize>)], timeout: Duration) -> anyhow::Result<()> {
+    if ifaces.iter().any(|(_, b)| b.is_none()) {
+        std::thread::sleep(Duration::from_millis(500));
+        return d.check_running();
+    }
+    let deadline = Instant::now() + timeout;
+    loop {
+        d.check_running()?;
+        if ifaces.iter().all(|(i, b)| receivers(i).unwrap_or(0) > b.unwrap_or(0)) {
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            return Err(d.failure(&format!("did not open its CAN sockets within {:.0} s", timeout.as_secs_f64())));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
