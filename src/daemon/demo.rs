@@ -316,11 +316,10 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
     let mut ctl_cfg = cfg.clone();
     ctl_cfg.can.interface = b.clone();
     ctl_cfg.can.log = None;
-    let quoted = |p: &Path| toml::Value::String(p.display().to_string()).to_string();
-    let ctl_extra = vec![format!("controller.log_csv={}", quoted(&files.controller_log))];
+    ctl_cfg.controller.log_csv = Some(files.controller_log.display().to_string());
     let gw_cfg = cfg.clone();
     write_toml(&files.plant_config, &plant_cfg, "plant", &[])?;
-    write_toml(&files.controller_config, &ctl_cfg, "controller", &ctl_extra)?;
+    write_toml(&files.controller_config, &ctl_cfg, "controller", &[])?;
     write_toml(&files.gateway_config, &gw_cfg, "gateway", &[])?;
     write_toml(&out.join("config/demo.toml"), &cfg, "demo (whole loop)", &[])?;
 
@@ -505,8 +504,7 @@ pub fn analyse(
         plant_commands_lost: window.iter().filter(|r| r.lost_ca).count(),
     };
     let last_u_a = after.last().map(|r| r.u_a);
-    // plant_daemon.safe_input (default 0), read generically from the config.
-    let safe = serde_json::to_value(&cfg.plant_daemon).ok().and_then(|v| v.get("safe_input").and_then(serde_json::Value::as_f64)).unwrap_or(0.0);
+    let safe = cfg.plant_daemon.safe_input;
     let stop = StopReport {
         periods_after_stop: after.len(),
         last_u_a,
