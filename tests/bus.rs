@@ -8,6 +8,8 @@ mod canopen;
 mod common;
 #[path = "bus/daemons.rs"]
 mod daemons;
+#[path = "bus/e2e.rs"]
+mod e2e;
 #[path = "bus/gateway.rs"]
 mod gateway;
 #[path = "bus/robustness.rs"]

@@ -38,6 +38,9 @@ pub struct Args {
     /// Skip the PNG plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Never create the vcan interfaces (fail with a hint if they are missing).
+    #[arg(long)]
+    pub no_create: bool,
     /// Seconds a daemon may take to start listening or to stop.
     #[arg(long, default_value_t = 10.0, value_name = "SECS")]
     pub patience: f64,
@@ -51,6 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.set = args.set;
     opts.rt = args.rt;
     opts.no_plots = args.no_plots;
+    opts.create_interfaces = !args.no_create;
     opts.patience = Duration::try_from_secs_f64(args.patience)
         .map_err(|e| crate::cli::CliError::Config(format!("--patience {}: {e}", args.patience)))?;
     let report = demo::run(&opts)?;

@@ -55,6 +55,8 @@ pub struct DemoOptions {
     /// Pass `--rt` to the daemons.
     pub rt: bool,
     pub no_plots: bool,
+    /// Create missing vcan interfaces (when root).
+    pub create_interfaces: bool,
     /// How long a daemon may take to open its sockets / to stop.
     pub patience: Duration,
 }
@@ -69,6 +71,7 @@ impl DemoOptions {
             exe: exe.into(),
             rt: false,
             no_plots: false,
+            create_interfaces: true,
             patience: Duration::from_secs(10),
         }
     }
@@ -289,6 +292,7 @@ pub struct DemoReport {
 
 /// Run the demo. Errors name the daemon that failed and show its log tail.
 pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
+    let t0 = Instant::now();
     let (mut cfg, base) = load_config(opts)?;
     split_total(&mut cfg)?;
     let base_dir = base.clone().unwrap_or_else(|| std::env::current_dir().unwrap_or_else(|_| PathBuf::from(".")));
@@ -323,7 +327,7 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
     write_toml(&files.gateway_config, &gw_cfg, "gateway", &[])?;
     write_toml(&out.join("config/demo.toml"), &cfg, "demo (whole loop)", &[])?;
 
-    let vcan = vcan::ensure(&[&a, &b])?;
+    let vcan = vcan::ensure(&[&a, &b], opts.create_interfaces)?;
 
     let rt: Vec<String> = if opts.rt { vec!["--rt".into()] } else { Vec::new() };
     let arg = |v: &[&str]| v.iter().map(|s| s.to_string()).chain(rt.iter().cloned()).collect::<Vec<String>>();
@@ -343,7 +347,11 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
     let ra = children::receivers(&a);
     let mut plant = Daemon::spawn("plant", &opts.exe, &arg(&["plant", "--config", &p(&files.plant_config)]), &files.logs[0])?;
     children::wait_listening(&mut plant, &[(&a, ra)], opts.patience)?;
-    eprintln!("dsmc demo: plant on {a}, gateway {a} <-> {b}, controller on {b}; running {seconds} s ({periods} periods of h = {} ms)...", h * 1e3);
+    eprintln!(
+        "dsmc demo: plant on {a}, gateway {a} <-> {b}, controller on {b} (started in {:.1} s); running {seconds} s ({periods} periods of h = {} ms)...",
+        t0.elapsed().as_secs_f64(),
+        h * 1e3
+    );
 
     // Run until the plant has recorded the whole window.
     let deadline = Instant::now() + Duration::from_secs_f64(seconds) + opts.patience;
@@ -379,7 +387,9 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
         }
     }
 
+    tracing::info!("demo: loop run and stopped after {:.1} s; analysing", t0.elapsed().as_secs_f64());
     analyse(&cfg, base.as_deref(), &out, files.clone(), periods, vcan, statuses, opts.no_plots).map(|mut r| {
+        tracing::info!("demo: done after {:.1} s", t0.elapsed().as_secs_f64());
         files.plots = r.files.plots.clone();
         r.files = files;
         r
@@ -435,10 +445,25 @@ pub fn analyse(
             }
         }
     }
+    // One row per k on the grid t = k·h. A plant that wakes late may record a
+    // sample after a command already moved its state past t_k: counted, shown.
+    rows.sort_by_key(|r| r.k);
+    rows.dedup_by_key(|r| r.k);
+    let h = cfg.timing.h;
+    let off_grid = rows.iter().filter(|r| (r.t - r.k as f64 * h).abs() > 1e-6).count();
+    if off_grid > 0 {
+        warnings.push(format!(
+            "{off_grid} plant samples were taken off their instant k·h (the plant woke late, e.g. an overloaded machine); compared on k·h"
+        ));
+    }
+    for r in &mut rows {
+        r.t = r.k as f64 * h;
+    }
     let window: Vec<TraceRow> = rows.iter().filter(|r| (r.k as usize) < periods).copied().collect();
     let after: Vec<&TraceRow> = rows.iter().filter(|r| (r.k as usize) >= periods).collect();
 
     // The same loop, offline.
+    let t_sim = Instant::now();
     let sim = crate::sim::simulate(cfg, base).context("offline simulation of the demo config")?;
     let sf = std::fs::File::create(&files.sim_trace).with_context(|| format!("creating {}", files.sim_trace.display()))?;
     let mut w = crate::sim::TraceWriter::new(std::io::BufWriter::new(sf), sim.n)?;
@@ -446,6 +471,7 @@ pub fn analyse(
         w.write(r)?;
     }
     w.flush()?;
+    tracing::info!("demo: simulation took {:.2} s", t_sim.elapsed().as_secs_f64());
     let comparison = match compare::compare(&window, &sim.rows, periods, cfg) {
         Ok(c) => Some(c),
         Err(e) => {
@@ -517,6 +543,7 @@ pub fn analyse(
     }
 
     if !no_plots {
+        let t_plot = Instant::now();
         let title = if cfg.title.is_empty() { "dsmc demo".to_string() } else { cfg.title.clone() };
         let band = crate::sim::summary::summarize(cfg, &sim).ok().and_then(|s| s.band.guaranteed);
         let mut plot = |r: Result<Vec<String>, crate::plot::PlotError>, name: &str, warnings: &mut Vec<String>| match r {
@@ -549,6 +576,7 @@ pub fn analyse(
             Ok(p) => files.plots.push(p),
             Err(e) => warnings.push(format!("plot delays.png: {e}")),
         }
+        tracing::info!("demo: plots took {:.2} s", t_plot.elapsed().as_secs_f64());
     }
 
     let report = DemoReport {

@@ -28,8 +28,9 @@ pub struct VcanSetup {
     pub already_up: Vec<String>,
 }
 
-/// Ensure SocketCAN works and every interface in `ifaces` is up.
-pub fn ensure(ifaces: &[&str]) -> anyhow::Result<VcanSetup> {
+/// Ensure SocketCAN works and every interface in `ifaces` is up; `create`:
+/// create missing ones (needs root).
+pub fn ensure(ifaces: &[&str], create: bool) -> anyhow::Result<VcanSetup> {
     if probe_can_support().is_err() {
         if is_root() {
             // Modules may just not be loaded yet.
@@ -44,10 +45,11 @@ pub fn ensure(ifaces: &[&str]) -> anyhow::Result<VcanSetup> {
         match is_up(i) {
             Some(true) => setup.already_up.push(i.to_string()),
             state => {
-                if !is_root() {
+                if !create || !is_root() {
                     let what = if state.is_none() { "does not exist" } else { "is down" };
+                    let why = if create { "creating it needs root" } else { "--no-create was given" };
                     return Err(CliError::NoCan(format!(
-                        "CAN interface {i} {what} and creating it needs root: `sudo scripts/vcan-up 2` \
+                        "CAN interface {i} {what} and {why}: `sudo scripts/vcan-up 2` \
                          (or `sudo ip link add dev {i} type vcan && sudo ip link set {i} up`), then run again; or {VM_HINT}"
                     ))
                     .into());

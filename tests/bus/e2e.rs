@@ -1,0 +1,362 @@
+//! End-to-end: the three daemons (`dsmc plant`, `dsmc gateway`, `dsmc
+//! controller`) as separate processes on real vcan interfaces, driven through
+//! `dsmc demo` (CLI and library) or started by hand. Each test uses its own
+//! pair of private vcan interfaces, so it cannot see another test's frames.
+//!
+//! Tolerances (stated once, used below):
+//! * settling: the bus run's 2 % settling time is within `SETTLE_TOL` = 3 h of
+//!   the simulation's, and |e| stays inside the same 2 % band from
+//!   t_sim + 3 h to the end;
+//! * measured constant delay: median within [configured − 0.2 ms,
+//!   configured + 2 ms] and 90 % of the samples below configured + 5 ms (the
+//!   gateway never releases early; timer wake-up and process hand-over in the
+//!   qemu VM add 0.1–3 ms, rarely more);
+//! * Bernoulli loss p: dropped count within the two-sided 99.9 % normal
+//!   approximation of Binomial(n, p), n·p ± 3.29·sqrt(n·p·(1−p)).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use dsmc_can::daemon::demo::{self, DemoOptions, DemoReport};
+use dsmc_can::sim::trace::{TraceRow, read_trace};
+
+use crate::common::{ChildGuard, TempVcan, candump, dsmc_bin, parse_log, project_dir, python3};
+
+/// The daemons are timing-sensitive: one end-to-end loop at a time.
+static ONE_LOOP: Mutex<()> = Mutex::new(());
+
+const H: f64 = 0.03;
+const SETTLE_TOL: f64 = 3.0 * H;
+const TAU: f64 = 0.0064;
+
+fn lock() -> std::sync::MutexGuard<'static, ()> {
+    ONE_LOOP.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn pair() -> (TempVcan, TempVcan) {
+    (TempVcan::new(), TempVcan::new())
+}
+
+/// `dsmc demo` through the library on private interfaces a, b.
+fn run_demo(a: &str, b: &str, out: &Path, seconds: f64, sets: &[&str]) -> DemoReport {
+    let mut o = DemoOptions::new(out, dsmc_bin());
+    o.seconds = Some(seconds);
+    o.no_plots = true;
+    o.set = vec![format!("gateway.a={a:?}"), format!("gateway.b={b:?}")];
+    o.set.extend(sets.iter().map(|s| s.to_string()));
+    match demo::run(&o) {
+        Ok(r) => r,
+        Err(e) => panic!("dsmc demo failed: {e:#}"),
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Delays (s) measured on the bus: finite values only.
+fn finite(v: impl Iterator<Item = f64>) -> Vec<f64> {
+    v.filter(|x| x.is_finite()).collect()
+}
+
+fn assert_constant_delay(what: &str, mut d: Vec<f64>, configured: f64) {
+    assert!(d.len() >= 20, "{what}: only {} measured delays", d.len());
+    let m = median(&mut d);
+    assert!(m >= configured - 2e-4 && m <= configured + 2e-3, "{what}: median {:.3} ms vs configured {:.3} ms", m * 1e3, configured * 1e3);
+    let below = d.iter().filter(|x| **x <= configured + 5e-3).count();
+    assert!(below * 10 >= d.len() * 9, "{what}: only {below} of {} within configured + 5 ms", d.len());
+}
+
+#[test]
+fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    // Independent witnesses of the traffic: candump on both sides.
+    let dump_a = candump(&a.name, &[]);
+    let dump_b = candump(&b.name, &[]);
+    let r = run_demo(&a.name, &b.name, tmp.path(), 3.0, &[]);
+    let c = r.comparison.as_ref().unwrap_or_else(|| panic!("no comparison: {:?}", r.warnings));
+    assert!(c.sim.stable && c.bus.stable, "verdicts: bus {} / sim {}", c.bus.verdict, c.sim.verdict);
+    let (tb, ts) = (c.bus.settling_time.expect("bus run never settles"), c.sim.settling_time.expect("simulation never settles"));
+    assert!((tb - ts).abs() <= SETTLE_TOL, "settling bus {tb:.3} s vs sim {ts:.3} s (tolerance {SETTLE_TOL} s)\n{}", r.text());
+    let band = c.sim.settling_band;
+    let window: Vec<&TraceRow> = r.bus_rows.iter().filter(|row| (row.k as usize) < c.common_periods).collect();
+    for row in window.iter().filter(|row| row.t >= ts + SETTLE_TOL) {
+        assert!(row.e.abs() <= band, "bus |e| = {} > band {band} at t = {} (sim settled at {ts})", row.e.abs(), row.t);
+    }
+    // Constant delays measured by the controller (τsc), the actuator (τca) and the gateway.
+    let tsc = finite(window.iter().map(|r| r.tau_sc));
+    let tca = finite(window.iter().map(|r| r.tau_ca));
+    assert_constant_delay("controller tau_sc", tsc, TAU);
+    assert_constant_delay("actuator tau_ca", tca, TAU);
+    for d in [&r.delays.gateway_ab, &r.delays.gateway_ba] {
+        let p50 = d.as_ref().and_then(|v| v.get("p50_ms")).and_then(|v| v.as_f64()).expect("gateway delay stats");
+        assert!((TAU * 1e3 - 0.2..=TAU * 1e3 + 2.0).contains(&p50), "gateway p50 {p50} ms");
+    }
+    let ab = r.frames.gateway_ab.expect("gateway a->b counters");
+    assert_eq!(ab.dropped, 0, "no loss configured");
+    assert!(r.stop.plant_went_safe, "plant did not end at its safe input: {:?}", r.stop);
+
+    // candump saw the same traffic on both sides; cantools decodes all of it.
+    std::thread::sleep(Duration::from_millis(100));
+    let mut logs = String::new();
+    let mut counts = Vec::new();
+    for d in [dump_a, dump_b] {
+        let pid = d.pid();
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGINT);
+        let (out, _) = d.finish(Duration::from_secs(5));
+        let frames = parse_log(&out.stdout);
+        counts.push(frames.iter().filter(|f| (0x108..=0x10F).contains(&f.id)).count());
+        logs += &String::from_utf8_lossy(&out.stdout);
+    }
+    assert!(counts[0] >= 2 * 90, "candump saw {} sensor frames on {}", counts[0], a.name);
+    assert_eq!(counts[0], counts[1], "sensor frames on {} vs forwarded to {}", a.name, b.name);
+    let decoded = cantools_decode(&logs);
+    let names: Vec<&str> = decoded.iter().filter_map(|v| v.get("name").and_then(|n| n.as_str())).collect();
+    for want in ["SENSOR_0", "SENSOR_1", "COMMAND_0", "STATUS_PLANT", "STATUS_CONTROLLER", "DELAY_REPORT"] {
+        assert!(names.contains(&want), "cantools decoded no {want} (got {} frames)", names.len());
+    }
+    let unknown: Vec<&serde_json::Value> = decoded.iter().filter(|v| v.get("error").is_some()).collect();
+    assert!(unknown.is_empty(), "frames cantools could not decode: {unknown:?}");
+    // The decoded commands are the controller's: every u it logged was on the bus.
+    let bus_u: Vec<f64> = decoded
+        .iter()
+        .filter(|v| v["name"] == "COMMAND_0")
+        .filter_map(|v| v["signals"].get("U").or_else(|| v["signals"].get("u")).and_then(|x| x.as_f64()))
+        .collect();
+    assert!(!bus_u.is_empty(), "no u signal in decoded COMMAND_0 frames: {:?}", decoded.iter().find(|v| v["name"] == "COMMAND_0"));
+    let logged_u = finite(window.iter().map(|r| r.u));
+    let on_bus = logged_u.iter().filter(|u| bus_u.iter().any(|b| (*b as f32) == (**u as f32))).count();
+    assert!(on_bus * 10 >= logged_u.len() * 9, "only {on_bus} of {} logged u values were decoded from the bus", logged_u.len());
+}
+
+/// Decode a candump -L log with cantools + dbc/dsmc.dbc: one JSON object per
+/// frame: {"name", "signals"} or {"id", "error"}.
+fn cantools_decode(log: &str) -> Vec<serde_json::Value> {
+    const SCRIPT: &str = r###"
+import json, sys, cantools
+db = cantools.database.load_file(sys.argv[1])
+out = []
+for line in sys.stdin:
+    p = line.split()
+    if len(p) != 3:
+        continue
+    fid, _, data = p[2].partition("#")
+    if data.startswith("#"):
+        data = data[2:]
+    try:
+        m = db.get_message_by_frame_id(int(fid, 16))
+        out.append({"name": m.name, "signals": m.decode(bytes.fromhex(data), decode_choices=False)})
+    except Exception as e:
+        out.append({"id": fid, "error": repr(e)})
+json.dump(out, sys.stdout)
+"###;
+    let mut child = Command::new(python3())
+        .arg("-c")
+        .arg(SCRIPT)
+        .arg(project_dir().join("dbc/dsmc.dbc"))
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 with cantools");
+    let _ = child.stdin.take().unwrap().write_all(log.as_bytes());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "cantools: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).expect("cantools JSON")
+}
+
+#[test]
+fn e2e_bernoulli_loss_drop_count_is_binomial() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    let p = 0.2;
+    let dump_a = candump(&a.name, &[]);
+    let dump_b = candump(&b.name, &[]);
+    let r = run_demo(&a.name, &b.name, tmp.path(), 3.0, &[&format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}")]);
+    std::thread::sleep(Duration::from_millis(100));
+    let mut sensor = Vec::new();
+    for d in [dump_a, dump_b] {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(d.pid() as i32), nix::sys::signal::Signal::SIGINT);
+        let (out, _) = d.finish(Duration::from_secs(5));
+        sensor.push(parse_log(&out.stdout).iter().filter(|f| (0x108..=0x10F).contains(&f.id)).count() as f64);
+    }
+    // Counted by candump on both sides: sent by the plant vs forwarded by the gateway.
+    let (n, fwd) = (sensor[0], sensor[1]);
+    let dropped = n - fwd;
+    let (mean, sd) = (n * p, (n * p * (1.0 - p)).sqrt());
+    assert!(n >= 150.0, "only {n} sensor frames sent");
+    assert!((dropped - mean).abs() <= 3.29 * sd, "dropped {dropped} of {n} sensor frames; Binomial(n, {p}) 99.9 % interval {:.0} ± {:.0}", mean, 3.29 * sd);
+    // The gateway's own counters agree with what it did to all a->b frames.
+    let ab = r.frames.gateway_ab.expect("gateway a->b counters");
+    let (na, pa) = (ab.received as f64, ab.dropped as f64);
+    assert!((pa - na * p).abs() <= 3.29 * (na * p * (1.0 - p)).sqrt(), "gateway dropped {pa} of {na}");
+    assert_eq!(ab.received, ab.forwarded + ab.dropped, "gateway a->b: received = forwarded + dropped");
+    // The controller noticed: incomplete or lost samples.
+    let lost: usize = r.bus_rows.iter().filter(|row| row.lost_sc > 0).count();
+    let ctl_lost = r.frames.controller_samples_lost.unwrap_or(0.0);
+    assert!(lost > 0 || ctl_lost > 0.0, "the controller saw no loss at p = {p}");
+}
+
+#[test]
+fn e2e_controller_alpha_follows_a_changing_delay() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    // Replayed per sample: 3 ms for 30 samples, then 15 ms for 30, looping.
+    let mut values = vec![0.003; 30];
+    values.extend(vec![0.015; 30]);
+    let trace = format!("network.sc.delay={{kind=\"trace\",values={values:?}}}");
+    let r = run_demo(&a.name, &b.name, tmp.path(), 3.0, &[&trace, "gateway.granularity=\"sample\""]);
+    let ctl = demo::compare::ControllerLog::read(&r.files.controller_log).expect("controller log");
+    let (tsc, alpha, src) = (ctl.f64s("tau_sc").unwrap(), ctl.f64s("alpha").unwrap(), ctl.strs("tau_source").unwrap());
+    let (mut low, mut high) = (Vec::new(), Vec::new());
+    for i in 0..tsc.len() {
+        if src[i] != "timestamp" || !alpha[i].is_finite() {
+            continue;
+        }
+        // α(k) is recomputed every period from the τsc measured for that sample.
+        let tp = tsc[i] / H;
+        assert!((alpha[i] - tp / (tp + 1.0)).abs() < 1e-9, "row {i}: alpha {} but tau_sc {} gives {}", alpha[i], tsc[i], tp / (tp + 1.0));
+        if tsc[i] < 0.009 {
+            low.push(alpha[i]);
+        } else {
+            high.push(alpha[i]);
+        }
+    }
+    assert!(low.len() >= 15 && high.len() >= 15, "delay did not switch: {} samples near 3 ms, {} near 15 ms", low.len(), high.len());
+    let (ml, mh) = (median(&mut low), median(&mut high));
+    let a3 = 0.1 / 1.1; // τ' = 3/30
+    let a15 = 0.5 / 1.5; // τ' = 15/30
+    assert!(ml >= a3 - 0.01 && ml <= a3 + 0.06, "alpha at 3 ms: median {ml} (expected {a3:.4}, +2 ms slack)");
+    assert!(mh >= a15 - 0.01 && mh <= a15 + 0.05, "alpha at 15 ms: median {mh} (expected {a15:.4}, +2 ms slack)");
+    // The switches happen during the run, several times.
+    let switches = tsc.windows(2).filter(|w| (w[0] < 0.009) != (w[1] < 0.009)).count();
+    assert!(switches >= 2, "tau_sc switched {switches} times");
+}
+
+fn spawn(args: &[&str], log: &Path) -> ChildGuard {
+    let f = std::fs::File::create(log).unwrap();
+    ChildGuard::spawn(Command::new(dsmc_bin()).args(args).stdin(Stdio::null()).stdout(f.try_clone().unwrap()).stderr(f))
+}
+
+fn rows(p: &Path) -> Vec<TraceRow> {
+    match std::fs::File::open(p) {
+        Ok(f) => read_trace(std::io::BufReader::new(f)).map(|(_, r)| r).unwrap_or_default(),
+        Err(_) => Vec::new(),
+    }
+}
+
+fn wait_rows(p: &Path, n: usize, what: &str) -> Vec<TraceRow> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let r = rows(p);
+        if r.len() >= n {
+            return r;
+        }
+        assert!(Instant::now() < deadline, "{what}: plant trace has {} of {n} rows", r.len());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = project_dir().join("examples/demo.toml");
+    let cfg = cfg.to_str().unwrap();
+    let p = |n: &str| -> PathBuf { tmp.path().join(n) };
+    let trace = p("plant.csv");
+    let gw = spawn(&["gateway", "--config", cfg, "--a", &a.name, "--b", &b.name], &p("gateway.log"));
+    std::thread::sleep(Duration::from_millis(300));
+    let ctl_cmd = ["controller", "--config", cfg, "--can", &b.name];
+    let ctl = spawn(&ctl_cmd, &p("controller1.log"));
+    std::thread::sleep(Duration::from_millis(300));
+    let plant = spawn(&["plant", "--config", cfg, "--can", &a.name, "--trace", trace.to_str().unwrap()], &p("plant.log"));
+    // 1.5 s of closed loop, then SIGKILL: no safe command, the plant is on its own.
+    let before = wait_rows(&trace, 50, "closed loop").len();
+    drop(ctl);
+    let killed_at = rows(&trace).len();
+    // hold_timeout_periods = 5: wait well past it, then restart the controller.
+    wait_rows(&trace, killed_at + 15, "controller dead");
+    let restarted_at = rows(&trace).len();
+    let ctl2 = spawn(&ctl_cmd, &p("controller2.log"));
+    let all = wait_rows(&trace, restarted_at + 50, "after restart");
+    drop(ctl2);
+    drop(plant);
+    drop(gw);
+    let log = std::fs::read_to_string(p("plant.log")).unwrap_or_default();
+
+    assert!(all[..before].iter().skip(5).filter(|r| r.lost_ca).count() <= 2, "commands missing while the controller ran:\n{log}");
+    // The outage: a run of periods without a command, starting near the kill.
+    let start = (before.saturating_sub(2)..restarted_at + 5).find(|&i| all[i].lost_ca).expect("no period without a command after the kill");
+    let end = (start..all.len()).find(|&i| !all[i].lost_ca).expect("commands never came back after the restart");
+    assert!(end - start >= 10, "outage of only {} periods", end - start);
+    let held = all[start - 1].u_a;
+    let out = &all[start..end];
+    // First: the last input is held (1.5 .. 5 periods), then the safe input 0.
+    assert!(out[0].u_a == held, "first period without a command applies {} (held input was {held})", out[0].u_a);
+    let safe_from = out.iter().position(|r| r.u_a == 0.0).expect("the plant never applied the safe input");
+    assert!((1..=6).contains(&safe_from), "safe input after {safe_from} periods without a command (hold_timeout_periods = 5)");
+    assert!(out[safe_from..].iter().all(|r| r.u_a == 0.0), "safe input not kept until the controller returned");
+    assert!(log.contains("holding") && log.contains("safe input"), "plant log lacks the hold/safe messages:\n{log}");
+    // Recovery: commands every period again and the output back at the reference.
+    let rec = &all[end..];
+    assert!(rec.iter().skip(3).filter(|r| r.lost_ca).count() <= 2, "commands still missing after the restart");
+    let last = rec.last().unwrap();
+    assert!(last.e.abs() <= 0.02 * last.r.abs().max(1.0), "not back at the reference 1.5 s after the restart: e = {}", last.e);
+}
+
+#[test]
+fn e2e_dsmc_demo_cli_three_seconds() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = Command::new(dsmc_bin())
+        .args(["demo", "--seconds", "3", "--out", out.to_str().unwrap()])
+        .args(["--set", &format!("gateway.a={:?}", a.name), "--set", &format!("gateway.b={:?}", b.name)])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run dsmc demo");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "dsmc demo failed ({}):\n{stdout}\n{}", o.status, String::from_utf8_lossy(&o.stderr));
+    for want in ["tracking", "IAE ratio bus/sim", "tau_sc configured constant 6.400 ms", "gateway a->b: received", "went safe"] {
+        assert!(stdout.contains(want), "summary lacks {want:?}:\n{stdout}");
+    }
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    assert_eq!(json["comparison"]["bus"]["stable"], true, "{stdout}");
+    for png in ["bus_response", "sim_response", "compare", "delays"] {
+        let b = std::fs::read(out.join(format!("plots/{png}.png"))).unwrap_or_default();
+        assert!(b.len() > 10_000 && b.starts_with(b"\x89PNG"), "plots/{png}.png missing or empty");
+    }
+    for f in ["bus/plant_trace.csv", "bus/controller.csv", "bus/gateway_stats.json", "bus/bus.log", "sim/trace.csv", "summary.txt"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+}
+
+#[test]
+fn e2e_demo_reports_a_missing_interface_clearly() {
+    let _g = lock();
+    let tmp = tempfile::tempdir().unwrap();
+    let o = Command::new(dsmc_bin())
+        .args(["demo", "--seconds", "1", "--out", tmp.path().to_str().unwrap(), "--set", "gateway.a=\"nosuch0\"", "--set", "gateway.b=\"nosuch1\"", "--no-create"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    if o.status.success() {
+        let _ = Command::new("ip").args(["link", "del", "nosuch0"]).status();
+        let _ = Command::new("ip").args(["link", "del", "nosuch1"]).status();
+        panic!("--no-create must not create interfaces:\n{err}");
+    }
+    assert_eq!(o.status.code(), Some(3), "exit code for a missing interface: {err}");
+    assert!(err.contains("nosuch0") && err.contains("vcan-up"), "unhelpful error: {err}");
+}
