@@ -425,8 +425,16 @@ pub fn analyse(
     };
     // The plant does not know s, α, τsc: take them (and u) from the controller's log by k.
     if let Some(l) = &ctl
-        && let (Some(k), Some(s), Some(u), Some(al), Some(tsc)) = (l.f64s("k"), l.f64s("s"), l.f64s("u"), l.f64s("alpha"), l.f64s("tau_sc"))
+        && let (Some(k), Some(s), Some(u), Some(al), Some(mut tsc)) = (l.f64s("k"), l.f64s("s"), l.f64s("u"), l.f64s("alpha"), l.f64s("tau_sc"))
     {
+        // A "held" τsc repeats an older measurement: not a delay of this sample.
+        if let Some(src) = l.strs("tau_source") {
+            for (t, s) in tsc.iter_mut().zip(src) {
+                if s == "held" {
+                    *t = f64::NAN;
+                }
+            }
+        }
         let by_k: std::collections::HashMap<u64, usize> = k.iter().enumerate().filter(|(_, k)| k.is_finite()).map(|(i, k)| (*k as u64, i)).collect();
         for r in &mut rows {
             if let Some(&i) = by_k.get(&r.k) {
@@ -481,7 +489,9 @@ pub fn analyse(
     };
 
     // Delays.
-    let tau_sc: Vec<f64> = ctl.as_ref().and_then(|l| l.f64s("tau_sc")).unwrap_or_default();
+    // Measured delays of the compared window: τsc of samples the controller
+    // measured (not held), τca of commands that arrived.
+    let tau_sc: Vec<f64> = window.iter().map(|r| r.tau_sc).collect();
     let mut sources: Vec<(String, usize)> = Vec::new();
     if let Some(src) = ctl.as_ref().and_then(|l| l.strs("tau_source")) {
         for s in src {
@@ -491,7 +501,7 @@ pub fn analyse(
             }
         }
     }
-    let tau_ca: Vec<f64> = window.iter().map(|r| r.tau_ca).collect();
+    let tau_ca: Vec<f64> = window.iter().filter(|r| !r.lost_ca).map(|r| r.tau_ca).collect();
     let gw: Option<serde_json::Value> = std::fs::read_to_string(&files.gateway_stats).ok().and_then(|s| serde_json::from_str(&s).ok());
     if gw.is_none() {
         warnings.push(format!("no gateway statistics at {}", files.gateway_stats.display()));

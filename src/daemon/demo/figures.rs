@@ -75,13 +75,16 @@ pub fn write_delays(
         .with(HistSeries::new("tau_ca measured by the actuator", ms(tau_ca)).color(GREEN))
         .bins(60)
         .size(1200, 700);
-    if let Some(c) = configured_sc {
-        hist = hist.vline(format!("configured tau_sc {:.2} ms", c * 1e3), c * 1e3);
-    }
-    if let Some(c) = configured_ca
-        && configured_sc.is_none_or(|s| (s - c).abs() > 1e-12)
-    {
-        hist = hist.vline(format!("configured tau_ca {:.2} ms", c * 1e3), c * 1e3);
+    match (configured_sc, configured_ca) {
+        (Some(s), Some(c)) if (s - c).abs() <= 1e-12 => hist = hist.vline(format!("configured tau_sc = tau_ca = {:.2} ms", c * 1e3), c * 1e3),
+        (s, c) => {
+            if let Some(s) = s {
+                hist = hist.vline(format!("configured tau_sc {:.2} ms", s * 1e3), s * 1e3);
+            }
+            if let Some(c) = c {
+                hist = hist.vline(format!("configured tau_ca {:.2} ms", c * 1e3), c * 1e3);
+            }
+        }
     }
     let p = path.to_path_buf();
     hist.save_png(&p)?;
