@@ -235,7 +235,9 @@ impl PlantCore {
         self.advance_to(t_k)?;
         let done = self.close_row();
         let n = self.n;
-        let tk = self.t;
+        // The row is labelled with the ideal instant; x is exact at max(t_k, t)
+        // (later only if an event was applied past t_k after an overrun).
+        let tk = t_k;
         let r = self.reference.at(tk);
         let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
         let mut row = TraceRow::empty(k, tk);
@@ -616,7 +618,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                         if pending.len() < pending.capacity() {
                             pending.push(rx);
                         } else {
-                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+                            handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, t_k + h)?;
                         }
                     }
                     RxEvent::Error(_) => {
@@ -645,8 +647,9 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
             } else {
                 core.stats.samples_skipped += 1;
             }
+            // After an overrun, late-read frames are applied by the next sample instant.
             for rx in pending.drain(..) {
-                handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, f64::INFINITY)?;
+                handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, t_k, t_k + h)?;
             }
             if let (Some(row), Some(w)) = (done, trace.as_mut()) {
                 w.write(&row).context("writing the trace")?;
@@ -692,13 +695,17 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     log.flush();
     let s = core.stats();
     tracing::info!(
-        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
+        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
         s.samples,
         s.commands_applied,
         s.commands_lost,
         s.commands_duplicate,
         s.commands_out_of_order,
         s.commands_stale,
+        s.delay_from_stamp,
+        s.delay_from_report,
+        s.delay_negative,
+        s.delay_implausible,
         s.hold_entries,
         s.safe_entries,
         s.recoveries,

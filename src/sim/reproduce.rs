@@ -15,6 +15,9 @@ use super::engine::simulate;
 use super::summary::{metrics_of, metrics_options};
 use crate::config::LoopConfig;
 
+/// Gao band (3.21) εh/(2 − qh) for the thesis's q = 30, ε = 2000, h = 0.03.
+const GAO_BAND: f64 = 2000.0 * 0.03 / (2.0 - 30.0 * 0.03);
+
 /// Seeds per random case.
 pub const SEEDS: u64 = 10;
 
@@ -103,7 +106,10 @@ pub fn check_holds(e: Expect, o: &Outcome, all: &[Outcome]) -> (bool, String) {
     match e {
         Expect::Stable => (o.stable_fraction >= 0.8, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
         Expect::Unstable => (o.stable_fraction <= 0.2, format!("stable in {:.0} % of runs", 100.0 * o.stable_fraction)),
-        Expect::SettlesBy(t) => (o.settling.is_some_and(|s| s <= t), format!("settling {} s", f(o.settling))),
+        Expect::SettlesBy(t) => (
+            o.settling.is_some_and(|s| s <= t),
+            o.settling.map_or("never settles into the 2 % band within the run".to_string(), |s| format!("settling {s:.3} s")),
+        ),
         Expect::SBandWithin(b) => (o.s_band.is_some_and(|s| s <= b), format!("|s| band {}", f(o.s_band))),
         Expect::ChatterLessThan { than } => {
             let other = all.get(than).and_then(|x| x.chattering);
@@ -151,11 +157,14 @@ fn is_random(cfg: &LoopConfig) -> bool {
         || matches!(cfg.disturbance, crate::config::Disturbance::Noise { .. })
 }
 
+/// (stable, [settling, iae, s_band, chattering, max_u], lost_sc, lost_ca) of one run.
+type RunSummary = (bool, [Option<f64>; 5], f64, f64);
+
 /// Run one case over its seeds.
 pub fn run_case(config: &str, case: &Case) -> anyhow::Result<Outcome> {
     let base = LoopConfig::parse_with(config, None, &case.overrides).map_err(|e| anyhow::anyhow!("case {}: {e}", case.label))?;
     let seeds = if is_random(&base) { SEEDS } else { 1 };
-    let runs: Vec<anyhow::Result<(bool, [Option<f64>; 5], f64, f64)>> = (0..seeds)
+    let runs: Vec<anyhow::Result<RunSummary>> = (0..seeds)
         .into_par_iter()
         .map(|i| {
             let mut cfg = base.clone();
@@ -299,6 +308,27 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
         md.push_str(&format!("| [{}](#{}) | {} | {} |\n", r.claim.id, anchor(r.claim.id), r.claim.source, r.verdict.as_str()));
     }
     md.push('\n');
+    md.push_str("## Checks that fail\n\n");
+    let mut any = false;
+    for r in results {
+        for (chk, holds, measured) in &r.checks {
+            if !holds {
+                any = true;
+                md.push_str(&format!(
+                    "- **{}**, {}: thesis *{}*; ours: {}.\n",
+                    r.claim.id,
+                    r.claim.cases[chk.case].label,
+                    expect_text(chk.expect, &r.claim.cases),
+                    measured
+                ));
+            }
+        }
+    }
+    if !any {
+        md.push_str("None.\n");
+    }
+    md.push_str("\nThe notes under each claim explain what we understand of each failure.\n\n");
+    md.push_str(&compensator_facts());
     for r in results {
         let c = &r.claim;
         md.push_str(&format!("## {}\n\n", c.id));
@@ -342,6 +372,36 @@ pub fn render_markdown(results: &[ClaimResult]) -> String {
             md.push_str(&format!("*Notes.* {}\n\n", c.notes));
         }
     }
+    md
+}
+
+/// Computed facts about the thesis's compensators (control::thiran, control::band).
+fn compensator_facts() -> String {
+    use crate::control::thiran::{alpha, allpass_group_delay_dc, fir_group_delay_dc, thiran};
+    let mut md = String::from(
+        "## What 1 − αz⁻¹ and (6.23) are\n\n\
+         The thesis's Thiran term (3.15) is the FIR 1 − αz⁻¹ with α = τ′/(1 + τ′). It is not a delay z^−τ′: its DC gain is\n\
+         1 − α = 1/(1 + τ′) and its DC group delay is −α/(1 − α) = −τ′, an *advance*: (1 − αz⁻¹) = (1 − α)·[(1 + τ′) − τ′z⁻¹],\n\
+         i.e. a linear extrapolation by τ′ periods scaled by 1/(1 + τ′). Applied to the received sample it predicts the\n\
+         state at the compute instant, but shrinks it; the same holds for the actuator term (3.33). A first-order\n\
+         Thiran allpass has unit gain and group delay τ′ (computed by `control::thiran`):\n\n\
+         | τ′ | α | DC gain of 1 − αz⁻¹ | DC group delay of 1 − αz⁻¹ (periods) | group delay of the Thiran allpass (periods) |\n|---|---|---|---|---|\n",
+    );
+    for tp in [0.213, 0.4, 0.466, 0.8] {
+        let a = alpha(tp).unwrap_or(f64::NAN);
+        let fir = [1.0, -a];
+        let ap = thiran(tp, 1).map(|d| allpass_group_delay_dc(&d)).unwrap_or(f64::NAN);
+        md.push_str(&format!("| {tp} | {a:.4} | {:.4} | {:.4} | {ap:.4} |\n", 1.0 - a, fir_group_delay_dc(&fir)));
+    }
+    md.push_str(
+        "\nThe ch.6 surface (6.23) s = (1 − ᾱ)x′c(k) + ᾱx′c(k − 1) is a filter of x′c with root −ᾱ/(1 − ᾱ): driving s into its band\n\
+         forces x′c(k + 1) ≈ −ᾱ/(1 − ᾱ)·x′c(k), an alternating mode that decays slowly as ᾱ → 0.5 and is unstable beyond:\n\n\
+         | ᾱ | surface root −ᾱ/(1 − ᾱ) |\n|---|---|\n",
+    );
+    for ab in [0.1f64, 0.3, 0.49, 0.5] {
+        md.push_str(&format!("| {ab} | {:.4} |\n", -ab / (1.0 - ab)));
+    }
+    md.push('\n');
     md
 }
 
@@ -399,13 +459,13 @@ pub fn thesis_claims() -> Vec<Claim> {
         Claim {
             id: "ch3 Table 3.1",
             source: "§3.6.2, Table 3.1, Figs. 3.6–3.10",
-            statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band, printed as |s(k)| ≤ 5.",
+            statement: "The switching DSMC (Gao law, Thiran surface 3.10, actuator 3.33) with q = 30, ε = 2000 is stable for total delays 12.8, 24 and 28 ms (τsc = τca = τ/2), with s(k) within the quasi-sliding band (3.21), |s(k)| ≤ εh/(2 − qh) (the text prints the band as |s(k)| ≤ 5; (3.21) gives 54.5).",
             config_name: "ch3_dc_motor_gao.toml",
             config: ch3,
             cases: vec![case("τ = 12.8 ms", tau_split(12.8)), case("τ = 24 ms", tau_split(24.0)), case("τ = 28 ms", tau_split(28.0))],
-            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(5.0)), chk(1, SBandWithin(5.0)), chk(2, SBandWithin(5.0))],
+            checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Stable), chk(0, SBandWithin(GAO_BAND)), chk(1, SBandWithin(GAO_BAND)), chk(2, SBandWithin(GAO_BAND))],
             alternatives: vec![2],
-            notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band). Gao's law makes s(k) alternate around 0 with amplitude ≈ εh/(2 − qh) by design, so a band of 5 cannot be met with ε = 2000.",
+            notes: "The printed band |s| ≤ 5 does not follow from (3.21): εh/(2 − qh) = 60/1.1 = 54.5 for q = 30, ε = 2000, h = 0.03 (control::band); we check against 54.5. Gao's law makes s(k) alternate around 0 by design (the two-cycle of amplitude εh/(2 − qh) without disturbance); with CsG = 0.0164 the switching term εh/(CsG) ≈ 3650 V makes u swing by thousands of volts and the position ripple exceeds our 5 % final-error rule at 24 and 28 ms, where the delay lengthens the cycle. That is what 'unstable' means in these rows: a bounded limit cycle, not divergence.",
         },
         Claim {
             id: "ch3 Table 3.2",
@@ -416,7 +476,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("conventional SMC", conventional(30.0, 2000.0)), case("proposed (Gao + Thiran)", vec![])],
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0))],
             alternatives: vec![],
-            notes: "",
+            notes: "We cannot reproduce the instability of the conventional SMC (Fig. 3.11): on the printed DC-motor model the velocity mode e^{−201 t} decays to 0.28 within τsc = 6.4 ms and the position moves little, so the uncompensated sample is close to x(k), and the Gao limit cycle (amplitude set by ε) dominates both laws. Neither law settles into a 2 % band: both keep the Gao two-cycle, of ±εh/(CsG) ≈ ±3650 V in u.",
         },
         Claim {
             id: "ch4 DC motor",
@@ -442,7 +502,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             checks: vec![chk(0, Unstable), chk(1, Stable), chk(1, SettlesBy(1.0)), chk(2, Stable), chk(2, SettlesBy(0.3)), chk(2, ChatterLessThan { than: 1 })],
             alternatives: vec![2],
-            notes: "",
+            notes: "The non-switching law's far lower chattering reproduces clearly. Its settling time is set by the sliding dynamics of the printed Cs (the invariant zero of (F, G, Cs)) and by the (3.33) actuator scaling: the alternative rows without actuator compensation settle faster. The conventional SMC remark of Table 3.2 applies here too.",
         },
         Claim {
             id: "ch4 Wu-Chen",
@@ -471,7 +531,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             ],
             checks: vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)],
             alternatives: vec![0],
-            notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives.",
+            notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives. Loss on the sensor link only makes the law reuse the last sample; on this slow plant (poles −0.7, −1.5 s⁻¹) holding a sample for a period or two changes little, so we see no instability at 50 % loss; the text does not say what TrueTime's loss did beyond dropping frames.",
         },
         Claim {
             id: "ch4 TrueTime Ethernet",
@@ -500,7 +560,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("τ = 12.8 ms", vec![]), case("τ = 25.6 ms", tau_split(25.6))],
             checks: vec![chk(0, Stable), chk(1, Stable)],
             alternatives: vec![1],
-            notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms).",
+            notes: "We take ζ = h/Λ = 10 ms (the thesis's ζ = 2 ms, φ = 6 ms contradict its own τ' = 0.426 at h = 30 ms). The estimator (5.6) reconstructs x from the output stack and the input the law sent, but the (3.33) actuator applies u − α′u(k−1) instead, so the estimate is biased by an amount that grows with τca; compare the alternative rows at 25.6 ms without actuator compensation.",
         },
         Claim {
             id: "ch6 random delay and loss",
@@ -524,10 +584,10 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "With the delay probabilities reversed (P(τ < h) = 0.37) the technique cannot compensate the delay and the response becomes unstable with high-frequency oscillations.",
             config_name: "ch6_reversed_probability.toml",
             config: ch6r,
-            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![])],
-            checks: vec![chk(0, Unstable)],
+            cases: vec![case("P(τ < h) = 0.37, 30 % loss", vec![]), case("P(τ < h) = 0.37, no loss", loss_both(0.0, true))],
+            checks: vec![chk(0, Unstable), chk(1, Unstable)],
             alternatives: vec![],
-            notes: "",
+            notes: "The text attributes the failure to the reversed delay probabilities and does not say which loss was active; we run it with the 30 % loss of the base case and without loss. Under Assumption 4, P(τ ≥ h) = 0.63 loses 63 % of the commands; the actuator holds, the plant is slow, and without packet loss the loop still converges. With 30 % loss on top (76 % of commands lost) it does not.",
         },
         Claim {
             id: "ch7 multiple packet loss",
@@ -538,7 +598,7 @@ pub fn thesis_claims() -> Vec<Claim> {
             cases: vec![case("10 % loss", vec![]), case("20 % loss", loss_both(0.2, false)), case("30 % loss", loss_both(0.3, false))],
             checks: vec![chk(0, Stable), chk(1, Stable), chk(2, Unstable)],
             alternatives: vec![],
-            notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule.",
+            notes: "The thesis's 30 % statement ('not compensated') is read as failing our stability rule. Each state packet is held separately when lost (7.3–7.6), so a 30 % per-packet loss still delivers most of the state each period; the |s| band grows with the loss but the loop stays stable over all seeds.",
         },
     ]
 }
