@@ -77,7 +77,7 @@ fn every_daemon_has_a_templated_unit_whose_flags_exist() {
             assert!(prio >= 50, "{}: LimitRTPRIO {prio} below the default --rt-priority 50", p.display());
         }
         // No daemon speaks sd_notify, so no watchdog and no Type=notify.
-        assert!(k.get("WatchdogSec").is_none() && one("Type") != "notify", "{}: watchdog without sd_notify", p.display());
+        assert!(!k.contains_key("WatchdogSec") && one("Type") != "notify", "{}: watchdog without sd_notify", p.display());
     }
 }
 

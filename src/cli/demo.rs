@@ -48,6 +48,22 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find the dsmc binary to start the daemons from")?;
+    // In the VM the binary is on 9p, where first-touch page faults make the
+    // analysis and plots many times slower: run the demo from a local copy.
+    if std::env::var_os("DSMC_DEMO_STAGED").is_none() {
+        let staged = demo::children::staged_exe(&exe);
+        if staged != exe {
+            let status = std::process::Command::new(&staged)
+                .args(std::env::args_os().skip(1))
+                .env("DSMC_DEMO_STAGED", "1")
+                .status()
+                .with_context(|| format!("running the staged copy {}", staged.display()));
+            if let Some(dir) = staged.parent() {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+            std::process::exit(status?.code().unwrap_or(1));
+        }
+    }
     let mut opts = DemoOptions::new(args.out, exe);
     opts.config = args.config;
     opts.seconds = args.seconds;

@@ -329,6 +329,7 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
 
     let vcan = vcan::ensure(&[&a, &b], opts.create_interfaces)?;
 
+    let exe = children::staged_exe(&opts.exe);
     let rt: Vec<String> = if opts.rt { vec!["--rt".into()] } else { Vec::new() };
     let arg = |v: &[&str]| v.iter().map(|s| s.to_string()).chain(rt.iter().cloned()).collect::<Vec<String>>();
     let p = |x: &Path| x.display().to_string();
@@ -336,16 +337,16 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
     let (ra, rb) = (children::receivers(&a), children::receivers(&b));
     let mut gateway = Daemon::spawn(
         "gateway",
-        &opts.exe,
+        &exe,
         &arg(&["gateway", "--config", &p(&files.gateway_config), "--a", &a, "--b", &b, "--stats-json", &p(&files.gateway_stats), "--log", &p(&files.bus_log)]),
         &files.logs[2],
     )?;
     children::wait_listening(&mut gateway, &[(&a, ra), (&b, rb)], opts.patience)?;
     let rb = children::receivers(&b);
-    let mut controller = Daemon::spawn("controller", &opts.exe, &arg(&["controller", "--config", &p(&files.controller_config)]), &files.logs[1])?;
+    let mut controller = Daemon::spawn("controller", &exe, &arg(&["controller", "--config", &p(&files.controller_config)]), &files.logs[1])?;
     children::wait_listening(&mut controller, &[(&b, rb)], opts.patience)?;
     let ra = children::receivers(&a);
-    let mut plant = Daemon::spawn("plant", &opts.exe, &arg(&["plant", "--config", &p(&files.plant_config)]), &files.logs[0])?;
+    let mut plant = Daemon::spawn("plant", &exe, &arg(&["plant", "--config", &p(&files.plant_config)]), &files.logs[0])?;
     children::wait_listening(&mut plant, &[(&a, ra)], opts.patience)?;
     eprintln!(
         "dsmc demo: plant on {a}, gateway {a} <-> {b}, controller on {b} (started in {:.1} s); running {seconds} s ({periods} periods of h = {} ms)...",

@@ -28,8 +28,10 @@ use crate::common::{ChildGuard, TempVcan, candump, parse_log, project_dir, pytho
 /// The dsmc binary the daemons run from: `DSMC_BIN` if set (e.g. an
 /// optimised build: a debug build cannot hold a 30 ms loop in the emulated
 /// VM), else the one cargo built for these tests.
+/// Staged to tmpfs when it lives on the VM's 9p share (see `staged_exe`).
 fn dsmc_bin() -> PathBuf {
-    std::env::var_os("DSMC_BIN").map_or_else(crate::common::dsmc_bin, PathBuf::from)
+    let b = std::env::var_os("DSMC_BIN").map_or_else(crate::common::dsmc_bin, PathBuf::from);
+    demo::children::staged_exe(&b)
 }
 
 /// The daemons are timing-sensitive: one end-to-end loop at a time.
@@ -52,6 +54,8 @@ fn run_demo(a: &str, b: &str, out: &Path, seconds: f64, sets: &[&str]) -> DemoRe
     let mut o = DemoOptions::new(out, dsmc_bin());
     o.seconds = Some(seconds);
     o.no_plots = true;
+    // SCHED_FIFO in the VM (root): the daemons preempt candump and the tests.
+    o.rt = true;
     o.set = vec![format!("gateway.a={a:?}"), format!("gateway.b={b:?}")];
     o.set.extend(sets.iter().map(|s| s.to_string()));
     match demo::run(&o) {
@@ -281,12 +285,12 @@ fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
     let cfg = cfg.to_str().unwrap();
     let p = |n: &str| -> PathBuf { tmp.path().join(n) };
     let trace = p("plant.csv");
-    let gw = spawn(&["gateway", "--config", cfg, "--a", &a.name, "--b", &b.name], &p("gateway.log"));
+    let gw = spawn(&["gateway", "--config", cfg, "--a", &a.name, "--b", &b.name, "--rt"], &p("gateway.log"));
     std::thread::sleep(Duration::from_millis(300));
-    let ctl_cmd = ["controller", "--config", cfg, "--can", &b.name];
+    let ctl_cmd = ["controller", "--config", cfg, "--can", &b.name, "--rt"];
     let ctl = spawn(&ctl_cmd, &p("controller1.log"));
     std::thread::sleep(Duration::from_millis(300));
-    let plant = spawn(&["plant", "--config", cfg, "--can", &a.name, "--trace", trace.to_str().unwrap()], &p("plant.log"));
+    let plant = spawn(&["plant", "--config", cfg, "--can", &a.name, "--trace", trace.to_str().unwrap(), "--rt"], &p("plant.log"));
     // 1.5 s of closed loop, then SIGKILL: no safe command, the plant is on its own.
     let before = wait_rows(&trace, 50, "closed loop").len();
     drop(ctl);
@@ -328,7 +332,9 @@ fn e2e_dsmc_demo_cli_three_seconds() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
     let o = Command::new(dsmc_bin())
-        .args(["demo", "--seconds", "3", "--out", out.to_str().unwrap()])
+        // Plots are left out here: PNG rendering of a debug build takes minutes
+        // under emulation (tests/demo_figures.rs draws them on the host).
+        .args(["demo", "--seconds", "3", "--no-plots", "--rt", "--out", out.to_str().unwrap()])
         .args(["--set", &format!("gateway.a={:?}", a.name), "--set", &format!("gateway.b={:?}", b.name)])
         .stdin(Stdio::null())
         .output()
@@ -340,10 +346,6 @@ fn e2e_dsmc_demo_cli_three_seconds() {
     }
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
     assert_eq!(json["comparison"]["bus"]["stable"], true, "{stdout}");
-    for png in ["bus_response", "sim_response", "compare", "delays"] {
-        let b = std::fs::read(out.join(format!("plots/{png}.png"))).unwrap_or_default();
-        assert!(b.len() > 10_000 && b.starts_with(b"\x89PNG"), "plots/{png}.png missing or empty");
-    }
     for f in ["bus/plant_trace.csv", "bus/controller.csv", "bus/gateway_stats.json", "bus/bus.log", "sim/trace.csv", "summary.txt"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }

@@ -3,6 +3,7 @@
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
@@ -163,4 +164,53 @@ pub fn wait_listening(d: &mut Daemon, ifaces: &[(&str, Option<usize>)], timeout:
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+/// True if `p` lives on a 9p file system (how the qemu VM of scripts/vm-run
+/// sees the host tree). From /proc/self/mounts: statfs(2) on 9p reports the
+/// host's file system type.
+pub fn on_9p(p: &Path) -> bool {
+    let Ok(p) = std::fs::canonicalize(p) else { return false };
+    let Ok(mounts) = std::fs::read_to_string("/proc/self/mounts") else { return false };
+    let mut best: Option<(usize, bool)> = None;
+    for l in mounts.lines() {
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 3 {
+            continue;
+        }
+        // Mount points escape spaces as \040.
+        let mp = f[1].replace("\\040", " ");
+        if p.starts_with(&mp) && best.is_none_or(|(n, _)| mp.len() >= n) {
+            best = Some((mp.len(), f[2] == "9p"));
+        }
+    }
+    best.is_some_and(|(_, is9p)| is9p)
+}
+
+/// `exe`, or when it lives on 9p a copy of it in the temp directory (tmpfs
+/// in the VM), made once per process. Under emulation every page of a binary
+/// on 9p is fetched on first touch: daemons started from there fall behind
+/// their 30 ms period for seconds. Falls back to `exe` if the copy fails.
+pub fn staged_exe(exe: &Path) -> PathBuf {
+    static STAGED: OnceLock<PathBuf> = OnceLock::new();
+    if !on_9p(exe) {
+        return exe.to_path_buf();
+    }
+    STAGED
+        .get_or_init(|| {
+            let dir = std::env::temp_dir().join(format!("dsmc-demo-bin-{}", std::process::id()));
+            let dst = dir.join("dsmc");
+            let t = std::time::Instant::now();
+            match std::fs::create_dir_all(&dir).and_then(|_| std::fs::copy(exe, &dst)) {
+                Ok(_) => {
+                    tracing::info!("demo: {} is on 9p: running the daemons from a copy in {} (copied in {:.1} s)", exe.display(), dir.display(), t.elapsed().as_secs_f64());
+                    dst
+                }
+                Err(e) => {
+                    tracing::warn!("demo: cannot copy {} to {}: {e}; running it from 9p (slow start-up)", exe.display(), dir.display());
+                    exe.to_path_buf()
+                }
+            }
+        })
+        .clone()
 }
