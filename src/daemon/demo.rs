@@ -356,17 +356,18 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
 
     // Run until the plant has recorded the whole window.
     let deadline = Instant::now() + Duration::from_secs_f64(seconds) + opts.patience;
+    let mut rows = RowCounter::default();
     loop {
         for d in [&mut gateway, &mut controller, &mut plant] {
             d.check_running()?;
         }
-        if trace_rows(&files.plant_trace) > periods {
+        if rows.update(&files.plant_trace) > periods {
             break;
         }
         if Instant::now() >= deadline {
-            return Err(plant.failure(&format!("recorded only {} of {periods} periods in {seconds} s + {} s", trace_rows(&files.plant_trace), opts.patience.as_secs())));
+            return Err(plant.failure(&format!("recorded only {} of {periods} periods in {seconds} s + {} s", rows.rows(), opts.patience.as_secs())));
         }
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(50));
     }
     // Controller first: it sends its safe command, which must still cross the
     // gateway; then the plant holds and goes safe after hold_timeout_periods.
@@ -397,9 +398,36 @@ pub fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
     })
 }
 
-/// Number of complete data rows in a trace file written so far.
-fn trace_rows(p: &Path) -> usize {
-    std::fs::read(p).map(|b| b.iter().filter(|c| **c == b'\n').count().saturating_sub(1)).unwrap_or(0)
+/// Counts the complete data rows of a growing trace file, reading only what
+/// was appended since the last call (the file may be on a slow 9p share).
+#[derive(Default)]
+struct RowCounter {
+    file: Option<std::fs::File>,
+    lines: usize,
+}
+
+impl RowCounter {
+    fn update(&mut self, p: &Path) -> usize {
+        use std::io::Read;
+        if self.file.is_none() {
+            self.file = std::fs::File::open(p).ok();
+        }
+        if let Some(f) = self.file.as_mut() {
+            let mut buf = [0u8; 16384];
+            while let Ok(n) = f.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                self.lines += buf[..n].iter().filter(|c| **c == b'\n').count();
+            }
+        }
+        self.rows()
+    }
+
+    /// Data rows (lines after the header).
+    fn rows(&self) -> usize {
+        self.lines.saturating_sub(1)
+    }
 }
 
 /// Read what the daemons wrote, run the simulation, compare, plot.

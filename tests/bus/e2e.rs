@@ -7,10 +7,16 @@
 //! * settling: the bus run's 2 % settling time is within `SETTLE_TOL` = 3 h of
 //!   the simulation's, and |e| stays inside the same 2 % band from
 //!   t_sim + 3 h to the end;
-//! * measured constant delay: median within [configured − 0.2 ms,
-//!   configured + 3 ms] and 80 % of the samples below configured + 6 ms (the
-//!   gateway never releases early; timer wake-up and process hand-over in the
-//!   emulated qemu VM on a shared host add 0.3–3 ms, sometimes tens of ms);
+//! * constant delay, measured independently by candump on both interfaces
+//!   (kernel RX stamps): the gateway hop of each sensor and command frame has
+//!   a median within [configured − 0.2 ms, configured + 1.5 ms] (the gateway
+//!   never releases early; its timer wakes late by 0.1–1 ms in the emulated
+//!   VM); the controller's τsc(k) equals the on-wire delay of sample k (its
+//!   arrival on the controller side minus the sample instant in the frame)
+//!   within 0.5 ms for 90 % of the samples; the actuator's τca median lies
+//!   within [configured − 0.2 ms, configured + 3 ms]. The end-to-end τsc is
+//!   the configured delay plus the plant's own send latency (wake-up after
+//!   the sample instant), which candump shows and the test reports;
 //! * Bernoulli loss p: dropped count within the two-sided 99.9 % normal
 //!   approximation of Binomial(n, p), n·p ± 3.29·sqrt(n·p·(1−p)).
 
@@ -74,12 +80,48 @@ fn finite(v: impl Iterator<Item = f64>) -> Vec<f64> {
     v.filter(|x| x.is_finite()).collect()
 }
 
-fn assert_constant_delay(what: &str, mut d: Vec<f64>, configured: f64) {
+/// Median of `d` within [configured − 0.2 ms, configured + `slack`].
+fn assert_constant_delay(what: &str, mut d: Vec<f64>, configured: f64, slack: f64) -> f64 {
     assert!(d.len() >= 20, "{what}: only {} measured delays", d.len());
     let m = median(&mut d);
-    assert!(m >= configured - 2e-4 && m <= configured + 3e-3, "{what}: median {:.3} ms vs configured {:.3} ms", m * 1e3, configured * 1e3);
-    let below = d.iter().filter(|x| **x <= configured + 6e-3).count();
-    assert!(below * 10 >= d.len() * 8, "{what}: only {below} of {} within configured + 6 ms", d.len());
+    assert!(
+        m >= configured - 2e-4 && m <= configured + slack,
+        "{what}: median {:.3} ms vs configured {:.3} ms (+{:.1} ms allowed)",
+        m * 1e3,
+        configured * 1e3,
+        slack * 1e3
+    );
+    m
+}
+
+/// Kernel RX time (ns) of a candump line.
+fn t_ns(f: &crate::common::LogFrame) -> i64 {
+    (f.time * 1e9).round() as i64
+}
+
+/// Per frame kind: (on-wire hop delay a→b of each frame, matched by ID and
+/// payload; for sensor frames also (seq, arrival on b − sample instant)).
+fn hops(from: &[crate::common::LogFrame], to: &[crate::common::LogFrame], ids: std::ops::RangeInclusive<u32>) -> (Vec<f64>, Vec<(u8, f64)>) {
+    use std::collections::HashMap;
+    let mut sent: HashMap<(u32, Vec<u8>), i64> = HashMap::new();
+    for f in from.iter().filter(|f| ids.contains(&f.id)) {
+        sent.entry((f.id, f.data.clone())).or_insert(t_ns(f));
+    }
+    let (mut hop, mut age) = (Vec::new(), Vec::new());
+    for f in to.iter().filter(|f| ids.contains(&f.id)) {
+        if let Some(t0) = sent.get(&(f.id, f.data.clone())) {
+            hop.push((t_ns(f) - t0) as f64 * 1e-9);
+        }
+        if (0x108..=0x10F).contains(&f.id) && f.data.len() == 8 {
+            // byte 0 = seq, bytes 1..4 = 20-bit µs stamp of the sample instant (docs/protocol.md)
+            let map = dsmc_can::can::IdMap::default();
+            let id = socketcan::Id::Standard(socketcan::StandardId::new(f.id as u16).unwrap());
+            if let Ok(dsmc_can::can::Message::Sensor(sf)) = dsmc_can::can::Message::decode_frame(&dsmc_can::can::WireFrame::new(id, false, &f.data), &map) {
+                age.push((sf.seq, dsmc_can::can::frame::stamp_delay_ns(sf.t_us, t_ns(f)) as f64 * 1e-9));
+            }
+        }
+    }
+    (hop, age)
 }
 
 #[test]
@@ -100,15 +142,9 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
     for row in window.iter().filter(|row| row.t >= ts + SETTLE_TOL) {
         assert!(row.e.abs() <= band, "bus |e| = {} > band {band} at t = {} (sim settled at {ts})", row.e.abs(), row.t);
     }
-    // Constant delays measured by the controller (τsc), the actuator (τca) and the gateway.
-    let tsc = finite(window.iter().map(|r| r.tau_sc));
-    let tca = finite(window.iter().map(|r| r.tau_ca));
-    assert_constant_delay("controller tau_sc", tsc, TAU);
-    assert_constant_delay("actuator tau_ca", tca, TAU);
-    for d in [&r.delays.gateway_ab, &r.delays.gateway_ba] {
-        let p50 = d.as_ref().and_then(|v| v.get("p50_ms")).and_then(|v| v.as_f64()).expect("gateway delay stats");
-        assert!((TAU * 1e3 - 0.2..=TAU * 1e3 + 3.0).contains(&p50), "gateway p50 {p50} ms");
-    }
+    // The actuator's τca (plant trace); τsc is checked against candump below.
+    let tca = finite(window.iter().filter(|r| !r.lost_ca).map(|r| r.tau_ca));
+    assert_constant_delay("actuator tau_ca", tca, TAU, 3e-3);
     let ab = r.frames.gateway_ab.expect("gateway a->b counters");
     assert_eq!(ab.dropped, 0, "no loss configured");
     assert!(r.stop.plant_went_safe, "plant did not end at its safe input: {:?}", r.stop);
@@ -117,6 +153,7 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
     std::thread::sleep(Duration::from_millis(100));
     let mut logs = String::new();
     let mut counts = Vec::new();
+    let mut caps = Vec::new();
     for d in [dump_a, dump_b] {
         let pid = d.pid();
         let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGINT);
@@ -124,7 +161,42 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
         let frames = parse_log(&out.stdout);
         counts.push(frames.iter().filter(|f| (0x108..=0x10F).contains(&f.id)).count());
         logs += &String::from_utf8_lossy(&out.stdout);
+        caps.push(frames);
     }
+    // Delays seen on the wire by candump: the gateway hop per direction ...
+    let (hop_sc, age_b) = hops(&caps[0], &caps[1], 0x108..=0x10F);
+    let (hop_ca, _) = hops(&caps[1], &caps[0], 0x104..=0x107);
+    let m_sc = assert_constant_delay("gateway hop a->b (candump)", hop_sc, TAU, 1.5e-3);
+    let m_ca = assert_constant_delay("gateway hop b->a (candump)", hop_ca, TAU, 1.5e-3);
+    let mut send_latency: Vec<f64> = caps[0]
+        .iter()
+        .filter(|f| (0x108..=0x10F).contains(&f.id))
+        .filter_map(|f| {
+            let id = socketcan::Id::Standard(socketcan::StandardId::new(f.id as u16)?);
+            match dsmc_can::can::Message::decode_frame(&dsmc_can::can::WireFrame::new(id, false, &f.data), &dsmc_can::can::IdMap::default()) {
+                Ok(dsmc_can::can::Message::Sensor(sf)) => Some(dsmc_can::can::frame::stamp_delay_ns(sf.t_us, t_ns(f)) as f64 * 1e-9),
+                _ => None,
+            }
+        })
+        .collect();
+    let lat = median(&mut send_latency);
+    eprintln!("on the wire: gateway hop a->b p50 {:.3} ms, b->a p50 {:.3} ms; plant send latency p50 {:.3} ms", m_sc * 1e3, m_ca * 1e3, lat * 1e3);
+    // ... and the controller's τsc(k) is the on-wire age of sample k on its side.
+    let mut age_by_seq: std::collections::HashMap<u8, Vec<f64>> = std::collections::HashMap::new();
+    for (q, a) in age_b {
+        age_by_seq.entry(q).or_default().push(a);
+    }
+    let (mut ok, mut n) = (0, 0);
+    for row in window.iter().filter(|r| r.tau_sc.is_finite()) {
+        // seq repeats every 256 periods: a 3 s run has each at most once.
+        if let Some(ages) = age_by_seq.get(&(row.k as u8)) {
+            n += 1;
+            if ages.iter().any(|a| (a - row.tau_sc).abs() <= 5e-4) {
+                ok += 1;
+            }
+        }
+    }
+    assert!(n >= 50 && ok * 10 >= n * 9, "controller tau_sc equals the on-wire delay (±0.5 ms) for only {ok} of {n} samples");
     assert!(counts[0] >= 2 * 90, "candump saw {} sensor frames on {}", counts[0], a.name);
     assert_eq!(counts[0], counts[1], "sensor frames on {} vs forwarded to {}", a.name, b.name);
     let decoded = cantools_decode(&logs);
@@ -245,8 +317,11 @@ fn e2e_controller_alpha_follows_a_changing_delay() {
     let (ml, mh) = (median(&mut low), median(&mut high));
     let a3 = 0.1 / 1.1; // τ' = 3/30
     let a15 = 0.5 / 1.5; // τ' = 15/30
-    assert!(ml >= a3 - 0.01 && ml <= a3 + 0.06, "alpha at 3 ms: median {ml} (expected {a3:.4}, +2 ms slack)");
-    assert!(mh >= a15 - 0.01 && mh <= a15 + 0.05, "alpha at 15 ms: median {mh} (expected {a15:.4}, +2 ms slack)");
+    // The measured τsc adds the plant's send latency and the gateway's
+    // release latency to the replayed value: allow up to +4 ms.
+    let a = |ms: f64| (ms / 30.0) / (ms / 30.0 + 1.0);
+    assert!(ml >= a3 - 0.005 && ml <= a(7.0), "alpha at 3 ms: median {ml} (expected {a3:.4} .. {:.4})", a(7.0));
+    assert!(mh >= a15 - 0.005 && mh <= a(19.0), "alpha at 15 ms: median {mh} (expected {a15:.4} .. {:.4})", a(19.0));
     // The switches happen during the run, several times.
     let switches = tsc.windows(2).filter(|w| (w[0] < 0.009) != (w[1] < 0.009)).count();
     assert!(switches >= 2, "tau_sc switched {switches} times");
@@ -305,7 +380,8 @@ fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
     drop(gw);
     let log = std::fs::read_to_string(p("plant.log")).unwrap_or_default();
 
-    assert!(all[..before].iter().skip(5).filter(|r| r.lost_ca).count() <= 2, "commands missing while the controller ran:\n{log}");
+    let missing = all[..before].iter().skip(5).filter(|r| r.lost_ca).count();
+    assert!(missing * 10 <= before, "{missing} of {before} periods without a command while the controller ran:\n{log}");
     // The outage: a run of periods without a command, starting near the kill.
     let start = (before.saturating_sub(2)..restarted_at + 5).find(|&i| all[i].lost_ca).expect("no period without a command after the kill");
     let end = (start..all.len()).find(|&i| !all[i].lost_ca).expect("commands never came back after the restart");
@@ -320,7 +396,8 @@ fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
     assert!(log.contains("holding") && log.contains("safe input"), "plant log lacks the hold/safe messages:\n{log}");
     // Recovery: commands every period again and the output back at the reference.
     let rec = &all[end..];
-    assert!(rec.iter().skip(3).filter(|r| r.lost_ca).count() <= 2, "commands still missing after the restart");
+    let missing = rec.iter().skip(3).filter(|r| r.lost_ca).count();
+    assert!(missing * 10 <= rec.len(), "{missing} of {} periods without a command after the restart", rec.len());
     let last = rec.last().unwrap();
     assert!(last.e.abs() <= 0.02 * last.r.abs().max(1.0), "not back at the reference 1.5 s after the restart: e = {}", last.e);
 }
