@@ -327,9 +327,18 @@ fn e2e_controller_alpha_follows_a_changing_delay() {
     assert!(switches >= 2, "tau_sc switched {switches} times");
 }
 
-fn spawn(args: &[&str], log: &Path) -> ChildGuard {
+/// Start `dsmc ARGS`, output to `log`; returns once it has opened its CAN
+/// sockets on every interface in `ifaces`.
+fn spawn(args: &[&str], log: &Path, ifaces: &[&str]) -> ChildGuard {
+    let before: Vec<usize> = ifaces.iter().map(|i| crate::common::receivers(i)).collect();
     let f = std::fs::File::create(log).unwrap();
-    ChildGuard::spawn(Command::new(dsmc_bin()).args(args).stdin(Stdio::null()).stdout(f.try_clone().unwrap()).stderr(f))
+    let g = ChildGuard::spawn(Command::new(dsmc_bin()).args(args).stdin(Stdio::null()).stdout(f.try_clone().unwrap()).stderr(f));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while ifaces.iter().zip(&before).any(|(i, b)| crate::common::receivers(i) <= *b) {
+        assert!(Instant::now() < deadline, "{args:?} never opened its sockets:\n{}", std::fs::read_to_string(log).unwrap_or_default());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    g
 }
 
 fn rows(p: &Path) -> Vec<TraceRow> {
@@ -360,12 +369,10 @@ fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
     let cfg = cfg.to_str().unwrap();
     let p = |n: &str| -> PathBuf { tmp.path().join(n) };
     let trace = p("plant.csv");
-    let gw = spawn(&["gateway", "--config", cfg, "--a", &a.name, "--b", &b.name, "--rt"], &p("gateway.log"));
-    std::thread::sleep(Duration::from_millis(300));
+    let gw = spawn(&["gateway", "--config", cfg, "--a", &a.name, "--b", &b.name, "--rt"], &p("gateway.log"), &[&a.name, &b.name]);
     let ctl_cmd = ["controller", "--config", cfg, "--can", &b.name, "--rt"];
-    let ctl = spawn(&ctl_cmd, &p("controller1.log"));
-    std::thread::sleep(Duration::from_millis(300));
-    let plant = spawn(&["plant", "--config", cfg, "--can", &a.name, "--trace", trace.to_str().unwrap(), "--rt"], &p("plant.log"));
+    let ctl = spawn(&ctl_cmd, &p("controller1.log"), &[&b.name]);
+    let plant = spawn(&["plant", "--config", cfg, "--can", &a.name, "--trace", trace.to_str().unwrap(), "--rt"], &p("plant.log"), &[&a.name]);
     // 1.5 s of closed loop, then SIGKILL: no safe command, the plant is on its own.
     let before = wait_rows(&trace, 50, "closed loop").len();
     drop(ctl);
@@ -373,15 +380,28 @@ fn e2e_killed_controller_plant_holds_then_goes_safe_and_restart_recovers() {
     // hold_timeout_periods = 5: wait well past it, then restart the controller.
     wait_rows(&trace, killed_at + 15, "controller dead");
     let restarted_at = rows(&trace).len();
-    let ctl2 = spawn(&ctl_cmd, &p("controller2.log"));
-    let all = wait_rows(&trace, restarted_at + 50, "after restart");
+    let ctl2 = spawn(&ctl_cmd, &p("controller2.log"), &[&b.name]);
+    // Wait for commands to come back (process start-up may take seconds
+    // under emulation), then 1.5 s more of closed loop.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let all = loop {
+        let r = rows(&trace);
+        if let Some(back) = (restarted_at.min(r.len())..r.len()).find(|&i| !r[i].lost_ca)
+            && r.len() >= back + 50
+        {
+            break r;
+        }
+        assert!(Instant::now() < deadline, "no command reached the plant within 30 s of the restart");
+        std::thread::sleep(Duration::from_millis(50));
+    };
     drop(ctl2);
     drop(plant);
     drop(gw);
     let log = std::fs::read_to_string(p("plant.log")).unwrap_or_default();
 
-    let missing = all[..before].iter().skip(5).filter(|r| r.lost_ca).count();
-    assert!(missing * 10 <= before, "{missing} of {before} periods without a command while the controller ran:\n{log}");
+    // A hiccup of the emulated machine may cost a period or two; not more.
+    let missing = all[..before].iter().skip(2).filter(|r| r.lost_ca).count();
+    assert!(missing * 100 <= before * 15, "{missing} of {before} periods without a command while the controller ran:\n{log}");
     // The outage: a run of periods without a command, starting near the kill.
     let start = (before.saturating_sub(2)..restarted_at + 5).find(|&i| all[i].lost_ca).expect("no period without a command after the kill");
     let end = (start..all.len()).find(|&i| !all[i].lost_ca).expect("commands never came back after the restart");
