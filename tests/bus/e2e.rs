@@ -318,10 +318,12 @@ fn e2e_controller_alpha_follows_a_changing_delay() {
     let a3 = 0.1 / 1.1; // τ' = 3/30
     let a15 = 0.5 / 1.5; // τ' = 15/30
     // The measured τsc adds the plant's send latency and the gateway's
-    // release latency to the replayed value: allow up to +4 ms.
+    // release latency (1–4 ms in the emulated VM) to the replayed value:
+    // allow up to +6 ms, and the two levels must stay well apart.
     let a = |ms: f64| (ms / 30.0) / (ms / 30.0 + 1.0);
-    assert!(ml >= a3 - 0.005 && ml <= a(7.0), "alpha at 3 ms: median {ml} (expected {a3:.4} .. {:.4})", a(7.0));
-    assert!(mh >= a15 - 0.005 && mh <= a(19.0), "alpha at 15 ms: median {mh} (expected {a15:.4} .. {:.4})", a(19.0));
+    assert!(ml >= a3 - 0.005 && ml <= a(9.0), "alpha at 3 ms: median {ml} (expected {a3:.4} .. {:.4})", a(9.0));
+    assert!(mh >= a15 - 0.005 && mh <= a(21.0), "alpha at 15 ms: median {mh} (expected {a15:.4} .. {:.4})", a(21.0));
+    assert!(mh - ml >= 0.15, "alpha levels {ml:.4} and {mh:.4} too close (expected a step of {:.4})", a15 - a3);
     // The switches happen during the run, several times.
     let switches = tsc.windows(2).filter(|w| (w[0] < 0.009) != (w[1] < 0.009)).count();
     assert!(switches >= 2, "tau_sc switched {switches} times");
