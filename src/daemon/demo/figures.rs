@@ -48,11 +48,15 @@ pub fn write_compare(path: &Path, title: &str, bus: &[TraceRow], sim: &[TraceRow
     if !tk.is_empty() {
         d = d.with(Series::line("dy", tk, dy).color(GREEN));
     }
-    let zoom_end = (20.0 * (tb.get(1).copied().unwrap_or(0.03) - tb.first().copied().unwrap_or(0.0))).max(0.1);
+    // Magnify the transient: from just before the reference first changes
+    // (or the start) over the next 20 periods.
+    let h = (tb.get(1).copied().unwrap_or(0.03) - tb.first().copied().unwrap_or(0.0)).max(1e-6);
+    let t_step = bus.windows(2).find(|w| w[1].r != w[0].r).map_or(0.0, |w| w[1].t);
+    let (z0, z1) = ((t_step - 2.0 * h).max(0.0), t_step + 20.0 * h);
     let fig = TimeSeriesFigure::new(title)
-        .panel(y.zoom(0.0, zoom_end))
-        .panel(s.zoom(0.0, zoom_end))
-        .panel(u.zoom(0.0, zoom_end))
+        .panel(y.zoom(z0, z1))
+        .panel(s.zoom(z0, z1))
+        .panel(u.zoom(z0, z1))
         .panel(d)
         .size(1400, 1400);
     let p = path.to_path_buf();
