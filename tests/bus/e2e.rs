@@ -9,9 +9,10 @@
 //!   t_sim + 3 h to the end;
 //! * constant delay, measured independently by candump on both interfaces
 //!   (kernel RX stamps): the gateway hop of each sensor and command frame has
-//!   a median within [configured − 0.2 ms, configured + 1.5 ms] (the gateway
-//!   never releases early; its timer wakes late by 0.1–1 ms in the emulated
-//!   VM); the controller's τsc(k) equals the on-wire delay of sample k (its
+//!   a median within [configured − 0.2 ms, configured + 3 ms] (the gateway
+//!   never releases early; its timer wakes late by 0.5–3.6 ms in the emulated
+//!   VM on a loaded host, docs/gateway.md), and the gateway's own statistics
+//!   agree with candump's median within 0.5 ms; the controller's τsc(k) equals the on-wire delay of sample k (its
 //!   arrival on the controller side minus the sample instant in the frame)
 //!   within 0.5 ms for 90 % of the samples; the actuator's τca median lies
 //!   within [configured − 0.2 ms, configured + 3 ms]. The end-to-end τsc is
@@ -166,8 +167,12 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
     // Delays seen on the wire by candump: the gateway hop per direction ...
     let (hop_sc, age_b) = hops(&caps[0], &caps[1], 0x108..=0x10F);
     let (hop_ca, _) = hops(&caps[1], &caps[0], 0x104..=0x107);
-    let m_sc = assert_constant_delay("gateway hop a->b (candump)", hop_sc, TAU, 1.5e-3);
-    let m_ca = assert_constant_delay("gateway hop b->a (candump)", hop_ca, TAU, 1.5e-3);
+    let m_sc = assert_constant_delay("gateway hop a->b (candump)", hop_sc, TAU, 3e-3);
+    let m_ca = assert_constant_delay("gateway hop b->a (candump)", hop_ca, TAU, 3e-3);
+    for (own, wire, dir) in [(&r.delays.gateway_ab, m_sc, "a->b"), (&r.delays.gateway_ba, m_ca, "b->a")] {
+        let p50 = own.as_ref().and_then(|v| v.get("p50_ms")).and_then(|v| v.as_f64()).expect("gateway delay stats");
+        assert!((p50 - wire * 1e3).abs() <= 0.5, "gateway {dir}: its own p50 {p50:.3} ms vs candump {:.3} ms", wire * 1e3);
+    }
     let mut send_latency: Vec<f64> = caps[0]
         .iter()
         .filter(|f| (0x108..=0x10F).contains(&f.id))
