@@ -340,3 +340,22 @@ fn samples_returning_on_the_same_grid_keep_their_period_number() {
     let last = out.last().expect("step");
     assert_eq!((last.k, last.kind, last.mode), (12, StepKind::Sample, CtlMode::Running), "{out:?}");
 }
+
+#[test]
+fn a_late_sample_in_fail_safe_does_not_throw_the_period_count_ahead() {
+    // A slow controller in fail-safe: it decided period 9 (at "now" = t10) before
+    // reading sample 9, which the kernel had received 15 ms after its stamp. The
+    // packet is late, not a restarted sensor, so the loop must resume on the same
+    // grid with sample 10, not ~250 periods ahead.
+    let mut h = Harness::new(&bart());
+    for k in 0..3 {
+        h.sample(k, [0.5, 0.5], 1_000_000);
+    }
+    let st = h.until(t_k(10) + 1);
+    assert_eq!(st.last().map(|s| (s.k, s.kind)), Some((9, StepKind::FailSafe)));
+    let late = h.sample(9, [0.5, 0.5], H_NS / 2);
+    assert!(late.iter().all(|s| s.k <= 10), "late sample 9 moved the period count: {late:?}");
+    let out = h.sample(10, [0.5, 0.5], 1_000_000);
+    let last = out.last().expect("step");
+    assert_eq!((last.k, last.kind, last.mode), (10, StepKind::Sample, CtlMode::Running), "{out:?}");
+}

@@ -408,6 +408,15 @@ impl ControllerCore {
             && let Some(l) = self.last_decided
             && on_grid <= l
         {
+            // The same sensor, only late: its counter agrees with its stamp's
+            // period on the grid. Keep that k (the caller counts it as late);
+            // jumping ahead would lose the grid for good.
+            if let Some((k0, t0)) = self.base {
+                let k_time = k0 as i64 + ((stamp_ns - t0) as f64 / self.h_ns as f64).round() as i64;
+                if (on_grid as i64 - k_time).abs() <= 2 {
+                    return on_grid;
+                }
+            }
             // A restarted sensor (new counter, new grid): the packet is fresh
             // (checked by the caller), so it is the next period with its counter.
             return l + 1 + u64::from(seq.wrapping_sub((l + 1) as u8));
@@ -868,6 +877,9 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let mut last_state = NodeState::Init;
     let mut cmd_seq = 0u8;
     let tx_failed = std::cell::Cell::new(0u64);
+    // Deadline steps superseded in the same pass (the controller fell behind):
+    // the law steps for each, only the newest command goes on the bus.
+    let superseded = std::cell::Cell::new(0u64);
     let start = MonoTime::now();
     let end = opts.duration.map(|d| start.plus(d));
     let mut timer = PeriodicTimer::starting_at(start.plus(Duration::from_nanos(h_ns)), Duration::from_nanos(h_ns))?;
@@ -878,8 +890,16 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                         log: &mut BusLog,
                         csv: &mut Option<StepLog<LineWriter<std::fs::File>>>,
                         rejects: &RejectCounts,
-                        st: &Step|
+                        st: &Step,
+                        transmit: bool|
      -> anyhow::Result<()> {
+        if !transmit {
+            superseded.set(superseded.get() + 1);
+            if let Some(w) = csv.as_mut() {
+                w.write(st, f64::NAN, cmd_seq, &core.stats(), rejects.total()).context("writing --log-csv")?;
+            }
+            return Ok(());
+        }
         let t_ns = can::now_realtime_ns();
         let cmd = CommandFrame { seq: cmd_seq, index: 0, sample_ref: (st.k as u8) & 0x0F, t_us: can::stamp_us(t_ns), u: st.u as f32 };
         let mut compute_us = f64::NAN;
@@ -916,19 +936,25 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                     csv: &mut Option<StepLog<LineWriter<std::fs::File>>>,
                     rejects: &mut RejectCounts,
                     warn: &mut RateLimit,
-                    send_cmd: &mut dyn FnMut(&mut ControllerCore, &mut BusLog, &mut Option<StepLog<LineWriter<std::fs::File>>>, &RejectCounts, &Step) -> anyhow::Result<()>,
+                    send_cmd: &mut dyn FnMut(&mut ControllerCore, &mut BusLog, &mut Option<StepLog<LineWriter<std::fs::File>>>, &RejectCounts, &Step, bool) -> anyhow::Result<()>,
                     ev: RxEvent|
      -> anyhow::Result<()> {
         match ev {
             RxEvent::Frame(rx) => {
                 log.rx(&RxEvent::Frame(rx));
+                let mut due = None;
                 while let Some(st) = core.poll_deadline(rx.t_rx_ns) {
-                    send_cmd(core, log, csv, rejects, &st)?;
+                    if let Some(prev) = due.replace(st) {
+                        send_cmd(core, log, csv, rejects, &prev, false)?;
+                    }
+                }
+                if let Some(st) = due {
+                    send_cmd(core, log, csv, rejects, &st, true)?;
                 }
                 match Message::decode_frame(&rx.frame, &map) {
                     Ok(msg) => {
                         for st in core.on_message(&msg, rx.t_rx_ns, rejects).into_iter().flatten() {
-                            send_cmd(core, log, csv, rejects, &st)?;
+                            send_cmd(core, log, csv, rejects, &st, true)?;
                         }
                     }
                     Err(e) => {
@@ -962,8 +988,14 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 on_event(&mut core, &mut log, &mut csv, &mut rejects, &mut warn, &mut send_cmd, ev)?;
             }
             let now_ns = can::now_realtime_ns();
+            let mut due = None;
             while let Some(st) = core.poll_deadline(now_ns) {
-                send_cmd(&mut core, &mut log, &mut csv, &rejects, &st)?;
+                if let Some(prev) = due.replace(st) {
+                    send_cmd(&mut core, &mut log, &mut csv, &rejects, &prev, false)?;
+                }
+            }
+            if let Some(st) = due {
+                send_cmd(&mut core, &mut log, &mut csv, &rejects, &st, true)?;
             }
             if ticking && MonoTime::now() >= timer.deadline(timer.next_k()) {
                 let tick = timer.wait()?;
@@ -982,7 +1014,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                     sync_counter = sync_counter.wrapping_add(1);
                 }
                 if let Some(st) = core.on_tick(can::now_realtime_ns()) {
-                    send_cmd(&mut core, &mut log, &mut csv, &rejects, &st)?;
+                    send_cmd(&mut core, &mut log, &mut csv, &rejects, &st, true)?;
                 }
                 let _ = tick;
             }
@@ -1054,7 +1086,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     }
     log.flush();
     tracing::info!(
-        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {}, lost {}); fail-safe entries {}, recoveries {}; law errors {}; rejected frames {} ({}); tx failures {}",
+        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {}, lost {}); fail-safe entries {}, recoveries {}; law errors {}; rejected frames {} ({}); tx failures {}; missed deadlines whose command was superseded {}",
         s.commands,
         s.samples_complete,
         s.samples_partial,
@@ -1070,7 +1102,8 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         s.law_errors,
         rejects.total(),
         rejects.summary(),
-        tx_failed.get()
+        tx_failed.get(),
+        superseded.get()
     );
     result.map(|_| s)
 }
