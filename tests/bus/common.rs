@@ -272,9 +272,13 @@ pub fn parse_log(out: &[u8]) -> Vec<LogFrame> {
         .collect()
 }
 
-/// Path of the `dsmc` binary built for these tests.
+/// The `dsmc` binary the tests run: `DSMC_BIN` if set (e.g. an optimised
+/// build), else the one cargo built for these tests; staged to tmpfs when it
+/// lives on the VM's 9p share, where every exec re-reads ~100 MB slowly
+/// (`daemon::demo::children::staged_exe`).
 pub fn dsmc_bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_dsmc"))
+    let b = std::env::var_os("DSMC_BIN").map_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_dsmc")), PathBuf::from);
+    dsmc_can::daemon::demo::children::staged_exe(&b)
 }
 
 /// The Python 3 used as an independent peer (`DSMC_PYTHON` or `python3`).

@@ -55,20 +55,6 @@ heartbeat = 0.05
     )
 }
 
-/// The dsmc binary, copied once to the temp dir: in the VM the project tree
-/// is a 9p share and every exec of the ~100 MB debug binary re-reads it
-/// (seconds per start under emulation); /tmp there is tmpfs.
-fn fast_dsmc() -> PathBuf {
-    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    BIN.get_or_init(|| {
-        let dst = std::env::temp_dir().join(format!("dsmc-bus-{}", std::process::id()));
-        match std::fs::copy(dsmc_bin(), &dst) {
-            Ok(_) => dst,
-            Err(_) => dsmc_bin(),
-        }
-    })
-    .clone()
-}
 
 struct Run {
     dir: tempfile::TempDir,
@@ -95,7 +81,7 @@ impl Run {
         let before = receivers(self.iface());
         let err = std::fs::File::create(self.path(&format!("{name}.err"))).expect("stderr file");
         let g = ChildGuard::spawn(
-            Command::new(fast_dsmc())
+            Command::new(dsmc_bin())
                 .arg(what)
                 .arg("--config")
                 .arg(&self.config)
@@ -473,7 +459,7 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
 fn missing_interface_exits_3() {
     let run = Run::new("");
     for what in ["plant", "controller"] {
-        let out = Command::new(fast_dsmc())
+        let out = Command::new(dsmc_bin())
             .arg(what)
             .arg("--config")
             .arg(&run.config)

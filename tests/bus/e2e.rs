@@ -30,16 +30,8 @@ use std::time::{Duration, Instant};
 use dsmc_can::daemon::demo::{self, DemoOptions, DemoReport};
 use dsmc_can::sim::trace::{TraceRow, read_trace};
 
-use crate::common::{ChildGuard, TempVcan, candump, parse_log, project_dir, python3};
+use crate::common::{ChildGuard, TempVcan, candump, dsmc_bin, parse_log, project_dir, python3};
 
-/// The dsmc binary the daemons run from: `DSMC_BIN` if set (e.g. an
-/// optimised build: a debug build cannot hold a 30 ms loop in the emulated
-/// VM), else the one cargo built for these tests.
-/// Staged to tmpfs when it lives on the VM's 9p share (see `staged_exe`).
-fn dsmc_bin() -> PathBuf {
-    let b = std::env::var_os("DSMC_BIN").map_or_else(crate::common::dsmc_bin, PathBuf::from);
-    demo::children::staged_exe(&b)
-}
 
 /// The daemons are timing-sensitive: one end-to-end loop at a time.
 static ONE_LOOP: Mutex<()> = Mutex::new(());
