@@ -317,7 +317,6 @@ pub const MAX_CHUNKS: f64 = 1e6;
 #[derive(Debug, Clone)]
 pub struct Propagator {
     n: usize,
-    m: usize,
     delta: f64,
     max_dt: f64,
     /// Top n rows of M, row-major n × m.
@@ -377,7 +376,6 @@ impl Propagator {
         }
         Ok(Self {
             n,
-            m,
             delta,
             max_dt,
             generator,
@@ -440,22 +438,43 @@ impl Propagator {
         Ok(out)
     }
 
+    /// One table lookup plus a Taylor correction. Dispatches on n so that every
+    /// loop and copy has a compile-time length (the runtime-length version spent
+    /// ~30 % of its time in loop overhead and memcpy calls; docs/performance.md).
     #[inline]
     fn chunk(&self, x: &mut [f64], u: f64, d: f64, dt: f64) {
-        let (n, m) = (self.n, self.m);
-        let k = ((dt / self.delta).round() as usize).min(self.table.len() / (n * m) - 1);
+        match self.n {
+            1 => self.chunk_n::<1>(x, u, d, dt),
+            2 => self.chunk_n::<2>(x, u, d, dt),
+            3 => self.chunk_n::<3>(x, u, d, dt),
+            4 => self.chunk_n::<4>(x, u, d, dt),
+            5 => self.chunk_n::<5>(x, u, d, dt),
+            6 => self.chunk_n::<6>(x, u, d, dt),
+            7 => self.chunk_n::<7>(x, u, d, dt),
+            _ => self.chunk_n::<MAX_STATES>(x, u, d, dt),
+        }
+    }
+
+    #[inline(always)]
+    fn chunk_n<const N: usize>(&self, x: &mut [f64], u: f64, d: f64, dt: f64) {
+        let m = N + 2;
+        let x: &mut [f64; N] = match x.try_into() {
+            Ok(x) => x,
+            Err(_) => unreachable!("advance checked x.len() == n"),
+        };
+        let k = ((dt / self.delta).round() as usize).min(self.table.len() / (N * m) - 1);
         let eps = dt - k as f64 * self.delta;
         // z = [x; u; d]; v ← z + (ε/j) M v for j = p..1 (Horner for exp(Mε) z).
         let mut z = [0.0; MAX_AUG];
-        z[..n].copy_from_slice(x);
-        z[n] = u;
-        z[n + 1] = d;
+        z[..N].copy_from_slice(x);
+        z[N] = u;
+        z[N + 1] = d;
         let mut v = z;
         if eps != 0.0 {
             for j in (1..=self.terms).rev() {
                 let c = eps / j as f64;
-                let mut w = [0.0; MAX_STATES];
-                for (i, wi) in w.iter_mut().enumerate().take(n) {
+                let mut w = [0.0; N];
+                for (i, wi) in w.iter_mut().enumerate() {
                     let row = &self.generator[i];
                     let mut acc = 0.0;
                     for l in 0..m {
@@ -463,10 +482,10 @@ impl Propagator {
                     }
                     *wi = z[i] + c * acc;
                 }
-                v[..n].copy_from_slice(&w[..n]);
+                v[..N].copy_from_slice(&w);
             }
         }
-        let block = &self.table[k * n * m..(k + 1) * n * m];
+        let block = &self.table[k * N * m..(k + 1) * N * m];
         for (i, xi) in x.iter_mut().enumerate() {
             let row = &block[i * m..(i + 1) * m];
             let mut acc = 0.0;
