@@ -10,6 +10,7 @@
 //!
 //! The protocol is documented in docs/protocol.md.
 
+pub mod auth;
 pub mod dump;
 pub mod frame;
 pub mod ids;
