@@ -260,7 +260,7 @@ fn auth_key_file_content_checked() {
     assert!(auth().verify(&f, &map(), NOW_NS).is_ok());
     // Too short (128-bit key in hex), too long, not hex, all zero, empty.
     let cases: [(&str, Vec<u8>); 5] = [
-        ("short", KEY_HEX[..32].as_bytes().to_vec()),
+        ("short", KEY_HEX.as_bytes()[..32].to_vec()),
         ("long", format!("{KEY_HEX}00").into_bytes()),
         ("nothex", "zz".repeat(32).into_bytes()),
         ("zero", "00".repeat(32).into_bytes()),
