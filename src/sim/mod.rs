@@ -17,3 +17,5 @@ pub mod summary;
 pub mod bench;
 
 pub use bench::bench_throughput;
+pub mod reproduce;
+pub mod sweep;
