@@ -291,9 +291,9 @@ impl Default for Gateway {
 pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> Result<(), ConfigError> {
     // The daemons use 11-bit identifiers (IdMap::new), classic or FD alike.
     let max = MAX_STD_ID;
-    if can.interface.is_empty() {
-        return Err(ConfigError::range("can.interface", "\"\"", "a non-empty interface name"));
-    }
+    check_ifname("can.interface", &can.interface)?;
+    check_ifname("gateway.a", &gw.a)?;
+    check_ifname("gateway.b", &gw.b)?;
     if can.base_id > max.saturating_sub(LOOP_ID_BLOCK - 1) {
         return Err(ConfigError::range(
             "can.base_id",
@@ -351,6 +351,20 @@ pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> 
         }
     }
     Ok(())
+}
+
+/// A Linux interface name: 1..=15 bytes (IFNAMSIZ - 1), no '/', ':' or
+/// whitespace, not "." or ".." (what `ip link` accepts). (Added by robust.)
+fn check_ifname(key: &str, name: &str) -> Result<(), ConfigError> {
+    let ok = !name.is_empty()
+        && name.len() <= 15
+        && name != "."
+        && name != ".."
+        && !name.chars().any(|c| c == '/' || c == ':' || c.is_whitespace() || c.is_control());
+    if ok {
+        return Ok(());
+    }
+    Err(ConfigError::range(key, format!("{name:?}"), "a Linux interface name: 1 ..= 15 bytes, no '/', ':' or whitespace"))
 }
 
 fn dir_overlap(a: Direction, b: Direction) -> bool {

@@ -104,6 +104,7 @@ impl LoopConfig {
                 for o in overrides {
                     apply_override(&mut table, o)?;
                 }
+                let table_for_errors = table.clone();
                 match toml::Value::Table(table).try_into::<LoopConfig>() {
                     Ok(c) => c,
                     Err(e) => {
@@ -111,7 +112,16 @@ impl LoopConfig {
                         if let Err(fe) = first {
                             return Err(from_toml_error(&fe, src).with_file(file_buf));
                         }
+                        // No span after overrides: re-parse the merged table as text to
+                        // find the key (its line is not the file's, so drop it). (robust)
                         let mut err = from_toml_error(&e, "");
+                        if err.key.is_empty()
+                            && let Ok(text) = toml::to_string(&table_for_errors)
+                            && let Err(te) = toml::from_str::<LoopConfig>(&text)
+                        {
+                            err = from_toml_error(&te, &text);
+                            err.line = None;
+                        }
                         err.file = file_buf;
                         return Err(err);
                     }
@@ -565,6 +575,7 @@ fn key_path_at(src: &str, span: Range<usize>) -> String {
     let col = start - line_start;
     if let Some(eq) = line.find('=')
         && col > eq
+        && line[..col.min(line.len())].contains('{')
     {
         let tok = &src[span.clone()];
         let tok = clean_key(tok.split('=').next().unwrap_or(tok));
