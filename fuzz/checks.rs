@@ -126,25 +126,23 @@ pub fn config_toml(data: &[u8]) {
     if let Ok(p) = toml::from_str::<PlantSpec>(s) {
         let _ = p.build().map_err(|e| e.to_string());
     }
-    if let Ok(d) = toml::from_str::<DelaySpec>(s) {
-        if d.validate("d").is_ok() {
-            // Every validated delay model builds and samples finite, non-negative delays.
-            if let Ok(mut m) = d.build(1) {
-                for _ in 0..16 {
-                    if let Ok(v) = m.next_delay() {
-                        assert!(v.is_finite() && v >= 0.0, "{d:?} sampled {v}");
-                    }
-                }
+    // Every validated delay model builds and samples finite, non-negative delays.
+    if let Ok(d) = toml::from_str::<DelaySpec>(s)
+        && d.validate("d").is_ok()
+        && let Ok(mut m) = d.build(1)
+    {
+        for _ in 0..16 {
+            if let Ok(v) = m.next_delay() {
+                assert!(v.is_finite() && v >= 0.0, "{d:?} sampled {v}");
             }
         }
     }
-    if let Ok(l) = toml::from_str::<LossSpec>(s) {
-        if l.validate("l").is_ok() {
-            if let Ok(mut m) = l.build(1) {
-                for _ in 0..16 {
-                    m.next_lost();
-                }
-            }
+    if let Ok(l) = toml::from_str::<LossSpec>(s)
+        && l.validate("l").is_ok()
+        && let Ok(mut m) = l.build(1)
+    {
+        for _ in 0..16 {
+            m.next_lost();
         }
     }
     if let Ok(l) = toml::from_str::<LinkSpec>(s) {

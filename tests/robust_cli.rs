@@ -64,7 +64,7 @@ fn cli_bad_config_exits_2_naming_the_key() {
     let cfg = cfg.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let typo = dir.path().join("typo.toml");
-    std::fs::write(&typo, std::fs::read_to_string(&cfg).unwrap().replace("[timing]\nh = 0.03", "[timing]\nh = 0.03\nhh = 1")).unwrap();
+    std::fs::write(&typo, std::fs::read_to_string(cfg).unwrap().replace("[timing]\nh = 0.03", "[timing]\nh = 0.03\nhh = 1")).unwrap();
     let typo = typo.to_str().unwrap();
     for daemon in ["controller", "plant", "gateway"] {
         let cases: Vec<(Vec<&str>, &str)> = vec![

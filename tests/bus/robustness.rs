@@ -534,3 +534,89 @@ fn robust_gateway_restart_loop_resumes() {
     let err = ctl.stop();
     assert!(err.contains("samples back"), "{err}");
 }
+
+/// The next frame with this raw ID and its kernel RX time.
+fn capture_rx(rx: &CanBus, raw: u32) -> (WireFrame, i64) {
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < LIMIT, "no frame 0x{raw:X} on the bus");
+        if let Ok(Some(RxEvent::Frame(r))) = rx.recv(Some(Duration::from_millis(200)))
+            && r.frame.raw_id() == raw
+        {
+            return (r.frame, r.t_rx_ns);
+        }
+    }
+}
+
+/// While the controller is in fail-safe (plant stopped), one recorded sample
+/// replayed at a multiple of the 2^20 µs stamp wrap after it was sent (so its
+/// stamp looks fresh) must not end the fail-safe.
+#[test]
+#[ignore = "fails: in fail-safe the controller resets its sequence trackers and accepts any packet whose 20-bit stamp looks younger than h, so one replayed sample ends the fail-safe (see docs/robustness.md)"]
+fn robust_replayed_sample_does_not_end_failsafe() {
+    let run = Run::new("");
+    let ctl_csv = run.path("ctl.csv");
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
+    let plant = run.daemon("plant", "plant", &[]);
+    wait_until("30 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 30);
+    let rx = injector(run.iface());
+    let (s0, t0) = capture_rx(&rx, 0x108);
+    let (s1, _) = capture_rx(&rx, 0x109);
+    assert_eq!(s0.data[0], s1.data[0], "both packets of one sample");
+    plant.stop();
+    wait_until("fail-safe", &[&ctl], || ctl_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe"));
+    // Replay k stamp wraps after the original, 10 ms early: the stamp unwraps to
+    // an age of about -10 ms (accepted up to -65 ms), so a late wake-up under
+    // emulation still lands inside [-65 ms, h). Three tries, at 3, 4, 5 wraps.
+    let wrap_ns = (1i64 << 20) * 1000;
+    let tx = injector(run.iface());
+    let n_replay = ctl_rows(&ctl_csv).len();
+    for k in 3..6 {
+        let at = t0 + k * wrap_ns - 10_000_000;
+        let now = can::now_realtime_ns();
+        if at > now {
+            std::thread::sleep(Duration::from_nanos((at - now) as u64));
+        }
+        tx.send(&s0).expect("replay");
+        tx.send(&s1).expect("replay");
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let rows = ctl_rows(&ctl_csv);
+    let err = ctl.stop();
+    assert!(rows[..n_replay].iter().rev().take(3).all(|r| r["mode"] == "failsafe"), "not in fail-safe at the replay");
+    let after: Vec<String> = rows[n_replay..].iter().map(|r| format!("k={} {}:{}", r["k"], r["kind"], r["mode"])).collect();
+    assert!(after.len() >= 3, "controller stopped logging: {after:?}");
+    assert!(
+        rows[n_replay..].iter().all(|r| r["mode"] == "failsafe"),
+        "a replayed sample ended the fail-safe: {after:?}\n{}",
+        err.lines().filter(|l| l.contains("samples back") || l.contains("fail-safe")).collect::<Vec<_>>().join("\n")
+    );
+}
+
+/// A frame on the daemon's own STATUS identifier can only come from another
+/// node (own frames are not received): an ID conflict, to be counted.
+#[test]
+#[ignore = "fails: STATUS frames on the daemon's own ID are ignored, not counted (see docs/robustness.md)"]
+fn robust_frames_on_own_status_id_detected() {
+    let run = Run::new("");
+    let ctl = run.daemon("controller", "controller", &[]);
+    let plant = run.daemon("plant", "plant", &[]);
+    std::thread::sleep(Duration::from_millis(500));
+    let tx = injector(run.iface());
+    let map = IdMap::default();
+    for node in [NodeKind::Controller, NodeKind::Plant] {
+        let f = can::Status { node, seq: 0, state: can::NodeState::Running, faults: 0, rejected: 0, lost: 0 }
+            .encode(&map)
+            .expect("status");
+        for _ in 0..5 {
+            tx.send(&f).expect("inject");
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let perr = plant.stop();
+    let cerr = ctl.stop();
+    for (who, err) in [("controller", &cerr), ("plant", &perr)] {
+        let (total, k) = rejected_by_kind(err);
+        assert!(total >= 5, "{who}: a foreign frame on its own STATUS ID was not counted: {k:?}");
+    }
+}
