@@ -40,7 +40,7 @@ pub enum Command {
     /// Controller daemon: reads state frames, measures delays, runs the DSMC law, sends commands.
     Controller(controller::Args),
     /// Gateway daemon: forwards frames between two CAN interfaces with modelled delay and loss.
-    Gateway(gateway::Args),
+    Gateway(Box<gateway::Args>),
     /// Closed loop on vcan: plant, gateway and controller together, with summary and plots.
     Demo(demo::Args),
     /// Benchmarks that print figures and write docs/performance.md.
@@ -108,7 +108,7 @@ pub fn main() -> ExitCode {
         Command::Reproduce(a) => reproduce::run(a),
         Command::Plant(a) => plant::run(a),
         Command::Controller(a) => controller::run(a),
-        Command::Gateway(a) => gateway::run(a),
+        Command::Gateway(a) => gateway::run(*a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),
     };
@@ -118,5 +118,16 @@ pub fn main() -> ExitCode {
             eprintln!("dsmc: error: {e:#}");
             ExitCode::from(exit_code_of(&e))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// clap's own consistency checks (unique argument ids across flattened
+    /// structs, valid defaults) for every subcommand.
+    #[test]
+    fn command_line_definition_is_consistent() {
+        use clap::CommandFactory;
+        super::Cli::command().debug_assert();
     }
 }
