@@ -161,6 +161,20 @@ pub fn config_overrides(data: &[u8]) {
 
 pub const BASE_CONFIG: &str = include_str!("../examples/ch4_dc_motor_tau12.8.toml");
 
+/// How many trace rows the shortened simulation of a valid config produced
+/// (`None`: invalid, or the simulation could not be built); used to show the
+/// config checks reach the simulator.
+pub fn simulated_rows(src: &str, overrides: &[String]) -> Option<usize> {
+    let mut cfg = LoopConfig::parse_with(src, None, overrides).ok()?;
+    let h = cfg.timing.h;
+    cfg.sim.duration = cfg.sim.duration.min(8.0 * h);
+    cfg.sim.steady_from = None;
+    let mut sim = dsmc_can::sim::engine::Simulation::new(&cfg, None).ok()?;
+    let mut n = 0;
+    sim.run(|_| n += 1).ok()?;
+    Some(n)
+}
+
 fn check_loop_config(src: &str, overrides: &[String]) {
     match LoopConfig::parse_with(src, None, overrides) {
         Err(e) => {

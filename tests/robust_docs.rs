@@ -88,7 +88,7 @@ fn robustness_doc_cites_existing_tests_and_all_robustness_tests() {
         let src = std::fs::read_to_string(root().join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         let (all, ignored) = tests_in(&src);
         for t in all {
-            let helper = t == "write_fuzz_seeds" || t == "config_base_is_valid" || t == "fuzz_targets_match_checks";
+            let helper = t == "write_fuzz_seeds" || t == "config_base_is_valid" || t == "fuzz_targets_match_checks" || t == "fuzz_config_check_reaches_the_simulation";
             if !helper && !cited.contains(&(f.clone(), t.clone())) {
                 uncited.push(format!("{f}::{t}"));
             }

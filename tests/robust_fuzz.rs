@@ -265,6 +265,16 @@ fn fuzz_seq_stream() {
     mutation_fuzz("seq_stream");
 }
 
+/// The config checks are not vacuous: the example and overridden examples get
+/// as far as a simulation that produces rows.
+#[test]
+fn fuzz_config_check_reaches_the_simulation() {
+    assert_eq!(checks::simulated_rows(checks::BASE_CONFIG, &[]), Some(8));
+    let o = vec!["law={kind=\"gao\",q=10.0,epsilon=0.5}".to_string(), "timing.h=0.01".to_string()];
+    assert_eq!(checks::simulated_rows(checks::BASE_CONFIG, &o), Some(8));
+    assert_eq!(checks::simulated_rows(checks::BASE_CONFIG, &["timing.h=-1".to_string()]), None);
+}
+
 /// Every cargo-fuzz target has a check here and vice versa.
 #[test]
 fn fuzz_targets_match_checks() {
