@@ -238,7 +238,8 @@ fn injector(iface: &str) -> CanBus {
 fn robust_hostile_frames_rejected_counted_loop_unchanged() {
     // failsafe_periods = 10: under qemu TCG on a loaded host a daemon can be
     // starved for 60 ms (2 periods) now and then, which is not what this test
-    // is about (the default of 2 is tested in tests/bus/daemons.rs).
+    // is about (the default of 2 is tested in tests/bus/daemons.rs; this test
+    // also passed 3 of 3 runs with 2 on a lightly loaded host).
     let run = Run::new("[controller]\nfailsafe_periods = 10\n");
     let ctl_csv = run.path("ctl.csv");
     let trace_csv = run.path("plant.csv");
