@@ -432,16 +432,28 @@ fn robust_interface_down_up_resume() {
     assert!(perr.to_lowercase().contains("down"), "plant did not report the interface down: {perr}");
 }
 
-/// What the daemons do today when the interface goes down: they stop with
-/// exit code 3 and a message naming the interface (no panic, no hang).
+/// What the daemons do today when the interface goes down (plant, controller,
+/// and the gateway on one of its two interfaces): each either survives and
+/// stops cleanly on SIGTERM, or exits with code 3 and a message naming the
+/// interface; no panic, no hang.
 #[test]
 fn robust_interface_down_today_exits_3_cleanly() {
     let run = Run::new("");
+    let b = TempVcan::new();
     let ctl = run.daemon("controller", "controller", &[]);
     let plant = run.daemon("plant", "plant", &[]);
+    let gw = start_daemon(
+        &run.config,
+        &run.path("gw.err"),
+        "gateway",
+        "gateway",
+        &["--a", run.iface(), "--b", b.name.as_str()],
+        &[],
+        b.name.as_str(),
+    );
     std::thread::sleep(Duration::from_millis(500));
     run_ok("ip", &["link", "set", "dev", run.iface(), "down"]);
-    for d in [ctl, plant] {
+    for d in [ctl, plant, gw] {
         let t = Instant::now();
         while d.alive() && t.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(20));
@@ -459,6 +471,7 @@ fn robust_interface_down_today_exits_3_cleanly() {
         assert_eq!(out.status.code(), Some(3), "{name}: {err}");
         assert!(!err.contains("panicked"), "{name}: {err}");
         assert!(err.contains("down") || err.contains("ENETDOWN") || err.contains("Network is down"), "{name}: {err}");
+        eprintln!("{name} exited 3: {}", err.lines().rev().find(|l| l.contains("error")).unwrap_or(""));
     }
     run_ok("ip", &["link", "set", "dev", run.iface(), "up"]);
 }
