@@ -113,12 +113,17 @@ fn generated_seeds(target: &str) -> Vec<Vec<u8>> {
         .map(|s| s.as_bytes().to_vec())
         .collect(),
         "auth_verify" => {
-            let key = Key::from_bytes(&checks::KEY).unwrap_or_else(|e| panic!("{e}"));
+            // Signed with another key: the layout is right, the MAC is 64 bits
+            // away from valid. (A seed that was a valid frame with one byte
+            // flipped was "repaired" by libFuzzer within seconds, tripping the
+            // never-verifies check: seeds must not be near-valid.)
+            let mut other = checks::KEY;
+            other[0] ^= 0xFF;
+            let key = Key::from_bytes(&other).unwrap_or_else(|e| panic!("{e}"));
             let tx = Authenticator::new(&key);
             let cmd = CommandFrame { seq: 1, index: 0, sample_ref: 1, t_us: 10, u: 2.0 };
             let now: i64 = 1_797_292_800_000_000_000;
-            let mut f = tx.sign_with(&cmd, &map, (now / 1000) as u64).unwrap_or_else(|e| panic!("{e}"));
-            f.data[19] ^= 0x55; // never a valid MAC in a seed (the check asserts random frames fail)
+            let f = tx.sign_with(&cmd, &map, (now / 1000) as u64).unwrap_or_else(|e| panic!("{e}"));
             let mut v = now.to_le_bytes().to_vec();
             v.extend(frame_input(&f));
             vec![v, vec![0u8; 30]]
