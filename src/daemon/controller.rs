@@ -62,6 +62,9 @@ pub struct RejectCounts {
     /// Valid frame this node does not consume from that sender (e.g. a second
     /// sensor), or a sample whose shape differs from the plant's (count, kind).
     pub unexpected: u64,
+    /// A frame on this node's own STATUS identifier: another node uses our ID
+    /// (a node never receives its own frames).
+    pub id_conflict: u64,
 }
 
 impl RejectCounts {
@@ -79,7 +82,7 @@ impl RejectCounts {
         }
     }
     pub fn total(&self) -> u64 {
-        self.unknown_id + self.dlc + self.not_finite + self.out_of_range + self.format + self.error_frames + self.unexpected
+        self.unknown_id + self.dlc + self.not_finite + self.out_of_range + self.format + self.error_frames + self.unexpected + self.id_conflict
     }
     /// `kind=count` pairs of the non-zero counters.
     pub fn summary(&self) -> String {
@@ -91,6 +94,7 @@ impl RejectCounts {
             ("format", self.format),
             ("error_frames", self.error_frames),
             ("unexpected", self.unexpected),
+            ("id_conflict", self.id_conflict),
         ];
         let s: Vec<String> = v.iter().filter(|(_, c)| *c > 0).map(|(k, c)| format!("{k}={c}")).collect();
         if s.is_empty() { "none".into() } else { s.join(" ") }
@@ -501,7 +505,12 @@ impl ControllerCore {
                 self.on_sync(s, rx_ns);
                 [None, None]
             }
-            Message::Status(_) => [None, None],
+            Message::Status(st) => {
+                if st.node == NodeKind::Controller {
+                    rejects.id_conflict += 1;
+                }
+                [None, None]
+            }
             Message::Command(_) => {
                 // Another controller on this loop's IDs.
                 rejects.unexpected += 1;

@@ -505,7 +505,14 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                 }
             }
             Ok(Message::Sync(s)) => return Ok(Some((s.counter, rx.t_rx_ns))),
-            Ok(Message::Status(_)) => {}
+            Ok(Message::Status(st)) => {
+                if st.node == NodeKind::Plant {
+                    rejects.id_conflict += 1;
+                    if let Some(s) = warn.ready(Instant::now()) {
+                        tracing::warn!("plant: a STATUS frame on this plant's own ID: another node uses it (ID conflict); {s} suppressed");
+                    }
+                }
+            }
             Ok(other) => {
                 rejects.unexpected += 1;
                 if let Some(s) = warn.ready(Instant::now()) {

@@ -610,7 +610,6 @@ fn robust_replayed_sample_does_not_end_failsafe() {
 /// A frame on the daemon's own STATUS identifier can only come from another
 /// node (own frames are not received): an ID conflict, to be counted.
 #[test]
-#[ignore = "fails: STATUS frames on the daemon's own ID are ignored, not counted (see docs/robustness.md)"]
 fn robust_frames_on_own_status_id_detected() {
     let run = Run::new("");
     let ctl = run.daemon("controller", "controller", &[]);
@@ -632,5 +631,6 @@ fn robust_frames_on_own_status_id_detected() {
     for (who, err) in [("controller", &cerr), ("plant", &perr)] {
         let (total, k) = rejected_by_kind(err);
         assert!(total >= 5, "{who}: a foreign frame on its own STATUS ID was not counted: {k:?}");
+        assert!(k.get("id_conflict").copied().unwrap_or(0) >= 5, "{who}: not counted as id_conflict: {k:?}");
     }
 }
