@@ -592,3 +592,78 @@ fn cli_plant_and_controller_in_canopen_mode_close_the_loop() {
     assert!((theta - 1.0).abs() < 0.02, "theta near the end {theta}, want 1 rad");
     assert!(judged[state_col].contains("OperationEnabled"), "drive state near the end: {}", judged[state_col]);
 }
+
+/// CANopen mode through `dsmc gateway` with 5 ms each way: the master's
+/// SYNC-relative τsc (SYNC TX → last TPDO RX, both on the master's clock) covers
+/// both hops, so it must match the configured 5 + 5 ms plus the drive's
+/// processing; and the loop still converges.
+#[test]
+fn canopen_loop_through_the_gateway_measures_the_configured_delay() {
+    let _one_at_a_time = serial();
+    let (drive_side, master_side) = (TempVcan::new(), TempVcan::new());
+    let (a, b) = (drive_side.name.as_str(), master_side.name.as_str());
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cfg = config(
+        dir.path(),
+        "loop.toml",
+        a,
+        &[
+            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
+            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
+            ("h = 0.01", "h = 0.02"),
+        ],
+    );
+    let log = |name: &str| std::fs::File::create(dir.path().join(name)).expect("log file");
+    let read = |name: &str| std::fs::read_to_string(dir.path().join(name)).unwrap_or_default();
+    let (ba, bb) = (receivers(a), receivers(b));
+    let _gateway = ChildGuard::spawn(
+        Command::new(dsmc_bin())
+            .args(["gateway", "--a", a, "--b", b, "--delay-ab", "5ms", "--delay-ba", "5ms"])
+            .stdout(Stdio::null())
+            .stderr(log("gateway.log")),
+    );
+    wait_for_receivers(a, ba, "dsmc gateway on the drive side");
+    wait_for_receivers(b, bb, "dsmc gateway on the master side");
+    let before = receivers(a);
+    let _drive = ChildGuard::spawn(
+        Command::new(dsmc_bin())
+            .args(["plant", "--canopen"])
+            .arg(&cfg)
+            .args(["--canopen-iface", a, "--canopen-duration", "60"])
+            .stdout(Stdio::null())
+            .stderr(log("drive.log")),
+    );
+    wait_for_receivers(a, before, "dsmc plant --canopen");
+    let trace = dir.path().join("master.csv");
+    let master = Command::new(dsmc_bin())
+        .args(["controller", "--canopen"])
+        .arg(&cfg)
+        .args(["--canopen-iface", b, "--canopen-duration", "4", "--canopen-trace"])
+        .arg(&trace)
+        .output()
+        .expect("run dsmc controller --canopen");
+    assert!(
+        master.status.success(),
+        "master failed: {}\ndrive:\n{}\ngateway:\n{}",
+        String::from_utf8_lossy(&master.stderr),
+        read("drive.log"),
+        read("gateway.log")
+    );
+    let text = std::fs::read_to_string(&trace).expect("master trace");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|c| *c == name).unwrap_or_else(|| panic!("no {name} column"));
+    let (tau_col, theta_col) = (col("tau_sc"), col("x1"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let mut taus: Vec<f64> = rows.iter().filter_map(|r| r[tau_col].parse::<f64>().ok()).filter(|t| t.is_finite() && *t > 0.0).collect();
+    assert!(taus.len() > 50, "only {} periods with a measured tau_sc", taus.len());
+    taus.sort_by(f64::total_cmp);
+    let median = taus[taus.len() / 2];
+    // Tolerance: never below the configured 10 ms (less 0.2 ms clock slack); at most
+    // +6 ms above it (drive processing plus two gateway wake-ups in the emulated VM).
+    assert!((0.0098..=0.016).contains(&median), "median tau_sc {median} s, configured 0.010 s (5 ms each way)");
+    let judged = &rows[rows.len() - 20];
+    let theta: f64 = judged[theta_col].parse().expect("theta");
+    assert!((theta - 1.0).abs() < 0.03, "theta near the end {theta}, want 1 rad");
+}
