@@ -92,6 +92,61 @@ impl Default for StopFlag {
     }
 }
 
+/// Turns "interface down" into a reported, temporary state instead of an exit:
+/// receive results pass through [`LinkWatch::recv`], which logs the outage
+/// (once, then rate-limited), waits `backoff` so a down link does not spin the
+/// loop, and reports recovery on the next good receive. The socket itself
+/// keeps working once the link is up again (tests/bus/wire.rs).
+#[derive(Debug)]
+pub struct LinkWatch {
+    who: &'static str,
+    down_since: Option<Instant>,
+    warn: RateLimit,
+    /// Outages seen.
+    pub outages: u64,
+}
+
+impl LinkWatch {
+    pub fn new(who: &'static str) -> Self {
+        LinkWatch { who, down_since: None, warn: RateLimit::new(Duration::from_secs(1)), outages: 0 }
+    }
+
+    /// True while the interface is down (drives the INTERFACE_DOWN fault bit).
+    pub fn is_down(&self) -> bool {
+        self.down_since.is_some()
+    }
+
+    /// A receive result: frames and timeouts pass; `InterfaceDown` is logged,
+    /// waited out for `backoff` and turned into `Ok(None)`; other errors stay errors.
+    pub fn recv(
+        &mut self,
+        r: Result<Option<crate::can::RxEvent>, crate::can::SocketError>,
+        backoff: Duration,
+    ) -> anyhow::Result<Option<crate::can::RxEvent>> {
+        match r {
+            Ok(ev) => {
+                if ev.is_some() && let Some(t) = self.down_since.take() {
+                    tracing::info!("{}: interface up again after {:.1} s: resuming", self.who, t.elapsed().as_secs_f64());
+                }
+                Ok(ev)
+            }
+            Err(crate::can::SocketError::InterfaceDown { ifname }) => {
+                let now = Instant::now();
+                if self.down_since.is_none() {
+                    self.down_since = Some(now);
+                    self.outages += 1;
+                    tracing::warn!("{}: interface {ifname} is down: holding the fail-safe logic, waiting for it to come back (`ip link set {ifname} up`)", self.who);
+                } else if let Some(n) = self.warn.ready(now) {
+                    tracing::warn!("{}: interface {ifname} still down ({n} retries since the last message)", self.who);
+                }
+                std::thread::sleep(backoff.max(Duration::from_millis(1)));
+                Ok(None)
+            }
+            Err(e) => Err(e.into_anyhow()),
+        }
+    }
+}
+
 /// Lets an action through at most once per interval (summaries, repeated warnings).
 #[derive(Debug, Clone)]
 pub struct RateLimit {

@@ -889,6 +889,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     // Deadline steps superseded in the same pass (the controller fell behind):
     // the law steps for each, only the newest command goes on the bus.
     let superseded = std::cell::Cell::new(0u64);
+    let mut link = super::common::LinkWatch::new("controller");
     let start = MonoTime::now();
     let end = opts.duration.map(|d| start.plus(d));
     let mut timer = PeriodicTimer::starting_at(start.plus(Duration::from_nanos(h_ns)), Duration::from_nanos(h_ns))?;
@@ -922,7 +923,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 }
                 Err(e) => {
                     tx_failed.set(tx_failed.get() + 1);
-                    if e.is_no_can() {
+                    if e.is_no_can() && !matches!(e, can::SocketError::InterfaceDown { .. }) {
                         return Err(e.into_anyhow());
                     }
                     tracing::warn!("controller: command not sent: {e}");
@@ -993,7 +994,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
             }
             // Frames already queued first (by their RX time), so that a period
             // whose packets sit in our queue is not declared lost by "now".
-            while let Some(ev) = bus.try_recv().map_err(|e| e.into_anyhow())? {
+            while let Some(ev) = link.recv(bus.try_recv(), Duration::from_millis(5))? {
                 on_event(&mut core, &mut log, &mut csv, &mut rejects, &mut warn, &mut send_cmd, ev)?;
             }
             let now_ns = can::now_realtime_ns();
@@ -1070,7 +1071,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 wait_ns = wait_ns.min(timer.deadline(timer.next_k()).signed_since(MonoTime::now()));
             }
             let wait = Duration::from_nanos(wait_ns.max(0) as u64);
-            if let Some(ev) = bus.recv(Some(wait)).map_err(|e| e.into_anyhow())? {
+            if let Some(ev) = link.recv(bus.recv(Some(wait)), wait.min(Duration::from_millis(20)))? {
                 on_event(&mut core, &mut log, &mut csv, &mut rejects, &mut warn, &mut send_cmd, ev)?;
             }
         }

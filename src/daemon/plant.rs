@@ -469,6 +469,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     let mut last_state = NodeState::Init;
 
     let start = MonoTime::now().plus(Duration::from_millis(20));
+    let mut link = super::common::LinkWatch::new("plant");
     let timer = PeriodicTimer::starting_at(start, Duration::from_nanos(h_ns as u64))?;
     let offset = ClockOffset::measure();
     let t0_real = offset.to_real(timer.deadline(0)).as_nanos() as i64;
@@ -569,7 +570,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                 let wait_until = MonoTime::now().plus(Duration::from_nanos(h_ns as u64));
                 while got.is_none() && MonoTime::now() < wait_until && !stop.is_stopped() {
                     let left = wait_until.saturating_since(MonoTime::now());
-                    if let Some(RxEvent::Frame(rx)) = bus.recv(Some(left)).map_err(|e| e.into_anyhow())? {
+                    if let Some(RxEvent::Frame(rx)) = link.recv(bus.recv(Some(left)), left.min(Duration::from_millis(20)))? {
                         got = handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, f64::INFINITY)?;
                     }
                 }
@@ -599,7 +600,8 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                     if now >= deadline {
                         break;
                     }
-                    match bus.recv(Some(deadline.saturating_since(now))).map_err(|e| e.into_anyhow())? {
+                    let left = deadline.saturating_since(now);
+                    match link.recv(bus.recv(Some(left)), left.min(Duration::from_millis(20)))? {
                         Some(RxEvent::Frame(rx)) => {
                             let t_k = k as f64 * h;
                             handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, t_k)?;
@@ -616,7 +618,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
             };
             // Frames already queued: those received up to t_k act before the sample.
             pending.clear();
-            while let Some(ev) = bus.try_recv().map_err(|e| e.into_anyhow())? {
+            while let Some(ev) = link.recv(bus.try_recv(), Duration::from_millis(1))? {
                 match ev {
                     RxEvent::Frame(rx) if rx.t_rx_ns <= t_k_ns => {
                         handle(&mut core, &mut rejects, &mut log, &mut warn_limit, &rx, f64::NEG_INFINITY, t_k)?;

@@ -410,7 +410,6 @@ fn robust_flood_of_high_priority_junk() {
 /// `ip link set <if> down` / `up` under running daemons: both detect and
 /// report it, and resume without a restart.
 #[test]
-#[ignore = "fails: the controller and plant exit on ENETDOWN instead of waiting for the interface (see docs/robustness.md)"]
 fn robust_interface_down_up_resume() {
     let run = Run::new("");
     let ctl_csv = run.path("ctl.csv");
@@ -432,12 +431,12 @@ fn robust_interface_down_up_resume() {
     assert!(perr.to_lowercase().contains("down"), "plant did not report the interface down: {perr}");
 }
 
-/// What the daemons do today when the interface goes down (plant, controller,
+/// What the daemons do when an interface goes down and stays down (plant, controller,
 /// and the gateway on one of its two interfaces): each either survives and
 /// stops cleanly on SIGTERM, or exits with code 3 and a message naming the
 /// interface; no panic, no hang.
 #[test]
-fn robust_interface_down_today_exits_3_cleanly() {
+fn robust_interface_down_no_panic_no_hang() {
     let run = Run::new("");
     let b = TempVcan::new();
     let ctl = run.daemon("controller", "controller", &[]);
