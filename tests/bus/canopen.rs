@@ -51,6 +51,25 @@ fn config(dir: &Path, name: &str, iface: &str, edits: &[(&str, &str)]) -> PathBu
     p
 }
 
+/// The example with the loop tests' relaxed timing: the drive's SYNC/RPDO fault
+/// timeouts off (the state-machine test covers them), h = 20 ms and a 1 s
+/// heartbeat timeout (the fail-safe test checks the default 350 ms): the VM
+/// shares one emulated CPU with the other bus tests, and a host hiccup stalls
+/// the guest's threads while its clock runs on.
+fn loop_config(dir: &Path, iface: &str) -> PathBuf {
+    config(
+        dir,
+        "loop.toml",
+        iface,
+        &[
+            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
+            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
+            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
+            ("h = 0.01", "h = 0.02"),
+        ],
+    )
+}
+
 struct Drive {
     stop: StopFlag,
     handle: Option<JoinHandle<anyhow::Result<DriveSummary>>>,
@@ -288,22 +307,8 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     let vcan = TempVcan::new();
     let iface = vcan.name.as_str();
     let dir = tempfile::tempdir().expect("tempdir");
-    // The drive's SYNC/RPDO fault timeouts are off here (the state-machine test
-    // covers them): the VM shares one emulated CPU with the other bus tests, and a
-    // host hiccup stalls the guest's threads while its clock runs on.
-    // For the same reason h = 20 ms (the loop settles in ~0.3 s at 10, 20 or 30 ms, host
-    // test) and a 1 s heartbeat timeout (the fail-safe test checks the default 350 ms).
-    let cfg = config(
-        dir.path(),
-        "loop.toml",
-        iface,
-        &[
-            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
-            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
-            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
-            ("h = 0.01", "h = 0.02"),
-        ],
-    );
+    // Relaxed timing (see loop_config); the loop settles in ~0.3 s at h = 10, 20 or 30 ms (host test).
+    let cfg = loop_config(dir.path(), iface);
     let drive_trace = dir.path().join("drive.csv");
     let master_trace = dir.path().join("master.csv");
     let dump = candump(iface, &[]);
@@ -533,18 +538,7 @@ fn cli_plant_and_controller_in_canopen_mode_close_the_loop() {
     let vcan = TempVcan::new();
     let iface = vcan.name.as_str();
     let dir = tempfile::tempdir().expect("tempdir");
-    // Same relaxed timing as the library-level loop test above (one emulated CPU).
-    let cfg = config(
-        dir.path(),
-        "loop.toml",
-        iface,
-        &[
-            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
-            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
-            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
-            ("h = 0.01", "h = 0.02"),
-        ],
-    );
+    let cfg = loop_config(dir.path(), iface);
     let trace = dir.path().join("master.csv");
     let drive_log = std::fs::File::create(dir.path().join("drive.log")).expect("drive log");
     let before = receivers(iface);
@@ -603,17 +597,7 @@ fn canopen_loop_through_the_gateway_measures_the_configured_delay() {
     let (drive_side, master_side) = (TempVcan::new(), TempVcan::new());
     let (a, b) = (drive_side.name.as_str(), master_side.name.as_str());
     let dir = tempfile::tempdir().expect("tempdir");
-    let cfg = config(
-        dir.path(),
-        "loop.toml",
-        a,
-        &[
-            ("sync_timeout_ms = 200", "sync_timeout_ms = 0"),
-            ("rpdo_timeout_ms = 200", "rpdo_timeout_ms = 0"),
-            ("heartbeat_timeout_ms = 350", "heartbeat_timeout_ms = 1000"),
-            ("h = 0.01", "h = 0.02"),
-        ],
-    );
+    let cfg = loop_config(dir.path(), a);
     let log = |name: &str| std::fs::File::create(dir.path().join(name)).expect("log file");
     let read = |name: &str| std::fs::read_to_string(dir.path().join(name)).unwrap_or_default();
     let (ba, bb) = (receivers(a), receivers(b));
