@@ -8,9 +8,9 @@
 //! Each test uses its own vcan interface (TempVcan), so other bus tests never
 //! see these frames. Runs are a few seconds long; timings are not asserted.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
 
 use dsmc_can::can::{IdMap, Message, NodeKind, NodeState, WireFrame, fault};
 use dsmc_can::config::LoopConfig;
@@ -18,10 +18,9 @@ use dsmc_can::sim::metrics::{max_abs_from, settling_time};
 use dsmc_can::sim::trace::{TraceRow, read_trace};
 
 use crate::common::*;
+use crate::harness::*;
 
 const H: f64 = 0.03;
-/// Generous: a daemon start under qemu TCG on a loaded host took up to ~30 s.
-const STARTUP: Duration = Duration::from_secs(90);
 
 fn loop_toml(extra: &str) -> String {
     format!(
@@ -56,101 +55,9 @@ heartbeat = 0.05
 }
 
 
-struct Run {
-    dir: tempfile::TempDir,
-    iface: TempVcan,
-    config: PathBuf,
-}
-
-impl Run {
-    fn new(extra: &str) -> Run {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let config = dir.path().join("loop.toml");
-        std::fs::write(&config, loop_toml(extra)).expect("write config");
-        Run { dir, iface: TempVcan::new(), config }
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.dir.path().join(name)
-    }
-    fn iface(&self) -> &str {
-        &self.iface.name
-    }
-    /// Start `dsmc <what> --config .. --can <iface> <args>`, stderr to <name>.err;
-    /// returns once it listens on the bus.
-    fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
-        let before = receivers(self.iface());
-        let err = std::fs::File::create(self.path(&format!("{name}.err"))).expect("stderr file");
-        let g = ChildGuard::spawn(
-            Command::new(dsmc_bin())
-                .arg(what)
-                .arg("--config")
-                .arg(&self.config)
-                .args(["--can", self.iface()])
-                .args(args)
-                .env("RUST_LOG", "info")
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(err),
-        );
-        let t = Instant::now();
-        let d = Daemon { g: Some(g), err: self.path(&format!("{name}.err")), name: name.to_string() };
-        // Ready = its start-up line, logged right after the socket is open
-        // (start-up of the debug binary under emulation takes seconds).
-        let ready = format!("{what}: ");
-        while !d.stderr().contains(&ready) || receivers(self.iface()) < before + 2 {
-            assert!(t.elapsed() < STARTUP, "{name} never started on {}:\n{}", self.iface(), d.stderr());
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        eprintln!("{name} listening after {:.2} s", t.elapsed().as_secs_f64());
-        d
-    }
-}
-
-struct Daemon {
-    g: Option<ChildGuard>,
-    err: PathBuf,
-    name: String,
-}
-
-impl Daemon {
-    fn signal(&self, sig: i32) {
-        let pid = self.g.as_ref().map_or(0, |g| g.pid()) as i32;
-        assert!(pid > 0);
-        // SAFETY: plain kill(2) on our own child.
-        unsafe { libc::kill(pid, sig) };
-    }
-    fn stderr(&self) -> String {
-        match std::fs::read(&self.err) {
-            Ok(b) => String::from_utf8_lossy(&b).into_owned(),
-            Err(e) => format!("(cannot read {}: {e})", self.err.display()),
-        }
-    }
-    /// Wait for it to exit (after --duration or a signal); panics unless it exits 0.
-    fn finish(mut self) -> String {
-        let (out, exited) = self.g.take().expect("running").finish(PATIENCE);
-        let err = self.stderr();
-        assert!(exited, "{} did not stop in time:\n{err}", self.name);
-        assert!(out.status.success(), "{} failed ({}):\n{err}", self.name, out.status);
-        err
-    }
-    /// SIGKILL: a crash, no clean stop.
-    fn kill(mut self) {
-        self.signal(libc::SIGKILL);
-        let _ = self.g.take().expect("running").finish(PATIENCE);
-    }
-}
-
 fn trace(p: &Path) -> Vec<TraceRow> {
     let f = std::fs::File::open(p).unwrap_or_else(|e| panic!("trace {}: {e}", p.display()));
     read_trace(std::io::BufReader::new(f)).expect("trace parses").1
-}
-
-/// Controller CSV: header + rows as maps.
-fn ctl_log(p: &Path) -> Vec<std::collections::HashMap<String, String>> {
-    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("log {}: {e}", p.display()));
-    let mut lines = text.lines();
-    let head: Vec<String> = lines.next().expect("header").split(',').map(str::to_string).collect();
-    lines.map(|l| head.iter().cloned().zip(l.split(',').map(str::to_string)).collect()).collect()
 }
 
 fn num(r: &std::collections::HashMap<String, String>, k: &str) -> f64 {
@@ -203,7 +110,7 @@ fn commands(log: &[LogFrame]) -> Vec<(f64, f32)> {
 /// does not model).
 #[test]
 fn loop_closes_and_settles_like_the_simulation() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     // the simulation of the same config
     let cfg = LoopConfig::from_file(&run.config).expect("config");
     let sim = dsmc_can::sim::simulate(&cfg, None).expect("sim");
@@ -257,7 +164,7 @@ fn loop_closes_and_settles_like_the_simulation() {
     }
 
     // τsc from kernel timestamps: small and positive
-    let log = ctl_log(&ctl_csv);
+    let log = csv_rows(&ctl_csv);
     let taus: Vec<f64> = log.iter().filter(|r| r["kind"] == "sample" && r["tau_source"] == "timestamp").map(|r| num(r, "tau_sc")).collect();
     assert!(taus.len() >= 90, "{} measured samples", taus.len());
     assert!(taus.iter().all(|t| *t >= 0.0 && *t < H), "tau_sc outside [0, h): {taus:?}");
@@ -327,26 +234,6 @@ print(json.dumps(out))
     }
 }
 
-/// Poll `cond` every 20 ms until it holds; panics with `what` after `limit`.
-fn wait_until(what: &str, limit: Duration, diag: &[&Daemon], mut cond: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !cond() {
-        if t.elapsed() >= limit {
-            let logs: Vec<String> = diag
-                .iter()
-                .map(|d| {
-                    let alive = d.g.as_ref().and_then(|g| g.child.as_ref()).map(|c| c.id()).map(|pid| {
-                        std::fs::read_to_string(format!("/proc/{pid}/status")).ok().and_then(|s| s.lines().find(|l| l.starts_with("State:")).map(str::to_string)).unwrap_or_else(|| "gone".into())
-                    });
-                    format!("--- {} ({:?}) ---\n{}", d.name, alive, d.stderr())
-                })
-                .collect();
-            panic!("timed out waiting for {what}\n{}", logs.join("\n"));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// Rows of a trace being written (complete lines only).
 fn trace_now(p: &Path) -> Vec<TraceRow> {
     let text = std::fs::read_to_string(p).unwrap_or_default();
@@ -359,14 +246,14 @@ fn trace_now(p: &Path) -> Vec<TraceRow> {
 /// COMMAND_TIMEOUT; a new controller brings it back to Running.
 #[test]
 fn killed_controller_plant_holds_then_goes_safe_and_a_new_controller_recovers() {
-    let run = Run::new("[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.25\n");
+    let run = LoopRun::new(&loop_toml("[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.25\n"));
     let dump = candump(run.iface(), &[]);
     let plant_csv = run.path("plant.csv");
     let ctl1 = run.daemon("controller", "controller1", &[]);
     let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "60"]);
     let limit = Duration::from_secs(60);
     wait_until("30 periods with commands", limit, &[&ctl1, &plant], || trace_now(&plant_csv).iter().filter(|r| !r.lost_ca).count() >= 30);
-    ctl1.kill();
+    ctl1.kill9();
     let n_kill = trace_now(&plant_csv).len();
     let safe_rows = |rows: &[TraceRow]| rows.iter().skip(n_kill).filter(|r| r.lost_ca && r.u_a == 0.25).count();
     wait_until("the safe input in the trace", limit, &[&plant], || safe_rows(&trace_now(&plant_csv)) >= 5);
@@ -412,11 +299,11 @@ fn killed_controller_plant_holds_then_goes_safe_and_a_new_controller_recovers() 
 /// (counters from 0 again) brings it back.
 #[test]
 fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
-    let run = Run::new("[controller]\nfailsafe_periods = 2\nsafe_command = \"zero\"\n");
+    let run = LoopRun::new(&loop_toml("[controller]\nfailsafe_periods = 2\nsafe_command = \"zero\"\n"));
     let dump = candump(run.iface(), &[]);
     let ctl_csv = run.path("ctl.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
-    let kinds_now = || -> Vec<String> { ctl_log(&ctl_csv).iter().map(|r| r["kind"].clone()).collect() };
+    let kinds_now = || -> Vec<String> { csv_rows(&ctl_csv).iter().map(|r| r["kind"].clone()).collect() };
     let samples = |k: &[String]| k.iter().filter(|x| *x == "sample").count();
     let limit = Duration::from_secs(60);
     let p1 = run.daemon("plant", "plant1", &["--duration", "60"]);
@@ -434,7 +321,7 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
     let ctl_err = ctl.finish();
     std::thread::sleep(Duration::from_millis(100));
     let (out, _) = dump.finish(Duration::from_millis(10));
-    let log = ctl_log(&ctl_csv);
+    let log = csv_rows(&ctl_csv);
     let kinds: Vec<&str> = log.iter().map(|r| r["kind"].as_str()).collect();
     // the episode caused by stopping plant 1: the last fail-safe run before `mark`
     let first_fs = (0..mark).rev().take_while(|i| kinds[*i] == "failsafe").last().expect("fail-safe run before plant 2");
@@ -457,7 +344,7 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
 /// Inside the VM (kernel with CAN) a missing interface exits 3 naming it.
 #[test]
 fn missing_interface_exits_3() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     for what in ["plant", "controller"] {
         let out = Command::new(dsmc_bin())
             .arg(what)
@@ -476,19 +363,19 @@ fn missing_interface_exits_3() {
 /// τsc is measured SYNC-relative on the controller's clock alone.
 #[test]
 fn sync_mode_closes_the_loop_with_sync_relative_delays() {
-    let run = Run::new("[controller]\nsync_producer = true\ndelay_source = \"sync\"\n[plant_daemon]\nsample_on_sync = true\n");
+    let run = LoopRun::new(&loop_toml("[controller]\nsync_producer = true\ndelay_source = \"sync\"\n[plant_daemon]\nsample_on_sync = true\n"));
     let ctl_csv = run.path("ctl.csv");
     let plant_csv = run.path("plant.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "60"]);
     wait_until("60 SYNC-timed samples", Duration::from_secs(60), &[&ctl, &plant], || {
-        ctl_log(&ctl_csv).iter().filter(|r| r["tau_source"] == "sync").count() >= 60
+        csv_rows(&ctl_csv).iter().filter(|r| r["tau_source"] == "sync").count() >= 60
     });
     plant.signal(libc::SIGTERM);
     plant.finish();
     ctl.signal(libc::SIGTERM);
     ctl.finish();
-    let log = ctl_log(&ctl_csv);
+    let log = csv_rows(&ctl_csv);
     let mut taus: Vec<f64> = log.iter().filter(|r| r["tau_source"] == "sync").map(|r| num(r, "tau_sc")).collect();
     assert!(taus.iter().all(|t| *t >= 0.0), "{taus:?}");
     // (the plant's reaction to SYNC is part of this delay; on a loaded host it
@@ -506,7 +393,7 @@ fn sync_mode_closes_the_loop_with_sync_relative_delays() {
 /// CAN FD: the whole sample in one SENSOR_FD frame; the loop closes.
 #[test]
 fn can_fd_loop_closes_with_one_frame_per_sample() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let name = run.iface().to_string();
     run_ok("ip", &["link", "set", "dev", &name, "down"]);
     run_ok("ip", &["link", "set", "dev", &name, "mtu", "72"]);
@@ -516,14 +403,14 @@ fn can_fd_loop_closes_with_one_frame_per_sample() {
     let ctl = run.daemon("controller", "controller", &["--set", "can.fd=true", "--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &["--set", "can.fd=true", "--trace", plant_csv.to_str().expect("utf8"), "--duration", "60"]);
     wait_until("60 FD samples", Duration::from_secs(60), &[&ctl, &plant], || {
-        ctl_log(&ctl_csv).iter().filter(|r| r["kind"] == "sample").count() >= 60
+        csv_rows(&ctl_csv).iter().filter(|r| r["kind"] == "sample").count() >= 60
     });
     plant.signal(libc::SIGTERM);
     let plant_err = plant.finish();
     ctl.signal(libc::SIGTERM);
     let ctl_err = ctl.finish();
     assert!(ctl_err.contains("rejected frames 0 (none)") && plant_err.contains("rejected frames 0 (none)"), "{ctl_err}\n{plant_err}");
-    let log = ctl_log(&ctl_csv);
+    let log = csv_rows(&ctl_csv);
     let s = log.iter().find(|r| r["kind"] == "sample").expect("sample");
     assert_eq!(num(s, "lost_packets"), 0.0);
     let rows = trace(&plant_csv);

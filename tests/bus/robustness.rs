@@ -7,9 +7,7 @@
 //! ("rejected frames N (kind=count ...)", "packets ... (dup d, ... stale s ...)")
 //! and from their STATUS frames; timings are never asserted.
 
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use dsmc_can::can::{
@@ -20,8 +18,8 @@ use dsmc_can::sim::trace::read_trace;
 use socketcan::{CanAnyFrame, CanErrorFrame, Id, StandardId};
 
 use crate::common::*;
+use crate::harness::*;
 
-const STARTUP: Duration = Duration::from_secs(90);
 const LIMIT: Duration = Duration::from_secs(60);
 
 fn loop_toml(extra: &str) -> String {
@@ -52,156 +50,6 @@ safe_input = 0.0
 {extra}
 "#
     )
-}
-
-/// The binary copied to tmpfs once (the 9p share makes each exec slow in the VM).
-fn fast_dsmc() -> PathBuf {
-    static BIN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    BIN.get_or_init(|| {
-        let dst = std::env::temp_dir().join(format!("dsmc-robust-{}", std::process::id()));
-        match std::fs::copy(dsmc_bin(), &dst) {
-            Ok(_) => dst,
-            Err(_) => dsmc_bin(),
-        }
-    })
-    .clone()
-}
-
-struct Run {
-    dir: tempfile::TempDir,
-    iface: TempVcan,
-    config: PathBuf,
-}
-
-struct Daemon {
-    g: Option<ChildGuard>,
-    err: PathBuf,
-    name: String,
-}
-
-impl Run {
-    fn new(extra: &str) -> Run {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let config = dir.path().join("loop.toml");
-        std::fs::write(&config, loop_toml(extra)).expect("write config");
-        Run { dir, iface: TempVcan::new(), config }
-    }
-    fn path(&self, name: &str) -> PathBuf {
-        self.dir.path().join(name)
-    }
-    fn iface(&self) -> &str {
-        &self.iface.name
-    }
-    fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
-        start_daemon(&self.config, &self.path(&format!("{name}.err")), what, name, &["--can", self.iface()], args, self.iface())
-    }
-}
-
-fn start_daemon(config: &Path, err: &Path, what: &str, name: &str, iface_args: &[&str], args: &[&str], listen: &str) -> Daemon {
-    let before = receivers(listen);
-    let f = std::fs::File::create(err).expect("stderr file");
-    let g = ChildGuard::spawn(
-        Command::new(fast_dsmc())
-            .arg(what)
-            .arg("--config")
-            .arg(config)
-            .args(iface_args)
-            .args(args)
-            .args(["--summary-every", "1"])
-            .env("RUST_LOG", "info")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(f),
-    );
-    let d = Daemon { g: Some(g), err: err.to_path_buf(), name: name.to_string() };
-    let t = Instant::now();
-    while receivers(listen) <= before || d.stderr().is_empty() {
-        assert!(t.elapsed() < STARTUP, "{name} never started:\n{}", d.stderr());
-        assert!(d.alive(), "{name} exited at start:\n{}", d.stderr());
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    d
-}
-
-impl Daemon {
-    fn pid(&self) -> i32 {
-        self.g.as_ref().map_or(0, |g| g.pid()) as i32
-    }
-    fn signal(&self, sig: i32) {
-        let pid = self.pid();
-        assert!(pid > 0);
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(pid, sig) };
-    }
-    fn alive(&self) -> bool {
-        let pid = self.pid();
-        // A zombie still answers kill(0); look at its state instead.
-        std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
-            .unwrap_or(false)
-    }
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.err).unwrap_or_default()
-    }
-    /// SIGTERM, wait, expect exit 0; the stderr log.
-    fn stop(mut self) -> String {
-        self.signal(libc::SIGTERM);
-        let (out, exited) = self.g.take().expect("running").finish(PATIENCE);
-        let err = self.stderr();
-        assert!(exited, "{} did not stop:\n{err}", self.name);
-        assert!(out.status.success(), "{} failed ({}):\n{err}", self.name, out.status);
-        err
-    }
-    fn kill9(mut self) {
-        self.signal(libc::SIGKILL);
-        let _ = self.g.take().expect("running").finish(PATIENCE);
-    }
-}
-
-fn wait_until(what: &str, diag: &[&Daemon], mut cond: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !cond() {
-        if t.elapsed() >= LIMIT {
-            let logs: Vec<String> = diag.iter().map(|d| format!("--- {} ---\n{}", d.name, d.stderr())).collect();
-            panic!("timed out waiting for {what}\n{}", logs.join("\n"));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// Controller CSV rows (complete lines only) as maps.
-fn ctl_rows(p: &Path) -> Vec<HashMap<String, String>> {
-    let text = std::fs::read_to_string(p).unwrap_or_default();
-    let end = text.rfind('\n').map_or(0, |i| i + 1);
-    let mut lines = text[..end].lines();
-    let Some(head) = lines.next() else { return Vec::new() };
-    let head: Vec<String> = head.split(',').map(str::to_string).collect();
-    lines.map(|l| head.iter().cloned().zip(l.split(',').map(str::to_string)).collect()).collect()
-}
-
-fn count_kind(rows: &[HashMap<String, String>], kind: &str) -> usize {
-    rows.iter().filter(|r| r.get("kind").is_some_and(|k| k == kind)).count()
-}
-
-/// `kind=count` pairs after the last "rejected frames N (" of a log.
-fn rejected_by_kind(log: &str) -> (u64, HashMap<String, u64>) {
-    let Some(i) = log.rfind("rejected frames ") else { return (0, HashMap::new()) };
-    let rest = &log[i + "rejected frames ".len()..];
-    let total: u64 = rest.split_whitespace().next().and_then(|s| s.parse().ok()).unwrap_or(0);
-    let inner = rest.split_once('(').and_then(|(_, r)| r.split_once(')')).map_or("", |(a, _)| a);
-    let kinds = inner
-        .split_whitespace()
-        .filter_map(|kv| kv.split_once('='))
-        .filter_map(|(k, v)| Some((k.to_string(), v.parse().ok()?)))
-        .collect();
-    (total, kinds)
-}
-
-/// The number after `label` in the last line containing `anchor`.
-fn number_after(log: &str, anchor: &str, label: &str) -> Option<u64> {
-    let line = log.lines().rev().find(|l| l.contains(anchor))?;
-    let i = line.find(label)?;
-    line[i + label.len()..].split(|c: char| !c.is_ascii_digit()).find(|s| !s.is_empty())?.parse().ok()
 }
 
 fn sid(raw: u16) -> Id {
@@ -240,12 +88,12 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
     // starved for 60 ms (2 periods) now and then, which is not what this test
     // is about (the default of 2 is tested in tests/bus/daemons.rs; this test
     // also passed 3 of 3 runs with 2 on a lightly loaded host).
-    let run = Run::new("[controller]\nfailsafe_periods = 10\n");
+    let run = LoopRun::new(&loop_toml("[controller]\nfailsafe_periods = 10\n"));
     let ctl_csv = run.path("ctl.csv");
     let trace_csv = run.path("plant.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &["--trace", trace_csv.to_str().expect("utf8")]);
-    wait_until("30 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 30);
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 30);
     let map = IdMap::default();
     let tx = injector(run.iface());
     let rx = injector(run.iface());
@@ -267,7 +115,7 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
         })
         .expect("enc");
     let error_frame = CanAnyFrame::Error(CanErrorFrame::new_error(0x4, &[0, 0x04, 0, 0, 0, 0, 0, 0]).expect("error frame"));
-    let rows_before = ctl_rows(&ctl_csv).len();
+    let rows_before = csv_rows(&ctl_csv).len();
     const N: usize = 5;
     for _ in 0..N {
         let hostile = [
@@ -292,7 +140,7 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
         tx.send_can(&error_frame).expect("error frame");
         std::thread::sleep(Duration::from_millis(7));
     }
-    let k_attack = ctl_rows(&ctl_csv).last().map(|r| r["k"].clone());
+    let k_attack = csv_rows(&ctl_csv).last().map(|r| r["k"].clone());
     eprintln!("attack from row {rows_before} to k = {k_attack:?}");
     // A second round of replays ~3 s later: ~100 periods behind, outside the window of 64.
     std::thread::sleep(Duration::from_secs(3));
@@ -300,9 +148,9 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
         tx.send(&real_sensor).expect("replay");
         tx.send(&real_cmd).expect("replay");
     }
-    let mark = ctl_rows(&ctl_csv).len();
-    wait_until("30 more sample periods after the attack", &[&ctl, &plant], || {
-        count_kind(&ctl_rows(&ctl_csv)[mark..], "sample") >= 30
+    let mark = csv_rows(&ctl_csv).len();
+    wait_until("30 more sample periods after the attack", LIMIT, &[&ctl, &plant], || {
+        count_kind(&csv_rows(&ctl_csv)[mark..], "sample") >= 30
     });
     let status_dump = candump(run.iface(), &["-n", "40"]);
     let (out, _) = status_dump.finish(PATIENCE);
@@ -353,7 +201,7 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
     assert!(!st.is_empty(), "no controller status captured");
     assert!(st.iter().all(|s| s.faults & fault::BAD_FRAMES != 0 && u64::from(s.rejected) >= 13 * n), "{st:?}");
     // The loop kept running: no fail-safe period at all during or after the attack.
-    let rows = ctl_rows(&ctl_csv);
+    let rows = csv_rows(&ctl_csv);
     let fs: Vec<String> = rows[rows_before..]
         .iter()
         .filter(|r| r["mode"] != "running")
@@ -380,22 +228,22 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
 /// flood, the in-block junk is counted, warnings stay rate limited.
 #[test]
 fn robust_flood_of_high_priority_junk() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 30);
-    let before = count_kind(&ctl_rows(&ctl_csv), "sample");
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 30);
+    let before = count_kind(&csv_rows(&ctl_csv), "sample");
     let out_of_block = ChildGuard::spawn(
         Command::new("cangen").args([run.iface(), "-g", "0", "-I", "001", "-L", "8", "-D", "r", "-n", "20000", "-i"]),
     );
     let in_block =
         ChildGuard::spawn(Command::new("cangen").args([run.iface(), "-g", "1", "-I", "101", "-L", "8", "-n", "2000", "-i"]));
     let (o1, done1) = out_of_block.finish(LIMIT);
-    let during = count_kind(&ctl_rows(&ctl_csv), "sample");
+    let during = count_kind(&csv_rows(&ctl_csv), "sample");
     let (o2, done2) = in_block.finish(LIMIT);
     assert!(done1 && done2, "cangen did not finish: {o1:?} {o2:?}");
-    wait_until("samples after the flood", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= during + 20);
+    wait_until("samples after the flood", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= during + 20);
     plant.stop();
     let err = ctl.stop();
     assert!(during > before, "no sample handled during the out-of-block flood ({before} -> {during})");
@@ -411,17 +259,17 @@ fn robust_flood_of_high_priority_junk() {
 /// report it, and resume without a restart.
 #[test]
 fn robust_interface_down_up_resume() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 30);
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 30);
     run_ok("ip", &["link", "set", "dev", run.iface(), "down"]);
     std::thread::sleep(Duration::from_millis(500));
     run_ok("ip", &["link", "set", "dev", run.iface(), "up"]);
-    let mark = ctl_rows(&ctl_csv).len();
-    wait_until("samples after the interface came back", &[&ctl, &plant], || {
-        !ctl.alive() || !plant.alive() || count_kind(&ctl_rows(&ctl_csv)[mark.min(ctl_rows(&ctl_csv).len())..], "sample") >= 20
+    let mark = csv_rows(&ctl_csv).len();
+    wait_until("samples after the interface came back", LIMIT, &[&ctl, &plant], || {
+        !ctl.alive() || !plant.alive() || count_kind(&csv_rows(&ctl_csv)[mark.min(csv_rows(&ctl_csv).len())..], "sample") >= 20
     });
     assert!(ctl.alive(), "controller exited on interface down:\n{}", ctl.stderr());
     assert!(plant.alive(), "plant exited on interface down:\n{}", plant.stderr());
@@ -437,7 +285,7 @@ fn robust_interface_down_up_resume() {
 /// interface; no panic, no hang.
 #[test]
 fn robust_interface_down_no_panic_no_hang() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let b = TempVcan::new();
     let ctl = run.daemon("controller", "controller", &[]);
     let plant = run.daemon("plant", "plant", &[]);
@@ -480,12 +328,12 @@ fn robust_interface_down_no_panic_no_hang() {
 /// newline) is the only possible damage and is detectable.
 #[test]
 fn robust_kill9_leaves_complete_trace_rows() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
     let trace_csv = run.path("plant.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &["--trace", trace_csv.to_str().expect("utf8")]);
-    wait_until("40 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 40);
+    wait_until("40 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 40);
     plant.kill9();
     ctl.kill9();
     for (what, p) in [("plant trace", &trace_csv), ("controller csv", &ctl_csv)] {
@@ -513,7 +361,7 @@ fn robust_kill9_leaves_complete_trace_rows() {
 /// gateway, the controller goes fail-safe; a new gateway, the loop resumes.
 #[test]
 fn robust_gateway_restart_loop_resumes() {
-    let run = Run::new("[gateway]\nstatus_period = 0.1\n");
+    let run = LoopRun::new(&loop_toml("[gateway]\nstatus_period = 0.1\n"));
     let b = TempVcan::new();
     let ctl_csv = run.path("ctl.csv");
     let gw_args = ["--a", run.iface(), "--b", b.name.as_str()];
@@ -528,19 +376,19 @@ fn robust_gateway_restart_loop_resumes() {
         b.name.as_str(),
     );
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods through the gateway", &[&ctl, &plant, &gw1], || {
-        count_kind(&ctl_rows(&ctl_csv), "sample") >= 30
+    wait_until("30 sample periods through the gateway", LIMIT, &[&ctl, &plant, &gw1], || {
+        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
     });
     gw1.kill9();
-    wait_until("controller fail-safe without the gateway", &[&ctl, &plant], || {
-        ctl_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe")
+    wait_until("controller fail-safe without the gateway", LIMIT, &[&ctl, &plant], || {
+        csv_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe")
     });
-    let mark = ctl_rows(&ctl_csv).len();
+    let mark = csv_rows(&ctl_csv).len();
     let gw2 = start_daemon(&run.config, &run.path("gw2.err"), "gateway", "gateway2", &gw_args, &[], b.name.as_str());
-    wait_until("samples through the new gateway", &[&ctl, &plant, &gw2], || {
-        count_kind(&ctl_rows(&ctl_csv)[mark..], "sample") >= 20
+    wait_until("samples through the new gateway", LIMIT, &[&ctl, &plant, &gw2], || {
+        count_kind(&csv_rows(&ctl_csv)[mark..], "sample") >= 20
     });
-    let rows = ctl_rows(&ctl_csv);
+    let rows = csv_rows(&ctl_csv);
     assert_eq!(rows.last().map(|r| r["mode"].as_str()), Some("running"));
     gw2.stop();
     plant.stop();
@@ -567,23 +415,23 @@ fn capture_rx(rx: &CanBus, raw: u32) -> (WireFrame, i64) {
 #[test]
 #[ignore = "fails: in fail-safe the controller resets its sequence trackers and accepts any packet whose 20-bit stamp looks younger than h, so one replayed sample ends the fail-safe (see docs/robustness.md)"]
 fn robust_replayed_sample_does_not_end_failsafe() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", &[&ctl, &plant], || count_kind(&ctl_rows(&ctl_csv), "sample") >= 30);
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 30);
     let rx = injector(run.iface());
     let (s0, t0) = capture_rx(&rx, 0x108);
     let (s1, _) = capture_rx(&rx, 0x109);
     assert_eq!(s0.data[0], s1.data[0], "both packets of one sample");
     plant.stop();
-    wait_until("fail-safe", &[&ctl], || ctl_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe"));
+    wait_until("fail-safe", LIMIT, &[&ctl], || csv_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe"));
     // Replay k stamp wraps after the original, 10 ms early: the stamp unwraps to
     // an age of about -10 ms (accepted up to -65 ms), so a late wake-up under
     // emulation still lands inside [-65 ms, h). Three tries, at 3, 4, 5 wraps.
     let wrap_ns = (1i64 << 20) * 1000;
     let tx = injector(run.iface());
-    let n_replay = ctl_rows(&ctl_csv).len();
+    let n_replay = csv_rows(&ctl_csv).len();
     for k in 3..6 {
         let at = t0 + k * wrap_ns - 10_000_000;
         let now = can::now_realtime_ns();
@@ -594,7 +442,7 @@ fn robust_replayed_sample_does_not_end_failsafe() {
         tx.send(&s1).expect("replay");
     }
     std::thread::sleep(Duration::from_millis(300));
-    let rows = ctl_rows(&ctl_csv);
+    let rows = csv_rows(&ctl_csv);
     let err = ctl.stop();
     assert!(rows[..n_replay].iter().rev().take(3).all(|r| r["mode"] == "failsafe"), "not in fail-safe at the replay");
     let after: Vec<String> = rows[n_replay..].iter().map(|r| format!("k={} {}:{}", r["k"], r["kind"], r["mode"])).collect();
@@ -610,7 +458,7 @@ fn robust_replayed_sample_does_not_end_failsafe() {
 /// node (own frames are not received): an ID conflict, to be counted.
 #[test]
 fn robust_frames_on_own_status_id_detected() {
-    let run = Run::new("");
+    let run = LoopRun::new(&loop_toml(""));
     let ctl = run.daemon("controller", "controller", &[]);
     let plant = run.daemon("plant", "plant", &[]);
     std::thread::sleep(Duration::from_millis(500));
