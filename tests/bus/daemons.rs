@@ -122,7 +122,7 @@ fn loop_closes_and_settles_like_the_simulation() {
 
     let dump = candump(run.iface(), &[]);
     let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8"), "--summary-every", "1"]);
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant_csv = run.path("plant.csv");
     let plant = run.daemon("plant", "plant", &["--trace", plant_csv.to_str().expect("utf8"), "--duration", "4"]);
     // Junk on the loop's IDs once the loop runs: counted by kind, loop unaffected.
