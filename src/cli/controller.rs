@@ -26,7 +26,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.canopen.config.is_some() {
+    if args.canopen.common.config.is_some() {
         args.daemon.rt.apply()?;
         return crate::daemon::canopen::run_master(&args.canopen, StopFlag::from_signals());
     }

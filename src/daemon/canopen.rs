@@ -30,11 +30,12 @@ use crate::canopen::{CoFrame, SyncCounter, cob, emcy_code, parse_emcy, sync_fram
 use crate::cli::CliError;
 use crate::rt::PeriodicTimer;
 
-/// `dsmc plant --canopen FILE`: the emulated CiA 402 drive.
+/// The CANopen flags of `dsmc plant` (the emulated CiA 402 drive) and
+/// `dsmc controller` (its master, which adds [`MasterArgs::nmt_stop`]).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct DriveArgs {
     /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
-    /// run as an emulated CiA 402 drive.
+    /// `dsmc plant` runs as an emulated CiA 402 drive, `dsmc controller` as its master.
     #[arg(id = "canopen", long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// CAN interface (default: canopen.iface from the file).
@@ -44,13 +45,14 @@ pub struct DriveArgs {
     /// simulator's TOML) instead of the CANopen file's [loop].
     #[arg(id = "canopen-loop", long = "canopen-loop", value_name = "LOOP_TOML")]
     pub loop_config: Option<PathBuf>,
-    /// Node id (default: canopen.node_id).
+    /// Node id of the drive (default: canopen.node_id).
     #[arg(id = "canopen-node", long = "canopen-node", value_name = "ID")]
     pub node_id: Option<u8>,
     /// Stop after this many seconds (default: until Ctrl-C).
     #[arg(id = "canopen-duration", long = "canopen-duration", value_name = "SECS")]
     pub duration: Option<f64>,
-    /// Write the true plant state at every SYNC to this CSV file.
+    /// CSV trace: the drive writes the true plant state at every SYNC, the
+    /// master one row per control period.
     #[arg(id = "canopen-trace", long = "canopen-trace", value_name = "FILE")]
     pub trace: Option<PathBuf>,
 }
@@ -58,26 +60,8 @@ pub struct DriveArgs {
 /// `dsmc controller --canopen FILE`: the CANopen master.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct MasterArgs {
-    /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
-    /// control a CiA 402 drive as CANopen master.
-    #[arg(id = "canopen", long = "canopen", value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// CAN interface (default: canopen.iface from the file).
-    #[arg(id = "canopen-iface", long = "canopen-iface", value_name = "IFACE")]
-    pub iface: Option<String>,
-    /// Take plant, h, design, law and reference from this loop config (the
-    /// simulator's TOML) instead of the CANopen file's [loop].
-    #[arg(id = "canopen-loop", long = "canopen-loop", value_name = "LOOP_TOML")]
-    pub loop_config: Option<PathBuf>,
-    /// Node id of the drive (default: canopen.node_id).
-    #[arg(id = "canopen-node", long = "canopen-node", value_name = "ID")]
-    pub node_id: Option<u8>,
-    /// Stop after this many seconds (default: until Ctrl-C).
-    #[arg(id = "canopen-duration", long = "canopen-duration", value_name = "SECS")]
-    pub duration: Option<f64>,
-    /// Write one CSV row per control period to this file.
-    #[arg(id = "canopen-trace", long = "canopen-trace", value_name = "FILE")]
-    pub trace: Option<PathBuf>,
+    #[command(flatten)]
+    pub common: DriveArgs,
     /// At shutdown send NMT Stop instead of Enter pre-operational.
     #[arg(id = "canopen-nmt-stop", long = "canopen-nmt-stop")]
     pub nmt_stop: bool,
@@ -520,8 +504,9 @@ impl Master<'_> {
 
 /// [`run_master`], returning the summary (for tests and embedding).
 pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<MasterSummary> {
-    let cfg = load(&args.config, &args.loop_config, args.node_id)?;
+    let cfg = load(&args.common.config, &args.common.loop_config, args.common.node_id)?;
     let iface = args
+        .common
         .iface
         .clone()
         .unwrap_or_else(|| cfg.canopen.iface.clone());
@@ -560,7 +545,7 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
         // give the drive a fresh timeout from now on
         *hb = HeartbeatConsumer::start(hb_timeout, now_realtime_ns());
     }
-    let mut trace = match &args.trace {
+    let mut trace = match &args.common.trace {
         Some(p) => {
             let f = std::fs::File::create(p)
                 .with_context(|| format!("create trace {}", p.display()))?;
@@ -581,6 +566,7 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     let counter = m.cfg.canopen.sync_counter;
     let period = Duration::from_secs_f64(h);
     let end = args
+        .common
         .duration
         .map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
     let enable_deadline =

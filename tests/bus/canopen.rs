@@ -314,10 +314,13 @@ fn master_and_emulated_drive_close_the_dc_motor_loop() {
     let dump = candump(iface, &[]);
     let drive = Drive::start(iface, &cfg, Some(drive_trace.clone()));
     let args = MasterArgs {
-        config: Some(cfg.clone()),
-        iface: Some(iface.into()),
-        duration: Some(3.0),
-        trace: Some(master_trace.clone()),
+        common: DriveArgs {
+            config: Some(cfg.clone()),
+            iface: Some(iface.into()),
+            duration: Some(3.0),
+            trace: Some(master_trace.clone()),
+            ..Default::default()
+        },
         ..Default::default()
     };
     let m = run_master_with(&args, StopFlag::new()).expect("run_master");
@@ -508,9 +511,12 @@ fn master_goes_fail_safe_when_the_drive_disappears() {
     let drive = Drive::start(iface, &cfg, None);
     let stop = StopFlag::new();
     let args = MasterArgs {
-        config: Some(cfg.clone()),
-        iface: Some(iface.into()),
-        duration: Some(3.0),
+        common: DriveArgs {
+            config: Some(cfg.clone()),
+            iface: Some(iface.into()),
+            duration: Some(3.0),
+            ..Default::default()
+        },
         ..Default::default()
     };
     let s = stop.clone();
