@@ -100,7 +100,8 @@ RICCATI_CASES = [
      [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]], [[2.0, 0.5], [0.5, 1.0]]),  # 2 inputs
 ]
 
-THIRAN_CASES = [(2.4, 3), (2.4, 1), (0.5, 1), (1.7, 2), (3.3, 4), (5.5, 6)]
+# D = N (integer): the product formula is 0/0 there; thiran_exact takes the limit.
+THIRAN_CASES = [(2.4, 3), (2.4, 1), (0.5, 1), (1.7, 2), (3.3, 4), (5.5, 6), (1.0, 1), (3.0, 3)]
 
 
 def mat(x):
@@ -197,6 +198,9 @@ def plant_refs(name, a, b, c, d, h, tau, cases):
 
 def thiran_exact(dd, n):
     d = Fraction(str(dd))
+    if d == n:
+        # the defining product has 0/0 at D = N; its limit, to ~1e-40 in exact arithmetic
+        d += Fraction(1, 10**40)
     coeffs = []
     for k in range(n + 1):
         p = Fraction(1)

@@ -237,7 +237,7 @@ fn thiran_coefficients_match_reference() {
     let r = reference();
     let want = vecf(&r["thiran_2_4_order3"]);
     let mut a = [0.0; 4];
-    assert!(dsmc_can::control::surface::thiran_coeffs(2.4, 3, &mut a));
+    dsmc_can::control::thiran::thiran_into(2.4, 3, &mut a).expect("D = 2.4 > N - 1");
     for k in 0..4 {
         assert!(close(a[k], want[k], 1e-12));
     }

@@ -34,6 +34,8 @@
 
 #![allow(clippy::needless_range_loop)] // index loops read like the equations
 
+use crate::control::thiran::thiran_into;
+
 /// Largest Thiran order accepted.
 pub const MAX_THIRAN_ORDER: usize = 4;
 
@@ -54,28 +56,6 @@ pub enum SurfaceKind {
 /// α' (3.33), γ' (6.32), β' (7.20).
 pub fn alpha(tau_frac: f64) -> f64 {
     tau_frac / (tau_frac + 1.0)
-}
-
-/// Thiran allpass denominator a_0..a_N for a delay of `d` samples, order `n`:
-/// a_k = (−1)^k C(N,k) Π_{i=0..N} (D−N+i)/(D−N+k+i). Writes into `a[..=n]`.
-/// Returns false if a term divides by zero (D − N + k + i = 0).
-pub fn thiran_coeffs(d: f64, n: usize, a: &mut [f64]) -> bool {
-    let mut binom = 1.0;
-    for k in 0..=n {
-        if k > 0 {
-            binom = binom * (n + 1 - k) as f64 / k as f64;
-        }
-        let mut prod = 1.0;
-        for i in 0..=n {
-            let den = d - n as f64 + (k + i) as f64;
-            if den == 0.0 {
-                return false;
-            }
-            prod *= (d - n as f64 + i as f64) / den;
-        }
-        a[k] = if k % 2 == 0 { binom * prod } else { -binom * prod };
-    }
-    true
 }
 
 /// Result of one surface evaluation.
@@ -153,12 +133,8 @@ impl Surface {
             }
             SurfaceKind::ThiranAllpass { order: n } => {
                 let d = tau_frac;
-                let stable = d > n as f64 - 1.0 || (n == 1 && d == 0.0);
-                if !stable {
-                    return Err(SurfaceError::ThiranUnstable { d, order: n });
-                }
                 let mut a = [0.0; MAX_THIRAN_ORDER + 1];
-                if !thiran_coeffs(d, n, &mut a) {
+                if n > MAX_THIRAN_ORDER || thiran_into(d, n, &mut a).is_err() {
                     return Err(SurfaceError::ThiranUnstable { d, order: n });
                 }
                 // y(k) = Σ_{j=0..N} a_{N−j} σ(k−j) − Σ_{j=1..N} a_j y(k−j)
@@ -188,21 +164,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn thiran_matlab_vector() {
-        // MATLAB thiran(2.4, 1)? No: order 3 gives [1 0.5294 -0.04813 0.004159] for D = 2.4.
-        let mut a = [0.0; 5];
-        assert!(thiran_coeffs(2.4, 3, &mut a));
-        let want = [1.0, 0.5294, -0.04813, 0.004159];
-        for k in 0..4 {
-            assert!((a[k] - want[k]).abs() < 5e-5, "a[{k}] = {}", a[k]);
-        }
+    fn thesis_alpha_is_thiran_a1_for_d_1_plus_2tau() {
+        let tp = 0.213;
+        let a = crate::control::thiran::thiran(1.0 + 2.0 * tp, 1).unwrap();
+        assert!((a[1] + alpha(tp)).abs() < 1e-15);
     }
 
     #[test]
-    fn thesis_alpha_is_thiran_a1_for_d_1_plus_2tau() {
-        let tp = 0.213;
-        let mut a = [0.0; 2];
-        thiran_coeffs(1.0 + 2.0 * tp, 1, &mut a);
-        assert!((a[1] + alpha(tp)).abs() < 1e-15);
+    fn allpass_surface_at_a_whole_period_is_the_pure_delay() {
+        // D = N = 1: T_1(z) = z⁻¹ exactly, so s(k) = 2σ(k) − σ(k−1). The product
+        // form of the coefficients is 0/0 here; this used to be refused as unstable.
+        let mut sf = Surface::new(SurfaceKind::ThiranAllpass { order: 1 });
+        let sig = [0.3, -1.2, 2.5, 0.7];
+        let mut prev = 0.0;
+        for &x in &sig {
+            let ev = sf.step(x, 1.0).expect("D = 1 is stable for N = 1");
+            assert!((ev.s - (2.0 * x - prev)).abs() < 1e-15, "s = {} for sigma {x}, prev {prev}", ev.s);
+            prev = x;
+        }
+        assert!(sf.step(0.0, 0.0).is_err(), "D = 0 (pole on the unit circle) is refused");
     }
 }

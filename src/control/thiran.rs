@@ -37,10 +37,6 @@ pub enum ThiranError {
     DelayPeriod { tau: f64, h: f64 },
 }
 
-fn binom(n: usize, k: usize) -> f64 {
-    (0..k).fold(1.0, |acc, i| acc * (n - i) as f64 / (i + 1) as f64)
-}
-
 /// Denominator coefficients [a₀ = 1, a₁, …, a_N] of the order-N Thiran allpass for a
 /// delay of `d` samples. The numerator is the same vector reversed.
 ///
@@ -48,7 +44,19 @@ fn binom(n: usize, k: usize) -> f64 {
 /// MATLAB's `thiran(2.4, 1)` (τ = 2.4 s, Ts = 1 s, so D = 2.4 and N = ceil(D) = 3) is
 /// `thiran(2.4, 3)` here: [1, 0.5294, −0.04813, 0.004159].
 pub fn thiran(d: f64, order: usize) -> Result<Vec<f64>, ThiranError> {
-    if order == 0 || order > 20 {
+    let mut a = vec![0.0; order.saturating_add(1).min(22)];
+    thiran_into(d, order, &mut a)?;
+    Ok(a)
+}
+
+/// [`thiran`] without allocating: writes a₀..a_N into `a[..=order]` (`a` must hold
+/// at least order + 1 values; the real-time surface calls this every period).
+///
+/// The defining product cancels to a_k = (−1)^k C(N,k) Π_{i=0..k−1} (D−N+i)/(D+1+i),
+/// which has no 0/0 at integer D = N (the product form does: there the filter is
+/// the pure delay z^{−N}, A(z) = 1).
+pub fn thiran_into(d: f64, order: usize, a: &mut [f64]) -> Result<(), ThiranError> {
+    if order == 0 || order > 20 || a.len() <= order {
         return Err(ThiranError::Order(order));
     }
     let min = order - 1;
@@ -56,15 +64,14 @@ pub fn thiran(d: f64, order: usize) -> Result<Vec<f64>, ThiranError> {
         return Err(ThiranError::Delay { d, order, min });
     }
     let n = order as f64;
-    Ok((0..=order)
-        .map(|k| {
-            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
-            let prod: f64 = (0..=order)
-                .map(|i| (d - n + i as f64) / (d - n + (k + i) as f64))
-                .product();
-            sign * binom(order, k) * prod
-        })
-        .collect())
+    let mut ak = 1.0; // (−1)^k C(N,k) Π_{i<k} (D−N+i)/(D+1+i), built up in k
+    a[0] = 1.0;
+    for k in 1..=order {
+        let i = (k - 1) as f64;
+        ak *= -((n - i) / (i + 1.0)) * (d - n + i) / (d + 1.0 + i);
+        a[k] = ak;
+    }
+    Ok(())
 }
 
 /// MATLAB's order rule N = ceil(D) for a delay of D samples (thesis 3.9), at least 1.
