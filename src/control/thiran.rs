@@ -66,10 +66,10 @@ pub fn thiran_into(d: f64, order: usize, a: &mut [f64]) -> Result<(), ThiranErro
     let n = order as f64;
     let mut ak = 1.0; // (−1)^k C(N,k) Π_{i<k} (D−N+i)/(D+1+i), built up in k
     a[0] = 1.0;
-    for k in 1..=order {
-        let i = (k - 1) as f64;
+    for (k, slot) in a[1..=order].iter_mut().enumerate() {
+        let i = k as f64; // term k + 1 multiplies in factor i = k
         ak *= -((n - i) / (i + 1.0)) * (d - n + i) / (d + 1.0 + i);
-        a[k] = ak;
+        *slot = ak;
     }
     Ok(())
 }
