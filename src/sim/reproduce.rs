@@ -621,6 +621,20 @@ pub fn thesis_claims() -> Vec<Claim> {
     };
     let uncompensated = || sets(&["law.compensator=\"none\"", "actuator={kind=\"none\"}"]);
     let tt_loss = |p: f64| vec![format!("network.sc.loss={{kind=\"bernoulli\",p={p}}}")];
+    // the ch4 TrueTime CAN and Ethernet claims run the same cases and checks
+    let truetime_cases = || {
+        vec![
+            case("no loss", vec![]),
+            case("10 % loss", tt_loss(0.1)),
+            case("30 % loss", tt_loss(0.3)),
+            case("50 % loss", tt_loss(0.5)),
+            case("uncompensated (conventional surface, same law)", uncompensated()),
+            case("conventional Gao SMC, ch.3 q and ε", conventional(30.0, 2000.0)),
+        ]
+    };
+    let truetime_checks = || {
+        vec![chk(0, Stable), chk(0, SettlesBy(1.0)), chk(1, Stable), chk(2, Stable), chk(3, Unstable), chk(4, Unstable)]
+    };
     vec![
         Claim {
             id: "ch3 Table 3.1",
@@ -727,28 +741,8 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "Over CAN (τ = 14.7 ms incl. processing) the non-switching DSMC tracks the reference with settling 1 s and tolerates 10 % and 30 % packet loss; at 50 % loss the system goes unstable; the conventional SMC is unstable.",
             config_name: "ch4_truetime_can.toml",
             config: can,
-            cases: vec![
-                case("no loss", vec![]),
-                case("10 % loss", tt_loss(0.1)),
-                case("30 % loss", tt_loss(0.3)),
-                case("50 % loss", tt_loss(0.5)),
-                case(
-                    "uncompensated (conventional surface, same law)",
-                    uncompensated(),
-                ),
-                case(
-                    "conventional Gao SMC, ch.3 q and ε",
-                    conventional(30.0, 2000.0),
-                ),
-            ],
-            checks: vec![
-                chk(0, Stable),
-                chk(0, SettlesBy(1.0)),
-                chk(1, Stable),
-                chk(2, Stable),
-                chk(3, Unstable),
-                chk(4, Unstable),
-            ],
+            cases: truetime_cases(),
+            checks: truetime_checks(),
             alternatives: vec![0],
             notes: "The thesis does not say which conventional SMC it ran here. The check uses the fair comparison: the same non-switching law on the uncompensated surface Cs x(k − τ'), no actuator compensation. The Gao-type conventional SMC with the DC motor's q = 30, ε = 2000 is shown too (no check): those gains are far too large for the Wu–Chen plant, so its divergence says nothing about delay compensation. With the (3.33) actuator term the steady input is scaled by 1 − α′ = 1/(1 + τ′ca), which a tracking task with non-zero steady input (Wu–Chen, u_ref ≠ 0) must work against: compare the settling time with and without actuator compensation in the alternatives. Loss on the sensor link only makes the law reuse the last sample; on this slow plant (poles −0.7, −1.5 s⁻¹) holding a sample for a period or two changes little, so we see no instability at 50 % loss; the text does not say what TrueTime's loss did beyond dropping frames.",
             stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
@@ -759,28 +753,8 @@ pub fn thesis_claims() -> Vec<Claim> {
             statement: "Over switched Ethernet (τ = 27.5 ms incl. processing) the non-switching DSMC tracks with settling 1 s and tolerates up to 30 % loss; 50 % loss is unstable; the conventional SMC is unstable.",
             config_name: "ch4_truetime_ethernet.toml",
             config: eth,
-            cases: vec![
-                case("no loss", vec![]),
-                case("10 % loss", tt_loss(0.1)),
-                case("30 % loss", tt_loss(0.3)),
-                case("50 % loss", tt_loss(0.5)),
-                case(
-                    "uncompensated (conventional surface, same law)",
-                    uncompensated(),
-                ),
-                case(
-                    "conventional Gao SMC, ch.3 q and ε",
-                    conventional(30.0, 2000.0),
-                ),
-            ],
-            checks: vec![
-                chk(0, Stable),
-                chk(0, SettlesBy(1.0)),
-                chk(1, Stable),
-                chk(2, Stable),
-                chk(3, Unstable),
-                chk(4, Unstable),
-            ],
+            cases: truetime_cases(),
+            checks: truetime_checks(),
             alternatives: vec![0],
             notes: "Same remarks as for CAN; with τ′ca = 0.443 the (3.33) gain deficit 1 − α′ = 0.69 is larger, and the settling time with thesis compensation grows accordingly.",
             stated_design: Some("design={method=\"dlqr\",q=[1000.0,1000.0],r=1.0}"),
