@@ -144,6 +144,11 @@ const OUT_OF_RANGE: &[(&[&str], &str, &str, &str)] = &[
     (&["can.base_id=0x105"], "can.base_id", "0x105", "multiple of 0x20"),
     (&["can.heartbeat=0"], "can.heartbeat", "0", "> 0"),
     (&["can.heartbeat=61"], "can.heartbeat", "61", "<= 60"),
+    (&["can.auth_window=0"], "can.auth_window", "0", "[1e-6, 60]"),
+    (&["can.auth_window=61"], "can.auth_window", "61", "[1e-6, 60]"),
+    (&["can.auth_window=nan"], "can.auth_window", "NaN", "[1e-6, 60]"),
+    (&["can.auth_window=-1"], "can.auth_window", "-1", "[1e-6, 60]"),
+    (&["can.fd=true", "can.auth_key=\"\""], "can.auth_key", "\"\"", "a key file path"),
     (&["controller.failsafe_periods=0"], "controller.failsafe_periods", "0", "1 ..= 1000"),
     (&["controller.failsafe_periods=1001"], "controller.failsafe_periods", "1001", "1 ..= 1000"),
     (&["controller.seq_window=0"], "controller.seq_window", "0", "1 ..= 128"),
@@ -276,4 +281,78 @@ fn config_interface_names_validated() {
             assert_eq!(e.key, key, "{name:?}: {e}");
         }
     }
+}
+
+/// `can.auth_key`: the key file is checked at load, relative to the config
+/// file's directory; every bad file is an error naming the key, the value and
+/// what is allowed, with the line; `auth_key` needs `can.fd = true`.
+#[test]
+fn config_auth_key_file_checked_at_load() {
+    use std::os::unix::fs::PermissionsExt;
+    const HEX: &str = "3f1c9a0b7d2e4f6a8b9c0d1e2f3a4b5c6d7e8f90a1b2c3d4e5f60718293a4b5c";
+    let dir = tempfile::tempdir().expect("tempdir");
+    let write = |name: &str, body: &[u8], mode: u32| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).expect("write key");
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).expect("chmod");
+        p
+    };
+    write("good.key", format!("{HEX}\n").as_bytes(), 0o600);
+    write("readonly.key", HEX.as_bytes(), 0o400);
+    write("world.key", HEX.as_bytes(), 0o644);
+    write("group.key", HEX.as_bytes(), 0o640);
+    write("short.key", &HEX.as_bytes()[..32], 0o600);
+    write("nothex.key", HEX.replace('3', "g").as_bytes(), 0o600);
+    write("zero.key", "0".repeat(64).as_bytes(), 0o600);
+    write("empty.key", b"", 0o600);
+    std::fs::create_dir(dir.path().join("adir.key")).expect("mkdir");
+    let cfg_path = dir.path().join("loop.toml");
+    let load = |can: &str| {
+        let src = BASE.replace("[can]\n", &format!("[can]\n{can}\n"));
+        assert_ne!(src, BASE);
+        std::fs::write(&cfg_path, &src).expect("write config");
+        LoopConfig::load(&cfg_path, &[])
+    };
+    // Accepted: relative to the config's directory (not the working directory), absolute, 0400.
+    assert_ne!(std::env::current_dir().expect("cwd"), dir.path());
+    let c = load("fd = true\nauth_key = \"good.key\"").unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(c.can.auth_key_path(cfg_path.parent()), Some(dir.path().join("good.key")));
+    assert!(c.can.authenticator(cfg_path.parent()).expect("key").is_some());
+    let abs = dir.path().join("readonly.key");
+    load(&format!("fd = true\nauth_key = {:?}\nauth_window = 0.25", abs.display().to_string())).unwrap_or_else(|e| panic!("{e}"));
+    // Refused, each naming can.auth_key, the value, the reason and what is allowed.
+    for (name, reason) in [
+        ("world.key", "mode 644"),
+        ("group.key", "mode 640"),
+        ("short.key", "must be 32 bytes"),
+        ("nothex.key", "not 32 raw bytes and not 64 hex digits"),
+        ("zero.key", "all zero"),
+        ("empty.key", "must be 32 bytes"),
+        ("adir.key", "not a regular file"),
+        ("missing.key", "No such file"),
+    ] {
+        let e = match load(&format!("fd = true\nauth_key = \"{name}\"")) {
+            Ok(_) => panic!("{name} accepted"),
+            Err(e) => e,
+        };
+        let msg = e.to_string();
+        assert_eq!(e.key, "can.auth_key", "{name}: {msg}");
+        assert!(matches!(e.kind, ConfigErrorKind::Invalid(_)), "{name}: {msg}");
+        assert!(msg.contains(&format!("\"{name}\"")), "{name}: value not shown: {msg}");
+        assert!(msg.contains(reason), "{name}: want {reason:?}: {msg}");
+        assert!(msg.contains("mode 0600 or 0400") && msg.contains("64 hex digits"), "{name}: allowed not shown: {msg}");
+        assert!(msg.starts_with(&format!("{}:", cfg_path.display())) && e.line.is_some(), "{name}: file/line: {msg}");
+        assert!(!msg.contains(HEX) && !msg.contains(&HEX[..16]), "{name}: the key is printed: {msg}");
+    }
+    // auth_key without FD: both keys named.
+    let e = load("auth_key = \"good.key\"").expect_err("auth without fd");
+    assert_eq!(e.key, "can.auth_key", "{e}");
+    assert!(e.to_string().contains("can.fd = true"), "{e}");
+    // The same through --set (file given on the command line).
+    let src = BASE.to_string();
+    std::fs::write(&cfg_path, &src).expect("write config");
+    let e = LoopConfig::load(&cfg_path, &["can.fd=true".into(), "can.auth_key=\"world.key\"".into()]).expect_err("--set");
+    assert_eq!(e.key, "can.auth_key", "{e}");
+    assert!(e.to_string().contains("mode 644"), "{e}");
+    LoopConfig::load(&cfg_path, &["can.fd=true".into(), "can.auth_key=\"good.key\"".into()]).unwrap_or_else(|e| panic!("{e}"));
 }

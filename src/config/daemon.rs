@@ -2,7 +2,11 @@
 //! `[controller]`, `[plant_daemon]`, `[gateway]`. The simulator ignores them.
 //! (Created by the sim helper; owned and extended by the daemon helpers.)
 
+use std::path::{Path, PathBuf};
+
 use serde::{Deserialize, Serialize};
+
+use crate::can::auth::{AuthError, Authenticator, KEY_LEN, Key};
 
 use super::error::ConfigError;
 use super::specs::LinkSpec;
@@ -34,6 +38,20 @@ pub struct Can {
     /// sent at once whenever a daemon's state changes.
     #[serde(default = "default_heartbeat")]
     pub heartbeat: f64,
+    /// Key file of the authenticated command mode (none = off): COMMAND frames
+    /// are CAN FD frames with a truncated MAC and a freshness value
+    /// ([`crate::can::auth`]). Relative to the config file's directory; needs `fd`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub auth_key: Option<String>,
+    /// Freshness window of authenticated commands, seconds: a command is
+    /// accepted only if its freshness (sender's clock) is within ± this of the
+    /// receiver's clock. 1 µs ..= 60 s.
+    #[serde(default = "default_auth_window")]
+    pub auth_window: f64,
+}
+
+fn default_auth_window() -> f64 {
+    crate::can::auth::DEFAULT_WINDOW_US as f64 * 1e-6
 }
 
 fn default_heartbeat() -> f64 {
@@ -49,7 +67,7 @@ fn default_base_id() -> u32 {
 
 impl Default for Can {
     fn default() -> Self {
-        Can { interface: default_iface(), base_id: default_base_id(), fd: false, log: None, heartbeat: default_heartbeat() }
+        Can { interface: default_iface(), base_id: default_base_id(), fd: false, log: None, heartbeat: default_heartbeat(), auth_key: None, auth_window: default_auth_window() }
     }
 }
 
@@ -304,6 +322,18 @@ pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> 
     if !(can.heartbeat.is_finite() && can.heartbeat > 0.0 && can.heartbeat <= 60.0) {
         return Err(ConfigError::range("can.heartbeat", can.heartbeat, "> 0 and <= 60 (seconds)"));
     }
+    can.auth_window_us()?;
+    if let Some(k) = &can.auth_key {
+        if k.is_empty() {
+            return Err(ConfigError::range("can.auth_key", "\"\"", "a key file path (or remove can.auth_key to turn authentication off)"));
+        }
+        if !can.fd {
+            return Err(ConfigError::invalid(
+                "can.auth_key",
+                format!("{k:?} needs can.fd = true: authenticated COMMAND frames are 20-byte CAN FD frames (classic CAN has no room for the MAC)"),
+            ));
+        }
+    }
     if !can.base_id.is_multiple_of(LOOP_ID_BLOCK) {
         return Err(ConfigError::range("can.base_id", format!("{:#x}", can.base_id), format!("a multiple of {LOOP_ID_BLOCK:#x}")));
     }
@@ -351,6 +381,50 @@ pub fn validate(can: &Can, ctl: &Controller, pd: &PlantDaemon, gw: &Gateway) -> 
         }
     }
     Ok(())
+}
+
+impl Can {
+    /// `auth_window` in µs, range-checked (1 µs ..= [`MAX_WINDOW_US`](crate::can::auth::MAX_WINDOW_US)).
+    pub fn auth_window_us(&self) -> Result<u64, ConfigError> {
+        let w = self.auth_window;
+        let max = crate::can::auth::MAX_WINDOW_US;
+        let us = w * 1e6;
+        if !(us.is_finite() && us.round() >= 1.0 && us.round() <= max as f64) {
+            return Err(ConfigError::range("can.auth_window", w, format!("in [1e-6, {}] (seconds)", max / 1_000_000)));
+        }
+        Ok(us.round() as u64)
+    }
+
+    /// The key file, resolved against `base` (the config file's directory) when relative.
+    pub fn auth_key_path(&self, base: Option<&Path>) -> Option<PathBuf> {
+        let k = Path::new(self.auth_key.as_deref()?);
+        Some(match base {
+            Some(b) if k.is_relative() => b.join(k),
+            _ => k.to_path_buf(),
+        })
+    }
+
+    /// Load the key (existence, regular file, owner, no group/other
+    /// permission bits, 64 hex digits or 32 raw bytes) and build the
+    /// authenticator; `None` when `auth_key` is absent. The error names
+    /// `can.auth_key`, its value and what is allowed; it never shows the key.
+    pub fn authenticator(&self, base: Option<&Path>) -> Result<Option<Authenticator>, ConfigError> {
+        let (Some(value), Some(path)) = (self.auth_key.as_deref(), self.auth_key_path(base)) else { return Ok(None) };
+        let window = self.auth_window_us()?;
+        let bad = |e: AuthError| {
+            let shown = if Path::new(value) == path { format!("{value:?}") } else { format!("{value:?} ({})", path.display()) };
+            ConfigError::invalid(
+                "can.auth_key",
+                format!(
+                    "{shown}: {e}; allowed: a regular file owned by this user or root, mode 0600 or 0400 (no group/other bits), holding {} hex digits or {} raw bytes; docs/config.md shows how to make one",
+                    2 * KEY_LEN,
+                    KEY_LEN
+                ),
+            )
+        };
+        let key = Key::load(&path).map_err(bad)?;
+        Authenticator::with_window(&key, window).map(Some).map_err(|e| ConfigError::range("can.auth_window", self.auth_window, e.to_string()))
+    }
 }
 
 /// A Linux interface name: 1..=15 bytes (IFNAMSIZ - 1), no '/', ':' or

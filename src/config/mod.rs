@@ -134,7 +134,9 @@ impl LoopConfig {
                 }
             }
         };
-        cfg.validate().map_err(|mut e| {
+        // The key file is checked here, where the config's directory is known.
+        let base = file.and_then(Path::parent);
+        cfg.validate().and_then(|_| cfg.can.authenticator(base).map(|_| ())).map_err(|mut e| {
             if e.line.is_none() && !e.key.is_empty() {
                 e.line = line_of_key(src, &e.key);
             }

@@ -65,6 +65,17 @@ pub struct RejectCounts {
     /// A frame on this node's own STATUS identifier: another node uses our ID
     /// (a node never receives its own frames).
     pub id_conflict: u64,
+    /// Authenticated mode (`can.auth_key`), by [`AuthError::kind`](crate::can::auth::AuthError::kind):
+    /// MAC does not verify (forged, wrong key).
+    pub auth_bad_mac: u64,
+    /// Freshness not newer than the last accepted (replayed or reordered).
+    pub auth_replay: u64,
+    /// Freshness outside the window of this clock (an old recording, clock skew).
+    pub auth_stale: u64,
+    /// Not an authenticated frame: a classic (unsigned) COMMAND, wrong FD length.
+    pub auth_format: u64,
+    /// MAC verified but the payload is invalid (e.g. NaN u from a key holder).
+    pub auth_malformed: u64,
 }
 
 impl RejectCounts {
@@ -81,8 +92,19 @@ impl RejectCounts {
             WireError::ErrorFrame { .. } => self.error_frames += 1,
         }
     }
+    /// Count a rejected authenticated COMMAND by its kind.
+    pub fn record_auth(&mut self, e: &crate::can::auth::AuthError) {
+        match e.kind() {
+            "bad_mac" => self.auth_bad_mac += 1,
+            "replay" => self.auth_replay += 1,
+            "stale" => self.auth_stale += 1,
+            "malformed" => self.auth_malformed += 1,
+            _ => self.auth_format += 1,
+        }
+    }
     pub fn total(&self) -> u64 {
         self.unknown_id + self.dlc + self.not_finite + self.out_of_range + self.format + self.error_frames + self.unexpected + self.id_conflict
+            + self.auth_bad_mac + self.auth_replay + self.auth_stale + self.auth_format + self.auth_malformed
     }
     /// `kind=count` pairs of the non-zero counters.
     pub fn summary(&self) -> String {
@@ -95,6 +117,11 @@ impl RejectCounts {
             ("error_frames", self.error_frames),
             ("unexpected", self.unexpected),
             ("id_conflict", self.id_conflict),
+            ("auth_bad_mac", self.auth_bad_mac),
+            ("auth_replay", self.auth_replay),
+            ("auth_stale", self.auth_stale),
+            ("auth_format", self.auth_format),
+            ("auth_malformed", self.auth_malformed),
         ];
         let s: Vec<String> = v.iter().filter(|(_, c)| *c > 0).map(|(k, c)| format!("{k}={c}")).collect();
         if s.is_empty() { "none".into() } else { s.join(" ") }
@@ -846,6 +873,15 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let iface = cfg.can.interface.clone();
     let (bus, map) = open_bus(cfg, &iface)?;
     let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
+    // Authenticated mode: commands are signed CAN FD frames (src/can/auth.rs).
+    let mut auth = cfg.can.authenticator(base).map_err(|e| crate::cli::CliError::Config(e.to_string()))?;
+    if let Some(a) = &auth {
+        tracing::info!(
+            "controller: authenticated commands on (key file {}, freshness window {} us): COMMAND frames are signed 20-byte CAN FD frames",
+            cfg.can.auth_key_path(base).map(|p| p.display().to_string()).unwrap_or_default(),
+            a.window_us()
+        );
+    }
     let csv_path = opts.log_csv.clone().or_else(|| cfg.controller.log_csv.clone());
     let mut csv = match &csv_path {
         Some(p) => {
@@ -913,7 +949,11 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         let t_ns = can::now_realtime_ns();
         let cmd = CommandFrame { seq: cmd_seq, index: 0, sample_ref: (st.k as u8) & 0x0F, t_us: can::stamp_us(t_ns), u: st.u as f32 };
         let mut compute_us = f64::NAN;
-        match cmd.encode(&map) {
+        let encoded = match auth.as_mut() {
+            Some(a) => a.sign(&cmd, &map, t_ns),
+            None => cmd.encode(&map).map_err(crate::can::auth::AuthError::from),
+        };
+        match encoded {
             Ok(f) => match bus.send(&f) {
                 Ok(info) => {
                     log.tx(info.t_tx_ns, &f);
@@ -1080,7 +1120,12 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let safe = core.safe_u();
     let t_ns = can::now_realtime_ns();
     let k_ref = core.last_decided.map_or(0, |k| k as u8 & 0x0F);
-    if let Ok(f) = (CommandFrame { seq: cmd_seq, index: 0, sample_ref: k_ref, t_us: can::stamp_us(t_ns), u: safe as f32 }).encode(&map)
+    let safe_cmd = CommandFrame { seq: cmd_seq, index: 0, sample_ref: k_ref, t_us: can::stamp_us(t_ns), u: safe as f32 };
+    let safe_frame = match auth.as_mut() {
+        Some(a) => a.sign(&safe_cmd, &map, t_ns).ok(),
+        None => safe_cmd.encode(&map).ok(),
+    };
+    if let Some(f) = safe_frame
         && let Ok(info) = bus.send(&f)
     {
         log.tx(info.t_tx_ns, &f);

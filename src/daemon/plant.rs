@@ -447,6 +447,15 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     };
     let fd = cfg.can.fd;
     let on_sync = cfg.plant_daemon.sample_on_sync;
+    // Authenticated mode: only signed FD COMMAND frames act (src/can/auth.rs).
+    let auth = std::cell::RefCell::new(cfg.can.authenticator(base).map_err(|e| crate::cli::CliError::Config(e.to_string()))?);
+    if let Some(a) = auth.borrow().as_ref() {
+        tracing::info!(
+            "plant: authenticated commands on (key file {}, freshness window {} us): unsigned, forged, replayed and stale COMMAND frames are rejected",
+            cfg.can.auth_key_path(base).map(|p| p.display().to_string()).unwrap_or_default(),
+            a.window_us()
+        );
+    }
     tracing::info!(
         "plant: {} on {iface} (base 0x{:03X}, {}), h = {h} s, n = {n}, actuator {:?}, tau_ca from {:?}, hold {} periods then u = {}, sampling on {}",
         cfg.title,
@@ -488,7 +497,21 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                       ceil: f64|
      -> anyhow::Result<Option<(u8, i64)>> {
         log.rx(&RxEvent::Frame(*rx));
-        match Message::decode_frame(&rx.frame, &map) {
+        // With auth on, a COMMAND is verified (MAC, freshness) before it is decoded.
+        let msg = match auth.borrow_mut().as_mut() {
+            Some(a) if matches!(map.kind_of(rx.frame.id), Some(FrameKind::Command(_))) => match a.verify(&rx.frame, &map, rx.t_rx_ns) {
+                Ok(v) => Ok(Message::Command(v.command)),
+                Err(e) => {
+                    rejects.record_auth(&e);
+                    if let Some(s) = warn.ready(Instant::now()) {
+                        tracing::warn!("plant: rejected command {}: {e} ({}); {s} similar warnings suppressed", rx.frame.candump_body(), e.kind());
+                    }
+                    return Ok(None);
+                }
+            },
+            _ => Message::decode_frame(&rx.frame, &map),
+        };
+        match msg {
             Ok(Message::Command(c)) => {
                 let t = to_plant(rx.t_rx_ns).clamp(floor, ceil);
                 let stamp_delay = can::stamp_delay_ns(c.t_us, rx.t_rx_ns) as f64 * 1e-9;
