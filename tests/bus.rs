@@ -2,6 +2,8 @@
 //! It is run inside one qemu VM when the host kernel has no SocketCAN
 //! (see scripts/vm-run and scripts/test), natively otherwise.
 
+#[path = "bus/auth.rs"]
+mod auth;
 #[path = "bus/canopen.rs"]
 mod canopen;
 #[path = "bus/common.rs"]
