@@ -285,7 +285,8 @@ fn config_interface_names_validated() {
 
 /// `can.auth_key`: the key file is checked at load, relative to the config
 /// file's directory; every bad file is an error naming the key, the value and
-/// what is allowed, with the line; `auth_key` needs `can.fd = true`.
+/// what is allowed, with the line (a FIFO is refused, not waited on);
+/// `auth_key` needs `can.fd = true`.
 #[test]
 fn config_auth_key_file_checked_at_load() {
     use std::os::unix::fs::PermissionsExt;
@@ -306,6 +307,7 @@ fn config_auth_key_file_checked_at_load() {
     write("zero.key", "0".repeat(64).as_bytes(), 0o600);
     write("empty.key", b"", 0o600);
     std::fs::create_dir(dir.path().join("adir.key")).expect("mkdir");
+    nix::unistd::mkfifo(&dir.path().join("fifo.key"), nix::sys::stat::Mode::from_bits_truncate(0o600)).expect("mkfifo");
     let cfg_path = dir.path().join("loop.toml");
     let load = |can: &str| {
         let src = BASE.replace("[can]\n", &format!("[can]\n{can}\n"));
@@ -329,6 +331,7 @@ fn config_auth_key_file_checked_at_load() {
         ("zero.key", "all zero"),
         ("empty.key", "must be 32 bytes"),
         ("adir.key", "not a regular file"),
+        ("fifo.key", "not a regular file"), // and no hang opening it
         ("missing.key", "No such file"),
     ] {
         let e = match load(&format!("fd = true\nauth_key = \"{name}\"")) {

@@ -169,10 +169,16 @@ impl Key {
     /// 32 hex digits are refused as a 128-bit key, not read as raw bytes.
     pub fn load(path: impl AsRef<Path>) -> Result<Key, AuthError> {
         use std::io::Read;
-        use std::os::unix::fs::MetadataExt;
+        use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
         let path = path.as_ref();
         let io = |source| AuthError::KeyIo { path: path.to_path_buf(), source };
-        let mut f = std::fs::File::open(path).map_err(io)?;
+        // O_NONBLOCK: opening a FIFO named as the key must not hang (it is then
+        // refused as not a regular file); no effect on regular files.
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(path)
+            .map_err(io)?;
         // Check the opened file itself (no race with a rename between check and read).
         let meta = f.metadata().map_err(io)?;
         if !meta.is_file() {
