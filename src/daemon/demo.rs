@@ -122,6 +122,9 @@ fn absolutize(cfg: &mut LoopConfig, base: &Path) {
     for r in &mut cfg.gateway.rules {
         fix(&mut r.link);
     }
+    if let Some(k) = &mut cfg.can.auth_key {
+        *k = abs(k);
+    }
 }
 
 /// The gateway applies τsc on a→b and τca on b→a: a `network.total` that is
@@ -740,5 +743,24 @@ impl DemoReport {
             t += &format!("  plot {}\n", p.display());
         }
         t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_file_paths_follow_the_config_directory() {
+        let mut cfg = LoopConfig::from_toml_str(
+            "[plant]\npreset = \"dc-motor\"\nx0 = [0.0, 0.0]\n[timing]\nh = 0.03\n[design]\ncs = [2.5156, 31.6288]\n[law]\nkind = \"bartoszewicz\"\npsi = 1500.0\n",
+        )
+        .expect("config");
+        cfg.can.auth_key = Some("keys/cmd.key".into());
+        absolutize(&mut cfg, Path::new("/etc/dsmc"));
+        assert_eq!(cfg.can.auth_key.as_deref(), Some("/etc/dsmc/keys/cmd.key"));
+        cfg.can.auth_key = Some("/abs/cmd.key".into());
+        absolutize(&mut cfg, Path::new("/etc/dsmc"));
+        assert_eq!(cfg.can.auth_key.as_deref(), Some("/abs/cmd.key"));
     }
 }
