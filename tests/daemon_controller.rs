@@ -41,16 +41,24 @@ fn t_k(k: i64) -> i64 {
 
 /// Sensor packets of sample k (both components) through the codec.
 fn packets(k: u64, x: [f32; 2]) -> Vec<Message> {
+    packets_stamped(k as u8, t_k(k as i64), x)
+}
+
+/// Sensor packets with this counter and stamp (a restarted sensor, a replay).
+fn packets_stamped(seq: u8, stamp_ns: i64, x: [f32; 2]) -> Vec<Message> {
     let map = IdMap::default();
     (0..2u8)
         .map(|i| {
-            let f = SensorFrame { seq: k as u8, index: i, count: 2, kind: SampleKind::State, t_us: stamp_us(t_k(k as i64)), value: x[i as usize] }
+            let f = SensorFrame { seq, index: i, count: 2, kind: SampleKind::State, t_us: stamp_us(stamp_ns), value: x[i as usize] }
                 .encode(&map)
                 .expect("encode");
             Message::decode_frame(&f, &map).expect("decode")
         })
         .collect()
 }
+
+/// The 20-bit µs stamp wraps every 2^20 µs.
+const WRAP_NS: i64 = (1 << 20) * 1000;
 
 struct Harness {
     c: ControllerCore,
@@ -74,6 +82,14 @@ impl Harness {
         let mut out = Vec::new();
         for (i, p) in packets(k, x).iter().enumerate() {
             out.extend(self.deliver(p, t_k(k as i64) + delay_ns + i as i64 * 1000));
+        }
+        out
+    }
+    /// Both packets with this counter and stamp, received at rx and rx + 1 µs.
+    fn stamped(&mut self, seq: u8, stamp_ns: i64, rx: i64) -> Vec<Step> {
+        let mut out = Vec::new();
+        for (i, p) in packets_stamped(seq, stamp_ns, [0.3, 0.3]).iter().enumerate() {
+            out.extend(self.deliver(p, rx + i as i64 * 1000));
         }
         out
     }
@@ -163,27 +179,24 @@ fn fail_safe_after_the_configured_periods_then_recovery_with_a_restarted_sensor(
     assert_ne!(steps[0].u, 0.0, "one lost period: the law steps on the held sample");
     assert_eq!(steps[1].u, 0.0);
     assert_eq!(h.c.mode(), CtlMode::FailSafe);
-    // a restarted plant counts from 0 on its own time grid (phase 7 ms)
-    let map = IdMap::default();
+    // a restarted plant counts from 0 on its own time grid (phase 7 ms): its
+    // first sample is held (one sample could be a replay), the second resumes
     let t_new = t_k(9) + 7_000_000;
-    let mut out = Vec::new();
-    for i in 0..2u8 {
-        let f = SensorFrame { seq: 0, index: i, count: 2, kind: SampleKind::State, t_us: stamp_us(t_new), value: 0.3 }.encode(&map).expect("e");
-        out.extend(h.deliver(&Message::decode_frame(&f, &map).expect("d"), t_new + 1_500_000));
-    }
+    let out = h.stamped(0, t_new, t_new + 1_500_000);
+    assert!(out.iter().all(|s| s.kind == StepKind::FailSafe), "the first sample alone does not resume: {out:?}");
+    assert_eq!(h.c.mode(), CtlMode::FailSafe);
+    assert_eq!(h.c.stats().packets_unconfirmed, 2);
+    let out = h.stamped(1, t_new + H_NS, t_new + H_NS + 1_500_000);
     let last = out.last().expect("a step");
     assert_eq!((last.kind, last.mode), (StepKind::Sample, CtlMode::Running), "{out:?}");
     assert!(out[..out.len() - 1].iter().all(|s| s.kind == StepKind::FailSafe));
     assert_eq!(h.c.stats().recoveries, 1);
     assert_eq!(h.c.stats().failsafe_entries, 1);
+    assert_eq!(h.c.stats().packets_unconfirmed, 2, "the confirming sample is used");
     // and the loop continues on the new grid
     let next = last.k + 1;
-    let mut out = Vec::new();
-    for i in 0..2u8 {
-        let t = t_new + H_NS;
-        let f = SensorFrame { seq: 1, index: i, count: 2, kind: SampleKind::State, t_us: stamp_us(t), value: 0.3 }.encode(&map).expect("e");
-        out.extend(h.deliver(&Message::decode_frame(&f, &map).expect("d"), t + 1_000_000));
-    }
+    let t = t_new + 2 * H_NS;
+    let out = h.stamped(2, t, t + 1_000_000);
     assert_eq!(out.iter().map(|s| (s.k, s.kind)).collect::<Vec<_>>(), vec![(next, StepKind::Sample)]);
 }
 
@@ -335,27 +348,132 @@ fn samples_returning_on_the_same_grid_keep_their_period_number() {
     // silence: lost, then fail-safe up to k = 9
     let st = h.until(t_k(10) + 1);
     assert_eq!(st.last().map(|s| (s.k, s.kind)), Some((9, StepKind::FailSafe)));
-    // the same sensor (same grid and counter) resumes with sample 12
+    // the same sensor (same grid and counter) is back with sample 12: held,
+    // and the loop resumes with sample 13 as period 13
     let out = h.sample(12, [0.5, 0.5], 1_000_000);
+    assert!(out.iter().all(|s| s.kind == StepKind::FailSafe), "{out:?}");
+    let out = h.sample(13, [0.5, 0.5], 1_000_000);
     let last = out.last().expect("step");
-    assert_eq!((last.k, last.kind, last.mode), (12, StepKind::Sample, CtlMode::Running), "{out:?}");
+    assert_eq!((last.k, last.kind, last.mode), (13, StepKind::Sample, CtlMode::Running), "{out:?}");
+    assert_eq!(out.iter().map(|s| (s.k, s.kind)).collect::<Vec<_>>(), vec![(12, StepKind::FailSafe), (13, StepKind::Sample)]);
 }
 
 #[test]
 fn a_late_sample_in_fail_safe_does_not_throw_the_period_count_ahead() {
     // A slow controller in fail-safe: it decided period 9 (at "now" = t10) before
-    // reading sample 9, which the kernel had received 15 ms after its stamp. The
-    // packet is late, not a restarted sensor, so the loop must resume on the same
-    // grid with sample 10, not ~250 periods ahead.
+    // reading samples 8 and 9, which the kernel had received 15 ms after their
+    // stamps. 8 is held, 9 confirms it (in order) but is late, not a restarted
+    // sensor, so the loop must resume on the same grid with sample 10, not ~250
+    // periods ahead.
     let mut h = Harness::new(&bart());
     for k in 0..3 {
         h.sample(k, [0.5, 0.5], 1_000_000);
     }
     let st = h.until(t_k(10) + 1);
     assert_eq!(st.last().map(|s| (s.k, s.kind)), Some((9, StepKind::FailSafe)));
-    let late = h.sample(9, [0.5, 0.5], H_NS / 2);
+    let mut late = h.sample(8, [0.5, 0.5], H_NS / 2);
+    late.extend(h.sample(9, [0.5, 0.5], H_NS / 2));
     assert!(late.iter().all(|s| s.k <= 10), "late sample 9 moved the period count: {late:?}");
+    assert!(late.iter().all(|s| s.kind == StepKind::FailSafe), "{late:?}");
+    assert_eq!((h.c.stats().packets_unconfirmed, h.c.stats().packets_late), (2, 2));
     let out = h.sample(10, [0.5, 0.5], 1_000_000);
     let last = out.last().expect("step");
     assert_eq!((last.k, last.kind, last.mode), (10, StepKind::Sample, CtlMode::Running), "{out:?}");
+}
+
+/// Issue 7: an old sample replayed while the controller is in fail-safe, at a
+/// multiple of the 2^20 µs stamp wrap after it was taken (its stamp unwraps to
+/// "just now"), must not end the fail-safe: alone it is held, a little early
+/// it is a stamp from the future.
+#[test]
+fn a_replayed_sample_in_fail_safe_is_rejected_and_the_mode_stays_fail_safe() {
+    let mut h = Harness::new(&bart());
+    for k in 0..4 {
+        h.sample(k, [0.5, 0.5], 1_000_000);
+    }
+    let st = h.until(t_k(8) + 1);
+    assert_eq!(st.last().map(|s| (s.k, s.kind, s.mode)), Some((7, StepKind::FailSafe, CtlMode::FailSafe)));
+    // sample 2 (seq 2, stamp t2) replayed m wraps later, 5 ms after the stamp
+    // would be "now" (age 5 ms < h: fresh by its stamp), again at the next wraps
+    let mut steps = Vec::new();
+    for m in 1..=3 {
+        steps.extend(h.stamped(2, t_k(2), t_k(2) + m * WRAP_NS + 5_000_000));
+        assert_eq!(h.c.mode(), CtlMode::FailSafe, "replay {m} ended the fail-safe: {steps:?}");
+    }
+    // and 10 ms early at the next wraps: a stamp 10 ms after its reception
+    for m in 4..=5 {
+        steps.extend(h.stamped(2, t_k(2), t_k(2) + m * WRAP_NS - 10_000_000));
+        assert_eq!(h.c.mode(), CtlMode::FailSafe, "replay {m} ended the fail-safe: {steps:?}");
+    }
+    steps.extend(h.until(t_k(2) + 6 * WRAP_NS));
+    assert!(steps.len() > 150, "one fail-safe step per period: {}", steps.len());
+    assert!(steps.iter().all(|s| s.kind == StepKind::FailSafe && s.mode == CtlMode::FailSafe && s.u == 0.0), "a replay was acted on");
+    let st = h.c.stats();
+    assert_eq!((st.recoveries, st.samples_complete), (0, 4), "{st:?}");
+    assert_eq!(st.packets_unconfirmed, 6, "3 replays x 2 packets held: {st:?}");
+    assert_eq!((st.packets_future, st.packets_stale), (4, 4), "2 replays x 2 packets from the future: {st:?}");
+    // the real sensor, back on its grid, still resumes after two samples
+    let k = (t_k(2) + 6 * WRAP_NS - T0) / H_NS + 1;
+    assert!(h.sample(k as u64, [0.5, 0.5], 1_000_000).iter().all(|s| s.kind == StepKind::FailSafe));
+    let out = h.sample(k as u64 + 1, [0.5, 0.5], 1_000_000);
+    assert_eq!(out.last().map(|s| (s.k, s.kind, s.mode)), Some((k as u64 + 1, StepKind::Sample, CtlMode::Running)), "{out:?}");
+}
+
+/// Leaving fail-safe needs two consecutive in-order fresh samples: counters
+/// n, n + 1 and stamps one period apart. A gap in the counter, a stamp two
+/// periods on, or the same counter on another stamp start the count again.
+#[test]
+fn two_in_order_fresh_samples_end_the_fail_safe_and_nothing_less() {
+    let mut h = Harness::new(&bart());
+    for k in 0..3 {
+        h.sample(k, [0.5, 0.5], 1_000_000);
+    }
+    h.until(t_k(10) + 1);
+    assert_eq!(h.c.mode(), CtlMode::FailSafe);
+    let held = |h: &mut Harness, seq: u8, stamp: i64| {
+        let out = h.stamped(seq, stamp, stamp + 1_000_000);
+        assert!(out.iter().all(|s| s.kind == StepKind::FailSafe), "seq {seq}: {out:?}");
+        assert_eq!(h.c.mode(), CtlMode::FailSafe, "seq {seq} ended the fail-safe");
+    };
+    held(&mut h, 50, t_k(11)); // first of a run
+    held(&mut h, 52, t_k(12)); // counter gap
+    held(&mut h, 53, t_k(14)); // counter + 1 but two periods on
+    held(&mut h, 53, t_k(15)); // same counter, another stamp
+    assert_eq!(h.c.stats().packets_unconfirmed, 8);
+    let out = h.stamped(54, t_k(16), t_k(16) + 1_000_000);
+    let last = out.last().expect("step");
+    assert_eq!((last.kind, last.mode), (StepKind::Sample, CtlMode::Running), "{out:?}");
+    assert_eq!(h.c.stats().recoveries, 1);
+    // running: the next sample steps at once (the rule is for leaving fail-safe)
+    let out = h.stamped(55, t_k(17), t_k(17) + 1_000_000);
+    assert_eq!(out.iter().map(|s| (s.kind, s.mode)).collect::<Vec<_>>(), vec![(StepKind::Sample, CtlMode::Running)]);
+}
+
+/// A stamp later than its reception by more than 2 ms (one host, one clock)
+/// is rejected in every mode and counted (future, stale); within 2 ms it is
+/// the µs truncation / clock noise: used, τsc clamped to 0. With a delay
+/// source that needs no shared clock the tolerance is one period.
+#[test]
+fn a_sample_from_the_future_is_rejected_and_counted() {
+    let mut h = Harness::new(&bart());
+    assert!(h.stamped(0, t_k(0), t_k(0) - 5_000_000).is_empty(), "a future sample does not start the loop");
+    assert_eq!(h.c.mode(), CtlMode::Init);
+    assert_eq!((h.c.stats().packets_future, h.c.stats().packets_stale), (2, 2));
+    h.sample(1, [0.5, 0.5], 1_000_000);
+    assert_eq!(h.c.mode(), CtlMode::Running);
+    // running: 3 ms ahead is rejected, the period is lost at its deadline
+    assert!(h.stamped(2, t_k(2), t_k(2) - 3_000_000).is_empty());
+    assert_eq!(h.c.stats().packets_future, 4);
+    let st = h.until(t_k(3) + 1);
+    assert_eq!(st.iter().map(|s| (s.k, s.kind)).collect::<Vec<_>>(), vec![(2, StepKind::Lost)]);
+    // 1 ms ahead: accepted, τsc clamped to 0 and counted negative
+    let out = h.stamped(3, t_k(3), t_k(3) - 1_000_000);
+    assert_eq!(out.iter().map(|s| (s.k, s.kind, s.tau_sc)).collect::<Vec<_>>(), vec![(3, StepKind::Sample, 0.0)]);
+    assert_eq!((h.c.stats().delay_negative, h.c.stats().packets_future), (1, 4));
+
+    let mut h = Harness::new(&format!("{}[controller]\ndelay_source = \"sync\"\n", bart()));
+    let out = h.stamped(0, t_k(0), t_k(0) - 5_000_000);
+    assert_eq!(out.len(), 1, "sync source: 5 ms ahead is within one period: {out:?}");
+    assert!(h.stamped(1, t_k(1), t_k(1) - 35_000_000).is_empty(), "35 ms ahead is more than one period");
+    assert_eq!(h.c.stats().packets_future, 2);
 }

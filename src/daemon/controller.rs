@@ -19,7 +19,11 @@
 //! its packets arriving later are counted late and never acted on.
 //! After `failsafe_periods` consecutive periods without any packet the
 //! controller sends the safe command every period until samples return, then
-//! resets the law (its history is stale) and resumes.
+//! resets the law (its history is stale) and resumes. Samples "return" only
+//! as [`RECOVER_SAMPLES`] consecutive in-order fresh samples: one replayed
+//! frame, whose 20-bit stamp looks fresh again at every 2^20 µs wrap, cannot
+//! end the fail-safe (issue 7). A stamp later than its reception (beyond
+//! [`FUTURE_TOLERANCE_NS`]) is rejected in every mode.
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 
@@ -43,6 +47,18 @@ use crate::sim::signals::ReferenceGen;
 
 use super::common::{RateLimit, StopFlag};
 use super::plant::{BusLog, open_bus};
+
+/// Consecutive in-order fresh samples (counter + 1, stamp + h ± h/2 each)
+/// that end the fail-safe; the loop resumes on the last of them. One is not
+/// enough: a replayed sample looks fresh at every multiple of the stamp wrap.
+pub const RECOVER_SAMPLES: u32 = 2;
+
+/// How far a sample stamp may lie after its kernel RX time (same host, one
+/// CLOCK_REALTIME: only by the µs truncation). Later stamps are rejected
+/// (`packets_future`): a replay at a multiple of the 2^20 µs wrap unwraps to
+/// such a stamp. With `delay_source` `sync` or `gateway-report` (clocks need
+/// not be synchronised) the tolerance is one period h instead.
+pub const FUTURE_TOLERANCE_NS: i64 = 2_000_000;
 
 /// Rejected frames, counted by kind (issue 7: every rejection is counted).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -212,7 +228,14 @@ pub struct CtlStats {
     /// Per-packet classes from the sequence trackers.
     pub packets_duplicate: u64,
     pub packets_out_of_order: u64,
+    /// Includes `packets_future`.
     pub packets_stale: u64,
+    /// Stamped more than the tolerance after their reception (replayed at a
+    /// stamp wrap, or an unsynchronised clock): rejected, also counted stale.
+    pub packets_future: u64,
+    /// Fresh packets received in fail-safe before [`RECOVER_SAMPLES`]
+    /// consecutive samples confirmed the sensor is back: never acted on.
+    pub packets_unconfirmed: u64,
     pub packets_lost: u64,
     /// Packets of a sample already decided (arrived after its deadline).
     pub packets_late: u64,
@@ -259,6 +282,14 @@ pub struct ControllerCore {
     base: Option<(u64, i64)>,
     missing: u32,
     mode: CtlMode,
+    /// Fail-safe: (seq, stamp ns) of the newest fresh sample and how many
+    /// consecutive in-order samples end with it.
+    recover: Option<(u8, i64, u32)>,
+    /// Largest accepted lead of a stamp over its RX time.
+    future_tol_ns: i64,
+    /// Core warnings [future stamp, held in fail-safe], rate limited on RX
+    /// time: (next allowed ns, suppressed since the last).
+    warn_at: [(i64, u64); 2],
     last_u: f64,
     tau_sc: f64,
     tau_ca: f64,
@@ -303,10 +334,12 @@ impl ControllerCore {
         let tau_ca = ca.delay.mean().filter(|m| m.is_finite() && *m >= 0.0 && *m < 16.0 * h).unwrap_or(0.0);
         let ctl = &cfg.controller;
         let w = ctl.seq_window;
+        let h_ns = (h * 1e9).round() as i64;
+        let future_tol_ns = if ctl.delay_source == DelaySource::Timestamp { FUTURE_TOLERANCE_NS } else { h_ns.max(FUTURE_TOLERANCE_NS) };
         Ok(ControllerCore {
             n,
             h,
-            h_ns: (h * 1e9).round() as i64,
+            h_ns,
             fd: cfg.can.fd,
             law,
             bounds,
@@ -327,6 +360,9 @@ impl ControllerCore {
             base: None,
             missing: 0,
             mode: CtlMode::Init,
+            recover: None,
+            future_tol_ns,
+            warn_at: [(i64::MIN, 0); 2],
             last_u: 0.0,
             tau_sc: 0.0,
             tau_ca,
@@ -522,10 +558,26 @@ impl ControllerCore {
     fn classify(&mut self, slot: usize, seq: u8, t_us: u32, rx_ns: i64) -> Option<u64> {
         self.stats.packets += 1;
         let stamp_ns = can::unwrap_stamp_ns(t_us, rx_ns);
+        if stamp_ns - rx_ns > self.future_tol_ns {
+            // Stamped after its reception: not a sample of our clock, e.g. an old
+            // frame replayed at a multiple of the 2^20 µs stamp wrap.
+            self.stats.packets_future += 1;
+            self.stats.packets_stale += 1;
+            if let Some(n) = self.warn_ready(0, rx_ns) {
+                tracing::warn!(
+                    "controller: sensor packet seq {seq} stamped {:.1} ms after its reception rejected (replayed?); {n} similar suppressed",
+                    (stamp_ns - rx_ns) as f64 * 1e-6
+                );
+            }
+            return None;
+        }
         if self.mode != CtlMode::Running && rx_ns - stamp_ns >= self.h_ns {
             // Starting or recovering: a packet older than h (Assumption 1) is a
             // leftover, not the start of a fresh sample stream.
             self.stats.packets_late += 1;
+            return None;
+        }
+        if self.mode == CtlMode::FailSafe && !self.confirms_recovery(seq, stamp_ns, rx_ns) {
             return None;
         }
         match self.trackers[slot].observe(seq) {
@@ -554,6 +606,44 @@ impl ControllerCore {
             self.newest_k = Some(k);
         }
         Some(k)
+    }
+
+    /// Fail-safe: whether this fresh packet belongs to the [`RECOVER_SAMPLES`]-th
+    /// of consecutive in-order samples (counter + 1 and stamp + h ± h/2 each).
+    /// Earlier ones are held: counted, never acted on, not seen by the
+    /// sequence trackers (a replayed counter must not make a restarted
+    /// sensor's counters look old).
+    fn confirms_recovery(&mut self, seq: u8, stamp_ns: i64, rx_ns: i64) -> bool {
+        let tol = self.h_ns / 2;
+        let run = match self.recover {
+            // another packet (component) of the same sample
+            Some((s, t, n)) if s == seq && (stamp_ns - t).abs() <= tol => n,
+            Some((s, t, n)) if seq == s.wrapping_add(1) && (stamp_ns - t - self.h_ns).abs() <= tol => n.saturating_add(1),
+            _ => 1,
+        };
+        self.recover = Some((seq, stamp_ns, run));
+        if run >= RECOVER_SAMPLES {
+            return true;
+        }
+        self.stats.packets_unconfirmed += 1;
+        if let Some(n) = self.warn_ready(1, rx_ns) {
+            tracing::info!(
+                "controller: fail-safe: sensor packet seq {seq} held until {RECOVER_SAMPLES} consecutive in-order samples confirm the sensor is back; {n} similar suppressed"
+            );
+        }
+        false
+    }
+
+    /// Rate limit (one per second of RX time) of core warning `i`: the number
+    /// suppressed since the last one, when it may be logged now.
+    fn warn_ready(&mut self, i: usize, rx_ns: i64) -> Option<u64> {
+        let (next, n) = &mut self.warn_at[i];
+        if rx_ns < *next {
+            *n += 1;
+            return None;
+        }
+        *next = rx_ns.saturating_add(1_000_000_000);
+        Some(std::mem::take(n))
     }
 
     /// A classic sensor packet.
@@ -687,6 +777,7 @@ impl ControllerCore {
                     for t in &mut self.trackers {
                         t.reset();
                     }
+                    self.recover = None;
                     self.assembler.take();
                     self.pending = None;
                 }
