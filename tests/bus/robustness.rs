@@ -410,10 +410,11 @@ fn capture_rx(rx: &CanBus, raw: u32) -> (WireFrame, i64) {
 }
 
 /// While the controller is in fail-safe (plant stopped), one recorded sample
-/// replayed at a multiple of the 2^20 µs stamp wrap after it was sent (so its
-/// stamp looks fresh) must not end the fail-safe.
+/// replayed at a multiple of the 2^20 µs stamp wrap after it was taken (so its
+/// stamp looks fresh, or a little in the future) must not end the fail-safe:
+/// stamps from the future are rejected, a single fresh-looking sample is held
+/// until a second in-order one confirms the sensor is back (which never comes).
 #[test]
-#[ignore = "fails: in fail-safe the controller resets its sequence trackers and accepts any packet whose 20-bit stamp looks younger than h, so one replayed sample ends the fail-safe (see docs/robustness.md)"]
 fn robust_replayed_sample_does_not_end_failsafe() {
     let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
@@ -424,22 +425,37 @@ fn robust_replayed_sample_does_not_end_failsafe() {
     let (s0, t0) = capture_rx(&rx, 0x108);
     let (s1, _) = capture_rx(&rx, 0x109);
     assert_eq!(s0.data[0], s1.data[0], "both packets of one sample");
+    let map = IdMap::default();
+    let Ok(Message::Sensor(p0)) = Message::decode_frame(&s0, &map) else { panic!("not a sensor frame: {s0:?}") };
+    let stamp = can::unwrap_stamp_ns(p0.t_us, t0);
     plant.stop();
     wait_until("fail-safe", LIMIT, &[&ctl], || csv_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe"));
-    // Replay k stamp wraps after the original, 10 ms early: the stamp unwraps to
-    // an age of about -10 ms (accepted up to -65 ms), so a late wake-up under
-    // emulation still lands inside [-65 ms, h). Three tries, at 3, 4, 5 wraps.
+    // Replay m stamp wraps after the sample instant: at m = 3..5 40 ms early
+    // (stamp 40 ms after its reception: rejected as from the future; the
+    // unwrap window reaches 65 ms ahead, so a late wake-up up to 38 ms still
+    // lands there), at m = 6..8 1 ms late (age ~1 ms: fresh by its stamp,
+    // held as the first of a run). What each replay was is computed from its
+    // TX time, which is how the controller's RX time sees it (vcan: µs).
     let wrap_ns = (1i64 << 20) * 1000;
+    let h_ns = 30_000_000;
     let tx = injector(run.iface());
     let n_replay = csv_rows(&ctl_csv).len();
-    for k in 3..6 {
-        let at = t0 + k * wrap_ns - 10_000_000;
+    let (mut future, mut fresh) = (0, 0);
+    for m in 3..9 {
+        let at = stamp + m * wrap_ns + if m < 6 { -40_000_000 } else { 1_000_000 };
         let now = can::now_realtime_ns();
         if at > now {
             std::thread::sleep(Duration::from_nanos((at - now) as u64));
         }
-        tx.send(&s0).expect("replay");
+        let sent = tx.send(&s0).expect("replay");
         tx.send(&s1).expect("replay");
+        let age = can::stamp_delay_ns(p0.t_us, sent.t_tx_ns);
+        eprintln!("replay {m}: age {:.1} ms by its stamp", age as f64 * 1e-6);
+        if age < -2_000_000 {
+            future += 1;
+        } else if (0..h_ns - 1_000_000).contains(&age) {
+            fresh += 1;
+        }
     }
     std::thread::sleep(Duration::from_millis(300));
     let rows = csv_rows(&ctl_csv);
@@ -448,10 +464,17 @@ fn robust_replayed_sample_does_not_end_failsafe() {
     let after: Vec<String> = rows[n_replay..].iter().map(|r| format!("k={} {}:{}", r["k"], r["kind"], r["mode"])).collect();
     assert!(after.len() >= 3, "controller stopped logging: {after:?}");
     assert!(
-        rows[n_replay..].iter().all(|r| r["mode"] == "failsafe"),
+        rows[n_replay..].iter().all(|r| r["mode"] == "failsafe" && r["kind"] == "failsafe"),
         "a replayed sample ended the fail-safe: {after:?}\n{}",
         err.lines().filter(|l| l.contains("samples back") || l.contains("fail-safe")).collect::<Vec<_>>().join("\n")
     );
+    assert!(!err.contains("samples back"), "{err}");
+    // Both defences were exercised (the replays' timing was as intended) and logged.
+    assert!(future >= 1 && fresh >= 1, "replay timing off under load: {future} from the future, {fresh} fresh-looking");
+    assert!(err.contains("after its reception rejected (replayed?)"), "no future-stamp warning: {err}");
+    assert!(err.contains("held until 2 consecutive in-order samples"), "no held-sample line: {err}");
+    let stale = number_after(&err, "stopped", "stale ").unwrap_or(0);
+    assert!(stale >= 2 * future, "future-stamped packets counted stale: {stale} for {future} replays\n{err}");
 }
 
 /// A frame on the daemon's own STATUS identifier can only come from another
