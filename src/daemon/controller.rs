@@ -1041,7 +1041,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 }
                 prev_mode = core.mode();
             }
-            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state);
+            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, &mut link);
             if summary.ready(Instant::now()).is_some() {
                 let s = core.stats();
                 tracing::info!(
@@ -1096,7 +1096,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     }
     log.flush();
     tracing::info!(
-        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {}, lost {}); fail-safe entries {}, recoveries {}; law errors {}; rejected frames {} ({}); tx failures {}; missed deadlines whose command was superseded {}",
+        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {}, lost {}); fail-safe entries {}, recoveries {}; law errors {}; rejected frames {} ({}); tx failures {}; missed deadlines whose command was superseded {}; interface outages {}",
         s.commands,
         s.samples_complete,
         s.samples_partial,
@@ -1113,7 +1113,8 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         rejects.total(),
         rejects.summary(),
         tx_failed.get(),
-        superseded.get()
+        superseded.get(),
+        link.outages
     );
     result.map(|_| s)
 }
@@ -1129,6 +1130,7 @@ fn heartbeat(
     every_ns: u64,
     seq: &mut u8,
     last_state: &mut NodeState,
+    link: &mut super::common::LinkWatch,
 ) {
     let now = MonoTime::now();
     let state = core.mode().node_state();
@@ -1146,11 +1148,14 @@ fn heartbeat(
     if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
         faults |= fault::SEQ_ANOMALY;
     }
+    faults |= link.status_faults(Instant::now());
     let st = Status { node: NodeKind::Controller, seq: *seq, state, faults, rejected: rejects.total() as u16, lost: s.samples_lost as u16 };
-    if let Ok(f) = st.encode(map)
-        && let Ok(info) = bus.send(&f)
-    {
-        log.tx(info.t_tx_ns, &f);
+    if let Ok(f) = st.encode(map) {
+        let r = bus.send(&f);
+        link.on_send(&r);
+        if let Ok(info) = r {
+            log.tx(info.t_tx_ns, &f);
+        }
     }
     *seq = seq.wrapping_add(1);
     *last_state = state;

@@ -29,7 +29,7 @@ use crate::can::{
     WireFrame, fault,
 };
 use crate::config::daemon::{GatewayRule, Granularity, ReportOn};
-use crate::daemon::common::{RateLimit, RtArgs, StopFlag};
+use crate::daemon::common::{LinkWatch, RateLimit, RtArgs, StopFlag};
 use crate::net::{LinkSpec, OrderPolicy, STREAM_CA, STREAM_SC};
 use crate::rt::{ClockOffset, MonoTime, RealTime};
 use anyhow::Context;
@@ -163,6 +163,8 @@ pub struct GatewaySummary {
     pub log_lines: u64,
     /// Log records lost because the logger fell behind.
     pub log_dropped: u64,
+    /// Times interface a / b went down (`ip link set … down`) while running.
+    pub outages: [u64; 2],
 }
 
 impl GatewaySummary {
@@ -208,8 +210,14 @@ impl GatewaySummary {
             }
         }
         s += &format!(
-            "  status frames sent={} log lines={} log dropped={}",
-            self.status_sent, self.log_lines, self.log_dropped
+            "  status frames sent={} log lines={} log dropped={} interface outages {}={} {}={}",
+            self.status_sent,
+            self.log_lines,
+            self.log_dropped,
+            self.ab.from,
+            self.outages[0],
+            self.ab.to,
+            self.outages[1]
         );
         s
     }
@@ -378,6 +386,16 @@ struct DirIo<'a> {
     log: Option<LogTx>,
     stop: &'a StopFlag,
     label: &'static str,
+    /// ENETDOWN errors seen per interface (0 = a, 1 = b), for the main thread's [`LinkWatch`].
+    down: &'a [AtomicU64; 2],
+}
+
+impl DirIo<'_> {
+    fn note_down(&self, ix: u8, e: &crate::can::SocketError) {
+        if matches!(e, crate::can::SocketError::InterfaceDown { .. }) {
+            self.down[usize::from(ix & 1)].fetch_add(1, Relaxed);
+        }
+    }
 }
 
 fn set_timer_slack_1ns() {
@@ -410,8 +428,9 @@ fn send_report(io: &DirIo<'_>, sh: &Shaper, rep: DelayReport) {
                     l.frame(info.t_tx_ns, *ix, &frame);
                 }
             }
-            Err(_) => {
+            Err(e) => {
                 c.report_errors.fetch_add(1, Relaxed);
+                io.note_down(*ix, &e);
             }
         }
     }
@@ -431,7 +450,10 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
                 }
             }
             Err(e) => {
-                if let Some(n) = warn.ready(Instant::now()) {
+                io.note_down(io.tx_ix, &e);
+                // An interface down is logged once by the main thread (LinkWatch).
+                let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
+                if let Some(n) = warn.ready(Instant::now()).filter(|_| !down) {
                     tracing::warn!(
                         "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
                         io.label,
@@ -505,6 +527,8 @@ fn forward_loop(
     let mut warn_tx = RateLimit::new(Duration::from_secs(5));
     let mut warn_rx = RateLimit::new(Duration::from_secs(5));
     let mut warn_model = RateLimit::new(Duration::from_secs(5));
+    let mut warn_bad = RateLimit::new(Duration::from_secs(1));
+    let mut warn_err = RateLimit::new(Duration::from_secs(1));
     let c = Arc::clone(sh.counters());
     let mut fds = [
         libc::pollfd {
@@ -555,7 +579,22 @@ fn forward_loop(
                             l.frame(r.t_rx_ns, io.rx_ix, &r.frame);
                         }
                         let mono = offset.to_mono(RealTime(r.t_rx_ns.max(0) as u64)).0;
-                        match sh.ingress(r.frame, r.t_rx_ns, mono) {
+                        let bad_before = c.malformed.load(Relaxed);
+                        let fate = sh.ingress(r.frame, r.t_rx_ns, mono);
+                        if c.malformed.load(Relaxed) != bad_before
+                            && let Some(n) = warn_bad.ready(Instant::now())
+                        {
+                            let why = match classify(&r.frame, &io.ids) {
+                                FrameClass::Malformed(e) => e.to_string(),
+                                _ => "?".into(),
+                            };
+                            tracing::warn!(
+                                "{}: frame {} in the loop's ID block does not decode ({why}); forwarded as is, counted `malformed` ({n} similar suppressed)",
+                                io.label,
+                                r.frame.candump_body()
+                            );
+                        }
+                        match fate {
                             Ingress::Queued { .. } => {}
                             Ingress::Dropped { report, .. } | Ingress::Overflow { report, .. } => {
                                 if let Some(rep) = report {
@@ -582,6 +621,13 @@ fn forward_loop(
                     }
                     Ok(Some(RxEvent::Error(e))) => {
                         c.error_frames.fetch_add(1, Relaxed);
+                        if let Some(n) = warn_err.ready(Instant::now()) {
+                            tracing::warn!(
+                                "{}: CAN error frame (class 0x{:X}) on the ingress interface; counted, not forwarded ({n} similar suppressed)",
+                                io.label,
+                                e.class
+                            );
+                        }
                         if let Some(l) = &io.log {
                             l.put(LogRec {
                                 t_ns: e.t_rx_ns,
@@ -596,7 +642,9 @@ fn forward_loop(
                     Ok(None) => break,
                     Err(e) => {
                         c.rx_errors.fetch_add(1, Relaxed);
-                        if let Some(n) = warn_rx.ready(Instant::now()) {
+                        io.note_down(io.rx_ix, &e);
+                        let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
+                        if let Some(n) = warn_rx.ready(Instant::now()).filter(|_| !down) {
                             tracing::warn!("{}: receive failed: {e} ({n} suppressed)", io.label);
                         }
                         // e.g. interface down: do not spin.
@@ -659,13 +707,16 @@ fn status_frame(
     state: NodeState,
     cur: [DirSnapshot; 2],
     prev: [DirSnapshot; 2],
+    link_faults: u16,
 ) -> Option<WireFrame> {
     let d = |f: fn(&DirSnapshot) -> u64| {
         (0..2)
             .map(|i| f(&cur[i]).saturating_sub(f(&prev[i])))
             .sum::<u64>()
     };
-    let mut faults = 0u16;
+    // INTERFACE_DOWN from the interfaces' LinkWatch: while one is down and
+    // for 1 s / 3 heartbeats after it is back.
+    let mut faults = link_faults & fault::INTERFACE_DOWN;
     if d(|s| s.malformed) > 0 {
         faults |= fault::BAD_FRAMES;
     }
@@ -677,9 +728,6 @@ fn status_frame(
     }
     if d(|s| s.late) > 0 {
         faults |= fault::DEADLINE_MISS;
-    }
-    if d(|s| s.rx_errors) > 0 {
-        faults |= fault::INTERFACE_DOWN;
     }
     let st = Status {
         node: NodeKind::Gateway,
@@ -749,6 +797,12 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         s.link_ba
     );
     let report_both = s.report_on == ReportOn::Both;
+    let down = [AtomicU64::new(0), AtomicU64::new(0)];
+    let meanwhile = "frames due on it meanwhile are dropped (counted `tx_err`), the rest keeps forwarding";
+    let mut watch = [
+        LinkWatch::with_meanwhile("gateway", meanwhile),
+        LinkWatch::with_meanwhile("gateway", meanwhile),
+    ];
     let io_ab = DirIo {
         rx: &bus_a,
         tx: &bus_b,
@@ -759,6 +813,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         log: log_tx.clone(),
         stop,
         label: "a->b",
+        down: &down,
     };
     let io_ba = DirIo {
         rx: &bus_b,
@@ -770,6 +825,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         log: log_tx.clone(),
         stop,
         label: "b->a",
+        down: &down,
     };
     let mut status_sent = 0u64;
     let (warm_ab, warm_ba) = (
@@ -799,14 +855,40 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         let mut seq = 0u8;
         let mut next_status = Instant::now();
         let deadline = s.duration.map(|d| started + d);
-        let send_status = |state: NodeState, seq: u8, cur, prev, sent: &mut u64| {
-            if let Some(f) = status_frame(&s.ids, seq, state, cur, prev) {
+        let send_status = |state: NodeState, seq: u8, cur, prev, sent: &mut u64, watch: &mut [LinkWatch; 2]| {
+            let now = Instant::now();
+            let link_faults = watch[0].status_faults(now) | watch[1].status_faults(now);
+            if let Some(f) = status_frame(&s.ids, seq, state, cur, prev, link_faults) {
                 for (bus, ix) in [(&bus_a, 0u8), (&bus_b, 1u8)] {
-                    if let Ok(info) = bus.send(&f) {
+                    let r = bus.send(&f);
+                    watch[usize::from(ix)].on_send(&r);
+                    if let Ok(info) = r {
                         *sent += 1;
                         if let Some(l) = &log_tx {
                             l.frame(info.t_tx_ns, ix, &f);
                         }
+                    }
+                }
+            }
+        };
+        // Interface state, every pass: the flags (sysfs) and the ENETDOWN
+        // errors the forwarding threads saw (a bounce shorter than a pass).
+        let mut down_seen = [0u64; 2];
+        let mut check_links = |watch: &mut [LinkWatch; 2]| {
+            let now = Instant::now();
+            for (i, name) in [&s.a, &s.b].into_iter().enumerate() {
+                let n = down[i].load(Relaxed);
+                if n != down_seen[i] {
+                    down_seen[i] = n;
+                    watch[i].went_down(name, now);
+                }
+                match crate::can::socket::is_up(name) {
+                    Some(true) => {
+                        watch[i].came_up(now);
+                    }
+                    // Down, or gone (deleted): nothing can pass until it is back.
+                    Some(false) | None => {
+                        watch[i].went_down(name, now);
                     }
                 }
             }
@@ -818,9 +900,10 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
                 stop.stop();
                 break;
             }
+            check_links(&mut watch);
             let cur = [counters[0].snapshot(), counters[1].snapshot()];
             if !s.status_period.is_zero() && now >= next_status {
-                send_status(NodeState::Running, seq, cur, prev, &mut status_sent);
+                send_status(NodeState::Running, seq, cur, prev, &mut status_sent, &mut watch);
                 seq = seq.wrapping_add(1);
                 prev = cur;
                 next_status += s.status_period;
@@ -836,7 +919,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         let r_ba = t_ba.join();
         if !s.status_period.is_zero() {
             let cur = [counters[0].snapshot(), counters[1].snapshot()];
-            send_status(NodeState::Stopping, seq, cur, prev, &mut status_sent);
+            send_status(NodeState::Stopping, seq, cur, prev, &mut status_sent, &mut watch);
         }
         for (label, r) in [("a->b", r_ab), ("b->a", r_ba)] {
             match r {
@@ -867,6 +950,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
         status_sent,
         log_lines,
         log_dropped: log_dropped.load(Relaxed),
+        outages: [watch[0].outages, watch[1].outages],
     };
     if let Some(p) = &s.stats_json {
         let text = serde_json::to_string_pretty(&summary)?;

@@ -588,7 +588,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                         if let Some(m) = core.check_timeout(t)? {
                             tracing::warn!("plant: actuator {m:?} at t = {t:.3} s");
                         }
-                        heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false);
+                        heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false, &mut link);
                         continue;
                     }
                 }
@@ -667,7 +667,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
             if was == ActuatorMode::Running && last_state != NodeState::Running {
                 tracing::info!("plant: commands arriving, actuator running");
             }
-            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false);
+            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false, &mut link);
             if let Some(sup) = summary.ready(Instant::now()) {
                 let _ = sup;
                 let s = core.stats();
@@ -704,7 +704,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     log.flush();
     let s = core.stats();
     tracing::info!(
-        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}",
+        "plant: stopped after {} samples; commands applied {}, lost {}, duplicate {}, out of order {}, stale {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds {}, safe {}, recoveries {}; rejected frames {} ({}); tx failures {tx_failed}; interface outages {}",
         s.samples,
         s.commands_applied,
         s.commands_lost,
@@ -719,7 +719,8 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
         s.safe_entries,
         s.recoveries,
         rejects.total(),
-        rejects.summary()
+        rejects.summary(),
+        link.outages
     );
     result.map(|_| s)
 }
@@ -736,6 +737,7 @@ fn heartbeat(
     seq: &mut u8,
     last_state: &mut NodeState,
     force: bool,
+    link: &mut super::common::LinkWatch,
 ) {
     let now = MonoTime::now();
     let state = core.mode().node_state();
@@ -753,10 +755,13 @@ fn heartbeat(
     if s.commands_duplicate + s.commands_out_of_order + s.commands_stale > 0 {
         faults |= fault::SEQ_ANOMALY;
     }
-    if let Some(f) = status_frame(map, NodeKind::Plant, *seq, state, faults, rejects.total(), s.commands_lost)
-        && let Ok(info) = bus.send(&f)
-    {
-        log.tx(info.t_tx_ns, &f);
+    faults |= link.status_faults(Instant::now());
+    if let Some(f) = status_frame(map, NodeKind::Plant, *seq, state, faults, rejects.total(), s.commands_lost) {
+        let r = bus.send(&f);
+        link.on_send(&r);
+        if let Ok(info) = r {
+            log.tx(info.t_tx_ns, &f);
+        }
     }
     *seq = seq.wrapping_add(1);
     *last_state = state;

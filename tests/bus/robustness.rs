@@ -256,27 +256,89 @@ fn robust_flood_of_high_priority_junk() {
 }
 
 /// `ip link set <if> down` / `up` under running daemons: both detect and
-/// report it, and resume without a restart.
+/// report it (log lines, INTERFACE_DOWN in their STATUS frames after the link
+/// is back, then cleared; the outage in the final summary), and resume
+/// without a restart.
 #[test]
 fn robust_interface_down_up_resume() {
+    use std::sync::{Arc, Mutex};
+    use std::sync::atomic::{AtomicBool, Ordering};
     let run = LoopRun::new(&loop_toml(""));
     let ctl_csv = run.path("ctl.csv");
     let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &[]);
     wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 30);
+    // STATUS frames with their RX time, from a socket that lives through the bounce.
+    let map = IdMap::default();
+    let status_rx = CanBus::open(run.iface(), BusOptions { filters: Some(vec![map.status_filter()]), ..BusOptions::default() })
+        .expect("status socket");
+    let seen: Arc<Mutex<Vec<(i64, can::Status)>>> = Arc::default();
+    let done = Arc::new(AtomicBool::new(false));
+    let reader = {
+        let (seen, done) = (Arc::clone(&seen), Arc::clone(&done));
+        std::thread::spawn(move || {
+            while !done.load(Ordering::Relaxed) {
+                match status_rx.recv(Some(Duration::from_millis(50))) {
+                    Ok(Some(RxEvent::Frame(r))) => {
+                        if let Ok(Message::Status(s)) = Message::decode_frame(&r.frame, &map) {
+                            seen.lock().expect("lock").push((r.t_rx_ns, s));
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(_) => std::thread::sleep(Duration::from_millis(10)), // ENETDOWN once
+                }
+            }
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let t_down = can::now_realtime_ns();
     run_ok("ip", &["link", "set", "dev", run.iface(), "down"]);
     std::thread::sleep(Duration::from_millis(500));
     run_ok("ip", &["link", "set", "dev", run.iface(), "up"]);
+    let t_up = can::now_realtime_ns();
     let mark = csv_rows(&ctl_csv).len();
     wait_until("samples after the interface came back", LIMIT, &[&ctl, &plant], || {
         !ctl.alive() || !plant.alive() || count_kind(&csv_rows(&ctl_csv)[mark.min(csv_rows(&ctl_csv).len())..], "sample") >= 20
     });
     assert!(ctl.alive(), "controller exited on interface down:\n{}", ctl.stderr());
     assert!(plant.alive(), "plant exited on interface down:\n{}", plant.stderr());
+    // Faults of `node`'s STATUS frames before the outage and after the link was back.
+    let faults = |node: NodeKind, after: bool| -> Vec<u16> {
+        let seen = seen.lock().expect("lock");
+        seen.iter()
+            .filter(|(t, s)| s.node == node && if after { *t > t_up } else { *t < t_down })
+            .map(|(_, s)| s.faults & fault::INTERFACE_DOWN)
+            .collect()
+    };
+    // Reported after the outage, then cleared (>= 1 s and 3 frames later).
+    wait_until("INTERFACE_DOWN reported, then cleared, by both daemons", LIMIT, &[&ctl, &plant], || {
+        [NodeKind::Controller, NodeKind::Plant].iter().all(|n| {
+            let f = faults(*n, true);
+            f.iter().position(|b| *b != 0).is_some_and(|i| f[i..].contains(&0))
+        })
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    done.store(true, Ordering::Relaxed);
+    reader.join().expect("status reader");
+    for (who, n) in [("controller", NodeKind::Controller), ("plant", NodeKind::Plant)] {
+        let before = faults(n, false);
+        assert!(!before.is_empty() && before.iter().all(|b| *b == 0), "{who}: INTERFACE_DOWN before the outage: {before:?}");
+        let after = faults(n, true);
+        let set = after.iter().filter(|b| **b != 0).count();
+        let first_clear = after.iter().rposition(|b| *b != 0).map_or(0, |i| i + 1);
+        eprintln!("{who}: {} STATUS frames after the bounce, {set} with INTERFACE_DOWN", after.len());
+        assert!(set >= 3, "{who}: INTERFACE_DOWN in {set} STATUS frames after the outage (>= 3 expected): {after:?}");
+        // Set from the start (the first frames after recovery), cleared for good later.
+        assert!(after[..2].iter().all(|b| *b != 0), "{who}: first STATUS frames after the bounce: {after:?}");
+        assert!(first_clear < after.len() && after[..first_clear].iter().all(|b| *b != 0), "{who}: {after:?}");
+    }
     let perr = plant.stop();
     let cerr = ctl.stop();
-    assert!(cerr.to_lowercase().contains("down"), "controller did not report the interface down: {cerr}");
-    assert!(perr.to_lowercase().contains("down"), "plant did not report the interface down: {perr}");
+    for (who, err) in [("controller", &cerr), ("plant", &perr)] {
+        assert!(err.contains("is down"), "{who} did not report the interface down: {err}");
+        assert!(err.contains("up again"), "{who} did not report the recovery: {err}");
+        assert_eq!(number_after(err, "stopped", "interface outages "), Some(1), "{who}: {err}");
+    }
 }
 
 /// What the daemons do when an interface goes down and stays down (plant, controller,

@@ -243,7 +243,7 @@ impl DirSnapshot {
         };
         format!(
             "rx={} fwd={} drop={} (model={} queue={} model_err={} tx_err={}) late={} fifo_held={} malformed={} \
-             foreign={} err_frames={} reports={} delay_mean={:.3}ms delay_max={:.3}ms",
+             foreign={} remote={} err_frames={} rx_err={} reports={} delay_mean={:.3}ms delay_max={:.3}ms",
             self.received,
             self.forwarded,
             self.dropped(),
@@ -255,7 +255,9 @@ impl DirSnapshot {
             self.fifo_held,
             self.malformed,
             self.foreign,
+            self.remote,
             self.error_frames,
+            self.rx_errors,
             self.reports,
             mean,
             self.delay_max_ns as f64 / 1e6,
