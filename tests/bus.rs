@@ -12,6 +12,8 @@ mod daemons;
 mod e2e;
 #[path = "bus/gateway.rs"]
 mod gateway;
+#[path = "bus/gateway_robust.rs"]
+mod gateway_robust;
 #[path = "bus/harness.rs"]
 mod harness;
 #[path = "bus/robustness.rs"]
