@@ -315,12 +315,15 @@ fn gw_robust_flood_on_both_sides_loop_keeps_closing() {
     assert!(lines >= 1 && lines * 50 < malformed, "{lines} warning lines for {malformed} malformed frames");
 }
 
-/// STATUS frames of the gateway seen on `iface` (RX time, status), through outages.
-fn gateway_statuses(iface: &str) -> (Arc<AtomicBool>, Arc<Mutex<Vec<(i64, Status)>>>, JoinHandle<()>) {
+/// (RX time, status) of every gateway STATUS frame seen so far.
+type Seen = Arc<Mutex<Vec<(i64, Status)>>>;
+
+/// STATUS frames of the gateway seen on `iface`, through outages.
+fn gateway_statuses(iface: &str) -> (Arc<AtomicBool>, Seen, JoinHandle<()>) {
     let map = IdMap::default();
     let rx = CanBus::open(iface, BusOptions { filters: Some(vec![map.status_filter()]), ..BusOptions::default() })
         .expect("status socket");
-    let seen: Arc<Mutex<Vec<(i64, Status)>>> = Arc::default();
+    let seen: Seen = Arc::default();
     let done = Arc::new(AtomicBool::new(false));
     let (s, d) = (Arc::clone(&seen), Arc::clone(&done));
     let h = std::thread::spawn(move || {
