@@ -453,7 +453,7 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
                 io.note_down(io.tx_ix, &e);
                 // An interface down is logged once by the main thread (LinkWatch).
                 let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
-                if let Some(n) = warn.ready(Instant::now()).filter(|_| !down) {
+                if !down && let Some(n) = warn.ready(Instant::now()) {
                     tracing::warn!(
                         "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
                         io.label,
@@ -644,7 +644,7 @@ fn forward_loop(
                         c.rx_errors.fetch_add(1, Relaxed);
                         io.note_down(io.rx_ix, &e);
                         let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
-                        if let Some(n) = warn_rx.ready(Instant::now()).filter(|_| !down) {
+                        if !down && let Some(n) = warn_rx.ready(Instant::now()) {
                             tracing::warn!("{}: receive failed: {e} ({n} suppressed)", io.label);
                         }
                         // e.g. interface down: do not spin.
