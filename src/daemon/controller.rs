@@ -1232,7 +1232,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     }
     log.flush();
     tracing::info!(
-        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {}, lost {}); fail-safe entries {}, recoveries {}; law errors {}; rejected frames {} ({}); tx failures {}; missed deadlines whose command was superseded {}; interface outages {}",
+        "controller: stopped (sent safe command u = {safe}); commands {}, samples complete {} partial {} lost {}; packets {} (dup {}, out-of-order {}, late {}, stale {} of which future-stamped {}, lost {}); fail-safe entries {}, recoveries {} (packets held in fail-safe awaiting a confirming sample {}); law errors {}; rejected frames {} ({}); tx failures {}; missed deadlines whose command was superseded {}; interface outages {}",
         s.commands,
         s.samples_complete,
         s.samples_partial,
@@ -1242,9 +1242,11 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         s.packets_out_of_order,
         s.packets_late,
         s.packets_stale,
+        s.packets_future,
         s.packets_lost,
         s.failsafe_entries,
         s.recoveries,
+        s.packets_unconfirmed,
         s.law_errors,
         rejects.total(),
         rejects.summary(),

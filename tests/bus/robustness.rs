@@ -537,6 +537,10 @@ fn robust_replayed_sample_does_not_end_failsafe() {
     assert!(err.contains("held until 2 consecutive in-order samples"), "no held-sample line: {err}");
     let stale = number_after(&err, "stopped", "stale ").unwrap_or(0);
     assert!(stale >= 2 * future, "future-stamped packets counted stale: {stale} for {future} replays\n{err}");
+    let future_pk = number_after(&err, "stopped", "future-stamped ").unwrap_or(0);
+    assert!(future_pk >= 2 * future, "future-stamped count {future_pk} for {future} replays\n{err}");
+    let held = number_after(&err, "stopped", "awaiting a confirming sample ").unwrap_or(0);
+    assert!(held >= fresh, "held packets {held} for {fresh} fresh-looking replays\n{err}");
 }
 
 /// A frame on the daemon's own STATUS identifier can only come from another
