@@ -15,31 +15,18 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::controller::RejectCounts;
 use dsmc_can::daemon::plant::{ActuatorMode, PlantCore};
 
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
+
 const H: f64 = 0.03;
 /// A fixed CLOCK_REALTIME instant (ns).
 const NOW_NS: i64 = 1_797_292_800_000_000_000;
 
-fn loop_toml(can: &str) -> String {
-    format!(
-        r#"
-[plant]
-preset = "dc-motor"
-x0 = [0.3, -0.2]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-[can]
-fd = true
-{can}
-[plant_daemon]
-hold_timeout_periods = 5
-safe_input = 0.25
-"#
-    )
+/// The DC motor loop on CAN FD; `can` adds keys to `[can]`.
+fn auth_loop(can: &str) -> String {
+    loop_toml::dc_motor_loop(&format!(
+        "[plant]\nx0 = [0.3, -0.2]\n[can]\nfd = true\n{can}\n[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.25\n"
+    ))
 }
 
 /// Run the key-making command of docs/config.md (the ```sh block after
@@ -74,7 +61,7 @@ fn auth_daemon_controller_signs_plant_verifies_with_one_key_file() {
     assert_eq!(std::fs::metadata(&key_path).expect("key").mode() & 0o077, 0, "the documented command makes a group/world-readable key");
     let write = |d: &str| {
         let p = root.path().join(d).join("loop.toml");
-        std::fs::write(&p, loop_toml("auth_key = \"../keys/cmd.key\"\nauth_window = 0.25")).expect("config");
+        std::fs::write(&p, auth_loop("auth_key = \"../keys/cmd.key\"\nauth_window = 0.25")).expect("config");
         p
     };
     let (cp, pp) = (write("ctl"), write("plant"));
@@ -95,13 +82,13 @@ fn auth_daemon_controller_signs_plant_verifies_with_one_key_file() {
     std::fs::write(root.path().join("keys/other.key"), format!("{}\n", "5a".repeat(32))).expect("key");
     std::fs::set_permissions(root.path().join("keys/other.key"), std::os::unix::fs::PermissionsExt::from_mode(0o600)).expect("chmod");
     let op = root.path().join("ctl/other.toml");
-    std::fs::write(&op, loop_toml("auth_key = \"../keys/other.key\"")).expect("config");
+    std::fs::write(&op, auth_loop("auth_key = \"../keys/other.key\"")).expect("config");
     let ocfg = LoopConfig::from_file(&op).unwrap_or_else(|e| panic!("{e}"));
     let mut rogue = ocfg.can.authenticator(op.parent()).expect("key").expect("auth on");
     let f = rogue.sign(&cmd(5, 9.0), &map, NOW_NS + 20_000_000).expect("sign");
     assert!(matches!(rx.verify(&f, &map, NOW_NS + 21_000_000), Err(AuthError::BadMac { .. })));
     // No auth_key: no authenticator.
-    let plain = LoopConfig::from_toml_str(&loop_toml("")).expect("config");
+    let plain = LoopConfig::from_toml_str(&auth_loop("")).expect("config");
     assert!(plain.can.authenticator(None).expect("no key").is_none());
 }
 
@@ -145,7 +132,7 @@ fn auth_daemon_plant_fails_safe_when_only_forged_commands_arrive() {
     let dir = tempfile::tempdir().expect("tempdir");
     let key_path = make_key_as_documented(dir.path());
     let cfg_path = dir.path().join("loop.toml");
-    std::fs::write(&cfg_path, loop_toml("auth_key = \"cmd.key\"")).expect("config");
+    std::fs::write(&cfg_path, auth_loop("auth_key = \"cmd.key\"")).expect("config");
     let cfg = LoopConfig::from_file(&cfg_path).unwrap_or_else(|e| panic!("{e}"));
     let mut verifier = cfg.can.authenticator(cfg_path.parent()).expect("key").expect("auth on");
     let mut ctl = Authenticator::new(&Key::load(&key_path).expect("key"));

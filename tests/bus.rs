@@ -18,6 +18,8 @@ mod gateway;
 mod gateway_robust;
 #[path = "bus/harness.rs"]
 mod harness;
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
 #[path = "bus/robustness.rs"]
 mod robustness;
 #[path = "bus/smoke.rs"]

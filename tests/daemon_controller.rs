@@ -11,23 +11,16 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::control::law::{LawContext, Observation};
 use dsmc_can::daemon::controller::{ControllerCore, CtlMode, RejectCounts, Step, StepKind, TauSource};
 
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
+
 const H_NS: i64 = 30_000_000;
 /// Sample 0 instant: a whole second, so µs stamps are exact.
 const T0: i64 = 1_765_000_000_000_000_000;
 
+/// The DC motor loop; `extra` names the law (see [`bart`]) and what else differs.
 fn cfg(extra: &str) -> LoopConfig {
-    let src = format!(
-        r#"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-{extra}
-"#
-    );
+    let src = loop_toml::dc_motor_loop(extra);
     LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
 }
 

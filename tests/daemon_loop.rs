@@ -12,22 +12,14 @@ use dsmc_can::daemon::plant::PlantCore;
 use dsmc_can::sim::simulate;
 use dsmc_can::sim::trace::TraceRow;
 
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
+
 const T0: i64 = 1_765_000_000_000_000_000;
 
 fn config(tau_sc: f64, tau_ca: f64, extra: &str) -> LoopConfig {
-    let src = format!(
+    let src = loop_toml::dc_motor_loop(&format!(
         r#"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-compensator = "thesis-thiran"
 [actuator]
 kind = "thesis-3.33"
 [network.sc]
@@ -45,7 +37,7 @@ value = 1.0
 duration = 3.0
 {extra}
 "#
-    );
+    ));
     LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("config: {e}"))
 }
 

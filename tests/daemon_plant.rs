@@ -10,25 +10,14 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::plant::{ActuatorMode, CommandOutcome, PlantCore};
 use dsmc_can::sim::trace::{TraceWriter, columns, read_trace};
 
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
+
 const H: f64 = 0.03;
 const TAU: f64 = 0.0064;
 
 fn cfg(extra: &str) -> LoopConfig {
-    let src = format!(
-        r#"
-[plant]
-preset = "dc-motor"
-x0 = [0.3, -0.2]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-{extra}
-"#
-    );
+    let src = loop_toml::dc_motor_loop(&format!("[plant]\nx0 = [0.3, -0.2]\n{extra}"));
     LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
 }
 

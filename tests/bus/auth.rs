@@ -27,33 +27,9 @@ const FORGED_U: f32 = 777.0;
 /// the config file) when given.
 fn loop_toml(auth_key: Option<&str>, extra: &str) -> String {
     let key = auth_key.map_or(String::new(), |k| format!("auth_key = {k:?}\n"));
-    format!(
-        r#"title = "bus auth: DC motor"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-[actuator]
-kind = "thesis-3.33"
-[reference]
-kind = "step"
-value = 1.0
-[sim]
-duration = 3.0
-[can]
-fd = true
-heartbeat = 0.05
-{key}{extra}
-[plant_daemon]
-hold_timeout_periods = 5
-safe_input = 0.25
-"#
+    bus_loop(
+        "bus auth: DC motor",
+        &[&format!("[can]\nfd = true\n{key}{extra}"), "[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.25\n"],
     )
 }
 

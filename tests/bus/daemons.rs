@@ -23,34 +23,9 @@ use crate::harness::*;
 const H: f64 = 0.03;
 
 fn loop_toml(extra: &str) -> String {
-    format!(
-        r#"title = "bus test: DC motor, non-switching DSMC, no gateway"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-compensator = "thesis-thiran"
-[actuator]
-kind = "thesis-3.33"
-[disturbance]
-kind = "sine"
-amplitude = 0.2
-freq = 0.5
-[reference]
-kind = "step"
-value = 1.0
-[sim]
-duration = 3.0
-[can]
-heartbeat = 0.05
-{extra}
-"#
+    bus_loop(
+        "bus test: DC motor, non-switching DSMC, no gateway",
+        &["[disturbance]\nkind = \"sine\"\namplitude = 0.2\nfreq = 0.5\n", extra],
     )
 }
 

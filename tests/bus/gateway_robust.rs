@@ -28,34 +28,12 @@ const LIMIT: Duration = Duration::from_secs(60);
 /// The loop of tests/bus/robustness.rs; fail-safe after 10 periods (not 2) so
 /// that an emulator stall of the three processes is not taken for an attack
 /// that got through; heartbeats every 0.1 s.
-const LOOP: &str = r#"title = "bus robustness through the gateway: DC motor"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-[actuator]
-kind = "thesis-3.33"
-[reference]
-kind = "step"
-value = 1.0
-[sim]
-duration = 3.0
-[can]
-heartbeat = 0.05
-[plant_daemon]
-hold_timeout_periods = 5
-safe_input = 0.0
-[controller]
-failsafe_periods = 10
-[gateway]
-status_period = 0.1
-"#;
+fn loop_toml() -> String {
+    bus_loop(
+        "bus robustness through the gateway: DC motor",
+        &["[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.0\n[controller]\nfailsafe_periods = 10\n[gateway]\nstatus_period = 0.1\n"],
+    )
+}
 
 /// Plant on a (`run.iface()`), controller on b, the gateway between them.
 struct GwLoop {
@@ -68,7 +46,7 @@ struct GwLoop {
 
 impl GwLoop {
     fn start() -> GwLoop {
-        let run = LoopRun::new(LOOP);
+        let run = LoopRun::new(&loop_toml());
         let b = TempVcan::new();
         let stats = run.path("gw.json");
         let gw = start_daemon(

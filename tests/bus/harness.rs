@@ -26,6 +26,20 @@ pub fn fast_dsmc() -> PathBuf {
     .clone()
 }
 
+/// The bus tests' loop: the DC motor loop of tests/support/loop_toml.rs with
+/// actuator compensation (3.33), a unit step, 3 s, heartbeats every 50 ms,
+/// then each of `layers` (TOML text) merged in turn.
+pub fn bus_loop(title: &str, layers: &[&str]) -> String {
+    let base = format!(
+        "title = {title:?}\n[actuator]\nkind = \"thesis-3.33\"\n[reference]\nkind = \"step\"\nvalue = 1.0\n[sim]\nduration = 3.0\n[can]\nheartbeat = 0.05\n"
+    );
+    let mut t = crate::loop_toml::dc_motor_loop(&base);
+    for l in layers {
+        t = crate::loop_toml::merge_toml(&t, l);
+    }
+    t
+}
+
 /// One test's loop: a temp directory, its own vcan interface and a config file.
 pub struct LoopRun {
     pub dir: tempfile::TempDir,

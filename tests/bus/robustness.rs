@@ -23,33 +23,7 @@ use crate::harness::*;
 const LIMIT: Duration = Duration::from_secs(60);
 
 fn loop_toml(extra: &str) -> String {
-    format!(
-        r#"title = "bus robustness: DC motor"
-[plant]
-preset = "dc-motor"
-x0 = [0.0, 0.0]
-[timing]
-h = 0.03
-[design]
-cs = [2.5156, 31.6288]
-[law]
-kind = "bartoszewicz"
-psi = 1500.0
-[actuator]
-kind = "thesis-3.33"
-[reference]
-kind = "step"
-value = 1.0
-[sim]
-duration = 3.0
-[can]
-heartbeat = 0.05
-[plant_daemon]
-hold_timeout_periods = 5
-safe_input = 0.0
-{extra}
-"#
-    )
+    bus_loop("bus robustness: DC motor", &["[plant_daemon]\nhold_timeout_periods = 5\nsafe_input = 0.0\n", extra])
 }
 
 fn sid(raw: u16) -> Id {
