@@ -35,7 +35,7 @@ use anyhow::Context;
 
 use crate::can::{
     self, CommandFrame, DelayReport, FrameKind, IdMap, Message, NodeKind, NodeState, RxEvent, Sample,
-    SampleAssembler, SampleKind, SensorFdFrame, SensorFrame, SeqClass, SeqTracker, Status, SyncFrame, WireError,
+    SampleAssembler, SampleKind, SensorFdFrame, SensorFrame, SeqClass, SeqTracker, SyncFrame, WireError,
     fault,
 };
 use crate::config::LoopConfig;
@@ -1007,10 +1007,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let mut warn = RateLimit::new(Duration::from_secs(1));
     let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
     let _ = summary.ready(Instant::now());
-    let heartbeat_ns = (cfg.can.heartbeat * 1e9) as u64;
-    let mut next_hb = MonoTime::now();
-    let mut status_seq = 0u8;
-    let mut last_state = NodeState::Init;
+    let mut hb = super::common::Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat);
     let mut cmd_seq = 0u8;
     let tx_failed = std::cell::Cell::new(0u64);
     // Deadline steps superseded in the same pass (the controller fell behind):
@@ -1172,7 +1169,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 }
                 prev_mode = core.mode();
             }
-            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, &mut link);
+            heartbeat(&mut hb, &bus, &map, &core, &rejects, &mut log, &mut link);
             if summary.ready(Instant::now()).is_some() {
                 let s = core.stats();
                 tracing::info!(
@@ -1194,7 +1191,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 );
             }
             // Sleep until a frame, the next deadline/tick or heartbeat.
-            let mut wait_ns = heartbeat_ns.min(h_ns) as i64;
+            let mut wait_ns = (hb.every().as_nanos() as u64).min(h_ns) as i64;
             if let Some(d) = core.next_deadline() {
                 wait_ns = wait_ns.min(d - can::now_realtime_ns());
             }
@@ -1222,11 +1219,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         log.tx(info.t_tx_ns, &f);
     }
     let s = core.stats();
-    if let Ok(f) = (Status { node: NodeKind::Controller, seq: status_seq, state: NodeState::Stopping, faults: 0, rejected: rejects.total() as u16, lost: s.samples_lost as u16 }).encode(&map)
-        && let Ok(info) = bus.send(&f)
-    {
-        log.tx(info.t_tx_ns, &f);
-    }
+    hb.send(&bus, &map, &mut log, &mut link, NodeState::Stopping, 0, rejects.total(), s.samples_lost);
     if let Some(w) = csv.as_mut() {
         let _ = w.flush();
     }
@@ -1257,22 +1250,19 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     result.map(|_| s)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// STATUS when due: fail-safe → SENSOR_TIMEOUT, rejected frames → BAD_FRAMES,
+/// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
+    hb: &mut super::common::Heartbeat,
     bus: &can::CanBus,
     map: &IdMap,
     core: &ControllerCore,
     rejects: &RejectCounts,
     log: &mut BusLog,
-    next: &mut MonoTime,
-    every_ns: u64,
-    seq: &mut u8,
-    last_state: &mut NodeState,
     link: &mut super::common::LinkWatch,
 ) {
-    let now = MonoTime::now();
     let state = core.mode().node_state();
-    if !(now >= *next || state != *last_state) {
+    if !hb.due(state) {
         return;
     }
     let s = core.stats();
@@ -1286,16 +1276,5 @@ fn heartbeat(
     if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
         faults |= fault::SEQ_ANOMALY;
     }
-    faults |= link.status_faults(Instant::now());
-    let st = Status { node: NodeKind::Controller, seq: *seq, state, faults, rejected: rejects.total() as u16, lost: s.samples_lost as u16 };
-    if let Ok(f) = st.encode(map) {
-        let r = bus.send(&f);
-        link.on_send(&r);
-        if let Ok(info) = r {
-            log.tx(info.t_tx_ns, &f);
-        }
-    }
-    *seq = seq.wrapping_add(1);
-    *last_state = state;
-    *next = now.plus(Duration::from_nanos(every_ns));
+    hb.send(bus, map, log, link, state, faults, rejects.total(), s.samples_lost);
 }

@@ -21,7 +21,7 @@ use anyhow::Context;
 
 use crate::can::{
     self, BusOptions, CanBus, CommandFrame, FrameKind, IdMap, Message, NodeKind, NodeState, RxEvent,
-    SensorFdFrame, SensorFrame, SeqClass, SeqTracker, Status, WireFrame, fault,
+    SensorFdFrame, SensorFrame, SeqClass, SeqTracker, WireFrame, fault,
 };
 use crate::config::daemon::DelaySource;
 use crate::config::{Channel, LoopConfig};
@@ -381,10 +381,6 @@ pub struct PlantOptions {
     pub summary_every: Duration,
 }
 
-fn status_frame(map: &IdMap, node: NodeKind, seq: u8, state: NodeState, faults: u16, rejected: u64, lost: u64) -> Option<WireFrame> {
-    Status { node, seq, state, faults, rejected: rejected as u16, lost: lost as u16 }.encode(map).ok()
-}
-
 /// Open the bus a daemon uses: the loop's ID block, kernel RX timestamps.
 pub fn open_bus(cfg: &LoopConfig, iface: &str) -> anyhow::Result<(CanBus, IdMap)> {
     let map = IdMap::new(cfg.can.base_id).map_err(|e| crate::cli::CliError::Config(format!("can.base_id: {e}")))?;
@@ -472,10 +468,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     let mut warn_limit = RateLimit::new(Duration::from_secs(1));
     let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
     let _ = summary.ready(Instant::now());
-    let heartbeat_ns = (cfg.can.heartbeat * 1e9) as u64;
-    let mut next_hb = MonoTime::now();
-    let mut status_seq = 0u8;
-    let mut last_state = NodeState::Init;
+    let mut hb = super::common::Heartbeat::new(NodeKind::Plant, cfg.can.heartbeat);
 
     let start = MonoTime::now().plus(Duration::from_millis(20));
     let mut link = super::common::LinkWatch::new("plant");
@@ -611,7 +604,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                         if let Some(m) = core.check_timeout(t)? {
                             tracing::warn!("plant: actuator {m:?} at t = {t:.3} s");
                         }
-                        heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false, &mut link);
+                        heartbeat(&mut hb, &bus, &map, &core, &rejects, &mut log, &mut link);
                         continue;
                     }
                 }
@@ -687,10 +680,10 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
                 w.write(&row).context("writing the trace")?;
             }
             let was = core.mode();
-            if was == ActuatorMode::Running && last_state != NodeState::Running {
+            if was == ActuatorMode::Running && hb.last_state() != NodeState::Running {
                 tracing::info!("plant: commands arriving, actuator running");
             }
-            heartbeat(&bus, &map, &core, &rejects, &mut log, &mut next_hb, heartbeat_ns, &mut status_seq, &mut last_state, false, &mut link);
+            heartbeat(&mut hb, &bus, &map, &core, &rejects, &mut log, &mut link);
             if let Some(sup) = summary.ready(Instant::now()) {
                 let _ = sup;
                 let s = core.stats();
@@ -719,11 +712,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     if let Some(w) = trace.as_mut() {
         let _ = w.flush();
     }
-    if let Some(f) = status_frame(&map, NodeKind::Plant, status_seq, NodeState::Stopping, 0, rejects.total(), core.stats().commands_lost)
-        && let Ok(info) = bus.send(&f)
-    {
-        log.tx(info.t_tx_ns, &f);
-    }
+    hb.send(&bus, &map, &mut log, &mut link, NodeState::Stopping, 0, rejects.total(), core.stats().commands_lost);
     log.flush();
     let s = core.stats();
     tracing::info!(
@@ -748,23 +737,19 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     result.map(|_| s)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// STATUS when due: safe input → COMMAND_TIMEOUT, rejected frames → BAD_FRAMES,
+/// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
+    hb: &mut super::common::Heartbeat,
     bus: &CanBus,
     map: &IdMap,
     core: &PlantCore,
     rejects: &RejectCounts,
     log: &mut BusLog,
-    next: &mut MonoTime,
-    every_ns: u64,
-    seq: &mut u8,
-    last_state: &mut NodeState,
-    force: bool,
     link: &mut super::common::LinkWatch,
 ) {
-    let now = MonoTime::now();
     let state = core.mode().node_state();
-    if !(force || now >= *next || state != *last_state) {
+    if !hb.due(state) {
         return;
     }
     let mut faults = 0;
@@ -778,15 +763,5 @@ fn heartbeat(
     if s.commands_duplicate + s.commands_out_of_order + s.commands_stale > 0 {
         faults |= fault::SEQ_ANOMALY;
     }
-    faults |= link.status_faults(Instant::now());
-    if let Some(f) = status_frame(map, NodeKind::Plant, *seq, state, faults, rejects.total(), s.commands_lost) {
-        let r = bus.send(&f);
-        link.on_send(&r);
-        if let Ok(info) = r {
-            log.tx(info.t_tx_ns, &f);
-        }
-    }
-    *seq = seq.wrapping_add(1);
-    *last_state = state;
-    *next = now.plus(Duration::from_nanos(every_ns));
+    hb.send(bus, map, log, link, state, faults, rejects.total(), s.commands_lost);
 }
