@@ -45,6 +45,12 @@ fn quick_law_buswire_json_has_the_expected_fields() {
     for a in ["actuator none", "actuator thesis-3.33", "actuator thesis-6.32", "actuator thesis-7.20"] {
         assert!(names.iter().any(|n| n.starts_with(a)), "no row for {a}");
     }
+    // the COMMAND codec: classic, and the authenticated mode (every signed frame verifies)
+    for c in ["COMMAND: classic encode + decode", "COMMAND: authenticated sign (", "COMMAND: authenticated sign + verify"] {
+        let row = rows.iter().find(|x| x["name"].as_str().unwrap().starts_with(c)).unwrap_or_else(|| panic!("no row {c}: {names:?}"));
+        assert!(finite_pos(&row["stats"]["p50"]), "{row}");
+        assert!(row["note"].is_null(), "{row}");
+    }
     let mut timed = 0;
     for row in rows {
         let st = &row["stats"];

@@ -251,9 +251,52 @@ pub fn run(opts: &Options, machine: &Machine) -> Section {
                     Err(e) => sec.rows.push(Row::dist(name, "ns/apply", None).note(format!("not buildable: {e}"))),
                 }
             }
+            command_codec_rows(&mut sec, batches, steps);
         }
     }
     sec
+}
+
+/// The COMMAND frame's cost per period: classic encode + decode (anchor) against
+/// the authenticated mode's sign (controller) and sign + verify (controller + plant).
+fn command_codec_rows(sec: &mut Section, batches: usize, steps: usize) {
+    use crate::can::auth::{Authenticator, Key};
+    use crate::can::{CommandFrame, IdMap, Message};
+    let map = IdMap::default();
+    let cmd = |i: usize| CommandFrame { seq: i as u8, index: 0, sample_ref: (i & 0x0F) as u8, t_us: (i as u32) & 0xF_FFFF, u: i as f32 * 1e-3 };
+    let classic = time_batches(batches, steps, |i| {
+        if let Ok(f) = black_box(cmd(i)).encode(&map) {
+            black_box(Message::decode_frame(black_box(&f), &map).is_ok());
+        }
+    });
+    let anchor = Summary::of(&classic);
+    sec.rows.push(Row::dist("COMMAND: classic encode + decode", "ns/frame", anchor));
+    let key_bytes: Vec<u8> = (1..=32).collect();
+    let Ok(key) = Key::from_bytes(&key_bytes) else {
+        sec.notes.push("authenticated COMMAND not measured: the bench key was refused".into());
+        return;
+    };
+    let t0 = 1_800_000_000_000_000_000i64;
+    let mut tx = Authenticator::new(&key);
+    let sign = time_batches(batches, steps, |i| {
+        black_box(tx.sign(black_box(&cmd(i)), &map, t0 + i as i64 * 1000).is_ok());
+    });
+    let (mut tx, mut rx) = (Authenticator::new(&key), Authenticator::new(&key));
+    let mut rejected = 0u64;
+    let both = time_batches(batches, steps, |i| {
+        let now = t0 + i as i64 * 1000;
+        match tx.sign(&cmd(i), &map, now) {
+            Ok(f) if rx.verify(black_box(&f), &map, now).is_ok() => {}
+            _ => rejected += 1,
+        }
+    });
+    let name = "COMMAND: classic encode + decode".to_string();
+    sec.rows.push(Row::dist("COMMAND: authenticated sign (HMAC-SHA256/64, CAN FD)", "ns/frame", Summary::of(&sign)).against(name.clone(), anchor.map(|a| a.p50), "p50"));
+    let mut row = Row::dist("COMMAND: authenticated sign + verify", "ns/frame", Summary::of(&both)).against(name, anchor.map(|a| a.p50), "p50");
+    if rejected > 0 {
+        row = row.note(format!("{rejected} frames did not verify (a bug: report it)"));
+    }
+    sec.rows.push(row);
 }
 
 #[cfg(test)]
