@@ -301,6 +301,37 @@ impl RateLimit {
     }
 }
 
+/// How many earlier versions of an output file [`create_output`] keeps.
+pub const KEEP_PREVIOUS: usize = 5;
+
+/// Create an output file (trace, CSV log, candump log) for a daemon. A
+/// non-empty file already there is kept as `<path>.1` (older ones shift to
+/// `.2` … `.5`, the oldest is dropped), like savelog: a daemon restarted by
+/// systemd after a crash must not overwrite the rows of the run that crashed.
+pub fn create_output(path: &std::path::Path, what: &str) -> anyhow::Result<std::fs::File> {
+    use anyhow::Context;
+    let numbered = |i: usize| {
+        let mut s = path.as_os_str().to_owned();
+        s.push(format!(".{i}"));
+        std::path::PathBuf::from(s)
+    };
+    let old = std::fs::symlink_metadata(path).ok().filter(|m| m.is_file() && m.len() > 0);
+    if old.is_some() {
+        for i in (1..KEEP_PREVIOUS).rev() {
+            let from = numbered(i);
+            if from.exists() {
+                std::fs::rename(&from, numbered(i + 1)).with_context(|| format!("{what}: cannot rename {} to keep it", from.display()))?;
+            }
+        }
+        let kept = numbered(1);
+        std::fs::rename(path, &kept).with_context(|| {
+            format!("{what}: {} exists and cannot be kept as {} (a restart must not overwrite it): check the directory's permissions", path.display(), kept.display())
+        })?;
+        tracing::info!("{what}: the previous {} is kept as {}", path.display(), kept.display());
+    }
+    std::fs::File::create(path).with_context(|| format!("{what}: cannot create {}", path.display()))
+}
+
 /// A node's STATUS heartbeat: sent every `can.heartbeat` and at once when the
 /// node's state changes; the counters go on the wire mod 2^16 (docs/protocol.md).
 pub struct Heartbeat {
@@ -369,6 +400,35 @@ impl Heartbeat {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn create_output_keeps_earlier_runs_numbered() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("trace.csv");
+        let read = |q: &std::path::Path| std::fs::read_to_string(q).unwrap_or_default();
+        let num = |i: usize| dir.path().join(format!("trace.csv.{i}"));
+        for run in 1..=KEEP_PREVIOUS + 2 {
+            use std::io::Write;
+            let mut f = create_output(&p, "trace").unwrap();
+            write!(f, "run {run}\n").unwrap();
+        }
+        let last = KEEP_PREVIOUS + 2;
+        assert_eq!(read(&p), format!("run {last}\n"));
+        for i in 1..=KEEP_PREVIOUS {
+            assert_eq!(read(&num(i)), format!("run {}\n", last - i), "trace.csv.{i}");
+        }
+        assert!(!num(KEEP_PREVIOUS + 1).exists(), "only {KEEP_PREVIOUS} earlier runs are kept");
+        // an empty file (a run that wrote nothing) is simply replaced
+        std::fs::write(&p, "").unwrap();
+        create_output(&p, "trace").unwrap();
+        assert_eq!(read(&num(1)), format!("run {}\n", last - 1));
+        // a directory where the file should be: an error naming the path
+        let d = dir.path().join("sub");
+        std::fs::create_dir(&d).unwrap();
+        let e = create_output(&d, "trace").unwrap_err();
+        assert!(format!("{e:#}").contains("sub"), "{e:#}");
+    }
+
     use super::*;
 
     #[test]

@@ -976,7 +976,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let csv_path = opts.log_csv.clone().or_else(|| cfg.controller.log_csv.clone());
     let mut csv = match &csv_path {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("--log-csv: cannot create {p}"))?;
+            let f = super::common::create_output(Path::new(p), "--log-csv")?;
             Some(StepLog::new(LineWriter::new(f), h).with_context(|| format!("--log-csv {p}"))?)
         }
         None => None,

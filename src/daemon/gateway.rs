@@ -762,8 +762,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     let log_dropped = Arc::new(AtomicU64::new(0));
     let (log_tx, log_thread) = match &s.log {
         Some(p) => {
-            let f = std::fs::File::create(p)
-                .with_context(|| format!("cannot create log file {}", p.display()))?;
+            let f = super::common::create_output(p, "gateway log")?;
             // 20 ms of a saturated 1 Mbit/s bus is ~200 frames; 16k leaves ample room.
             let (tx, rx) = sync_channel::<LogRec>(1 << 14);
             let names = [s.a.clone(), s.b.clone()];

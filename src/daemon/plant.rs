@@ -399,7 +399,7 @@ impl BusLog {
     pub fn open(path: Option<&str>, iface: &str) -> anyhow::Result<BusLog> {
         let w = match path {
             Some(p) => {
-                let f = std::fs::File::create(p).with_context(|| format!("can.log: cannot create {p}"))?;
+                let f = super::common::create_output(Path::new(p), "can.log")?;
                 Some(can::dump::DumpWriter::new(LineWriter::new(f)))
             }
             None => None,
@@ -435,7 +435,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     let trace_path = opts.trace.clone().or_else(|| cfg.plant_daemon.trace.clone());
     let mut trace = match &trace_path {
         Some(p) => {
-            let f = std::fs::File::create(p).with_context(|| format!("trace: cannot create {p}"))?;
+            let f = super::common::create_output(Path::new(p), "trace")?;
             // Line-buffered: every completed row is on disk even after a crash.
             Some(TraceWriter::new(LineWriter::new(f), n).with_context(|| format!("trace {p}"))?)
         }

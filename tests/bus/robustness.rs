@@ -361,7 +361,8 @@ fn robust_interface_down_no_panic_no_hang() {
 
 /// kill -9 of the plant and of the controller mid-run: every complete row of
 /// the plant trace and of the controller CSV parses; a torn last line (no
-/// newline) is the only possible damage and is detectable.
+/// newline) is the only possible damage and is detectable. Restarted on the
+/// same files, the daemons keep the killed run's files as `<file>.1`.
 #[test]
 fn robust_kill9_leaves_complete_trace_rows() {
     let run = LoopRun::new(&loop_toml(""));
@@ -391,6 +392,22 @@ fn robust_kill9_leaves_complete_trace_rows() {
     let end = text.rfind('\n').map_or(0, |i| i + 1);
     let (_, rows) = read_trace(&text.as_bytes()[..end]).expect("complete rows parse as a trace");
     assert!(rows.len() > 30);
+    // Restarted on the same files (systemd's Restart=on-failure): the killed
+    // run's files are kept as <file>.1, byte for byte; new rows go to new files.
+    let killed = [std::fs::read(&trace_csv).expect("trace"), std::fs::read(&ctl_csv).expect("ctl csv")];
+    let ctl = run.daemon("controller", "controller", &["--log-csv", ctl_csv.to_str().expect("utf8")]);
+    let plant = run.daemon("plant", "plant", &["--trace", trace_csv.to_str().expect("utf8")]);
+    wait_until("10 sample periods after the restart", LIMIT, &[&ctl, &plant], || count_kind(&csv_rows(&ctl_csv), "sample") >= 10);
+    let (plant_err, ctl_err) = (plant.stop(), ctl.stop());
+    for ((p, before), err) in [&trace_csv, &ctl_csv].into_iter().zip(&killed).zip([&plant_err, &ctl_err]) {
+        let mut kept = p.as_os_str().to_owned();
+        kept.push(".1");
+        assert_eq!(&std::fs::read(&kept).unwrap_or_default(), before, "{} not kept as {}", p.display(), kept.to_string_lossy());
+        assert!(err.contains("is kept as"), "the restart says where the previous file went: {err}");
+    }
+    let text = std::fs::read_to_string(&trace_csv).expect("new trace");
+    let (_, rows) = read_trace(text.as_bytes()).expect("the new trace parses");
+    assert!(rows.len() >= 5, "the restarted plant writes a new trace: {} rows", rows.len());
 }
 
 /// Plant on A, controller on B, the gateway between them: kill -9 the
