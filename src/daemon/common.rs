@@ -410,7 +410,7 @@ mod tests {
         for run in 1..=KEEP_PREVIOUS + 2 {
             use std::io::Write;
             let mut f = create_output(&p, "trace").unwrap();
-            write!(f, "run {run}\n").unwrap();
+            writeln!(f, "run {run}").unwrap();
         }
         let last = KEEP_PREVIOUS + 2;
         assert_eq!(read(&p), format!("run {last}\n"));
