@@ -49,25 +49,9 @@ impl GwLoop {
         let run = LoopRun::new(&loop_toml());
         let b = TempVcan::new();
         let stats = run.path("gw.json");
-        let gw = start_daemon(
-            &run.config,
-            &run.path("gw.err"),
-            "gateway",
-            "gateway",
-            &["--a", run.iface(), "--b", b.name.as_str()],
-            &["--stats-json", stats.to_str().expect("utf8")],
-            b.name.as_str(),
-        );
+        let gw = run.gateway("gateway", &b.name, &["--stats-json", stats.to_str().expect("utf8")]);
         let ctl_csv = run.path("ctl.csv");
-        let ctl = start_daemon(
-            &run.config,
-            &run.path("ctl.err"),
-            "controller",
-            "controller",
-            &["--can", b.name.as_str()],
-            &["--log-csv", ctl_csv.to_str().expect("utf8")],
-            b.name.as_str(),
-        );
+        let ctl = run.daemon_on("controller", "controller", &b.name, &["--log-csv", ctl_csv.to_str().expect("utf8")]);
         let plant = run.daemon("plant", "plant", &[]);
         let l = GwLoop { run, b, gw, ctl, plant };
         l.wait_samples("30 sample periods through the gateway", 0, 30);

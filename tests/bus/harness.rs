@@ -63,7 +63,15 @@ impl LoopRun {
     }
     /// `dsmc <what> --config loop.toml --can <iface> <args>`, stderr to `<name>.err`.
     pub fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
-        start_daemon(&self.config, &self.path(&format!("{name}.err")), what, name, &["--can", self.iface()], args, self.iface())
+        self.daemon_on(what, name, self.iface(), args)
+    }
+    /// [`daemon`](Self::daemon) on another interface (the far side of a gateway).
+    pub fn daemon_on(&self, what: &str, name: &str, iface: &str, args: &[&str]) -> Daemon {
+        start_daemon(&self.config, &self.path(&format!("{name}.err")), what, name, &["--can", iface], args, iface)
+    }
+    /// `dsmc gateway --a <this run's iface> --b <b> <args>`, stderr to `<name>.err`.
+    pub fn gateway(&self, name: &str, b: &str, args: &[&str]) -> Daemon {
+        start_daemon(&self.config, &self.path(&format!("{name}.err")), "gateway", name, &["--a", self.iface(), "--b", b], args, b)
     }
 }
 

@@ -325,15 +325,7 @@ fn robust_interface_down_no_panic_no_hang() {
     let b = TempVcan::new();
     let ctl = run.daemon("controller", "controller", &[]);
     let plant = run.daemon("plant", "plant", &[]);
-    let gw = start_daemon(
-        &run.config,
-        &run.path("gw.err"),
-        "gateway",
-        "gateway",
-        &["--a", run.iface(), "--b", b.name.as_str()],
-        &[],
-        b.name.as_str(),
-    );
+    let gw = run.gateway("gateway", &b.name, &[]);
     std::thread::sleep(Duration::from_millis(500));
     run_ok("ip", &["link", "set", "dev", run.iface(), "down"]);
     for d in [ctl, plant, gw] {
@@ -417,17 +409,8 @@ fn robust_gateway_restart_loop_resumes() {
     let run = LoopRun::new(&loop_toml("[gateway]\nstatus_period = 0.1\n"));
     let b = TempVcan::new();
     let ctl_csv = run.path("ctl.csv");
-    let gw_args = ["--a", run.iface(), "--b", b.name.as_str()];
-    let gw1 = start_daemon(&run.config, &run.path("gw1.err"), "gateway", "gateway1", &gw_args, &[], b.name.as_str());
-    let ctl = start_daemon(
-        &run.config,
-        &run.path("ctl.err"),
-        "controller",
-        "controller",
-        &["--can", b.name.as_str()],
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-        b.name.as_str(),
-    );
+    let gw1 = run.gateway("gateway1", &b.name, &[]);
+    let ctl = run.daemon_on("controller", "controller", &b.name, &["--log-csv", ctl_csv.to_str().expect("utf8")]);
     let plant = run.daemon("plant", "plant", &[]);
     wait_until("30 sample periods through the gateway", LIMIT, &[&ctl, &plant, &gw1], || {
         count_kind(&csv_rows(&ctl_csv), "sample") >= 30
@@ -437,7 +420,7 @@ fn robust_gateway_restart_loop_resumes() {
         csv_rows(&ctl_csv).iter().rev().take(3).all(|r| r["mode"] == "failsafe")
     });
     let mark = csv_rows(&ctl_csv).len();
-    let gw2 = start_daemon(&run.config, &run.path("gw2.err"), "gateway", "gateway2", &gw_args, &[], b.name.as_str());
+    let gw2 = run.gateway("gateway2", &b.name, &[]);
     wait_until("samples through the new gateway", LIMIT, &[&ctl, &plant, &gw2], || {
         count_kind(&csv_rows(&ctl_csv)[mark..], "sample") >= 20
     });
