@@ -272,24 +272,44 @@ impl LinkWatch {
     }
 }
 
+/// A point on a clock [`RateLimit`] can measure intervals on.
+pub trait TimePoint: Copy {
+    /// Time from `earlier` to `self` (zero if `self` is earlier).
+    fn since(self, earlier: Self) -> Duration;
+}
+
+impl TimePoint for Instant {
+    fn since(self, earlier: Self) -> Duration {
+        self.saturating_duration_since(earlier)
+    }
+}
+
+/// Nanoseconds on one clock, e.g. kernel RX time stamps (the pure daemon
+/// cores rate-limit on those, never reading a clock themselves).
+impl TimePoint for i64 {
+    fn since(self, earlier: Self) -> Duration {
+        Duration::from_nanos(u64::try_from(self.saturating_sub(earlier)).unwrap_or(0))
+    }
+}
+
 /// Lets an action through at most once per interval (summaries, repeated warnings).
 #[derive(Debug, Clone)]
-pub struct RateLimit {
+pub struct RateLimit<T = Instant> {
     every: Duration,
-    last: Option<Instant>,
+    last: Option<T>,
     suppressed: u64,
 }
 
-impl RateLimit {
+impl<T: TimePoint> RateLimit<T> {
     pub fn new(every: Duration) -> Self {
         RateLimit { every, last: None, suppressed: 0 }
     }
 
     /// `Some(n)` when the action may run now, with `n` = how many calls were
     /// suppressed since the last one; `None` otherwise.
-    pub fn ready(&mut self, now: Instant) -> Option<u64> {
+    pub fn ready(&mut self, now: T) -> Option<u64> {
         match self.last {
-            Some(t) if now.duration_since(t) < self.every => {
+            Some(t) if now.since(t) < self.every => {
                 self.suppressed += 1;
                 None
             }

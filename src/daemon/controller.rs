@@ -314,9 +314,8 @@ pub struct ControllerCore {
     recover: Option<(u8, i64, u32)>,
     /// Largest accepted lead of a stamp over its RX time.
     future_tol_ns: i64,
-    /// Core warnings [future stamp, held in fail-safe], rate limited on RX
-    /// time: (next allowed ns, suppressed since the last).
-    warn_at: [(i64, u64); 2],
+    /// Core warnings [future stamp, held in fail-safe], rate limited on RX time.
+    warn: [RateLimit<i64>; 2],
     last_u: f64,
     tau_sc: f64,
     tau_ca: f64,
@@ -389,7 +388,7 @@ impl ControllerCore {
             mode: CtlMode::Init,
             recover: None,
             future_tol_ns,
-            warn_at: [(i64::MIN, 0); 2],
+            warn: [RateLimit::new(Duration::from_secs(1)), RateLimit::new(Duration::from_secs(1))],
             last_u: 0.0,
             tau_sc: 0.0,
             tau_ca,
@@ -590,7 +589,7 @@ impl ControllerCore {
             // frame replayed at a multiple of the 2^20 µs stamp wrap.
             self.stats.packets_future += 1;
             self.stats.packets_stale += 1;
-            if let Some(n) = self.warn_ready(0, rx_ns) {
+            if let Some(n) = self.warn[0].ready(rx_ns) {
                 tracing::warn!(
                     "controller: sensor packet seq {seq} stamped {:.1} ms after its reception rejected (replayed?); {n} similar suppressed",
                     (stamp_ns - rx_ns) as f64 * 1e-6
@@ -653,24 +652,12 @@ impl ControllerCore {
             return true;
         }
         self.stats.packets_unconfirmed += 1;
-        if let Some(n) = self.warn_ready(1, rx_ns) {
+        if let Some(n) = self.warn[1].ready(rx_ns) {
             tracing::info!(
                 "controller: fail-safe: sensor packet seq {seq} held until {RECOVER_SAMPLES} consecutive in-order samples confirm the sensor is back; {n} similar suppressed"
             );
         }
         false
-    }
-
-    /// Rate limit (one per second of RX time) of core warning `i`: the number
-    /// suppressed since the last one, when it may be logged now.
-    fn warn_ready(&mut self, i: usize, rx_ns: i64) -> Option<u64> {
-        let (next, n) = &mut self.warn_at[i];
-        if rx_ns < *next {
-            *n += 1;
-            return None;
-        }
-        *next = rx_ns.saturating_add(1_000_000_000);
-        Some(std::mem::take(n))
     }
 
     /// A classic sensor packet.
