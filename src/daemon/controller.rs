@@ -1024,11 +1024,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         let t_ns = can::now_realtime_ns();
         let cmd = CommandFrame { seq: cmd_seq, index: 0, sample_ref: (st.k as u8) & 0x0F, t_us: can::stamp_us(t_ns), u: st.u as f32 };
         let mut compute_us = f64::NAN;
-        let encoded = match auth.as_mut() {
-            Some(a) => a.sign(&cmd, &map, t_ns),
-            None => cmd.encode(&map).map_err(crate::can::auth::AuthError::from),
-        };
-        match encoded {
+        match command_frame(&cmd, &map, auth.as_mut(), t_ns) {
             Ok(f) => match bus.send(&f) {
                 Ok(info) => {
                     log.tx(info.t_tx_ns, &f);
@@ -1196,11 +1192,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let t_ns = can::now_realtime_ns();
     let k_ref = core.last_decided.map_or(0, |k| k as u8 & 0x0F);
     let safe_cmd = CommandFrame { seq: cmd_seq, index: 0, sample_ref: k_ref, t_us: can::stamp_us(t_ns), u: safe as f32 };
-    let safe_frame = match auth.as_mut() {
-        Some(a) => a.sign(&safe_cmd, &map, t_ns).ok(),
-        None => safe_cmd.encode(&map).ok(),
-    };
-    if let Some(f) = safe_frame
+    if let Ok(f) = command_frame(&safe_cmd, &map, auth.as_mut(), t_ns)
         && let Ok(info) = bus.send(&f)
     {
         log.tx(info.t_tx_ns, &f);
@@ -1235,6 +1227,20 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
         link.outages
     );
     result.map(|_| s)
+}
+
+/// The COMMAND frame for `cmd`: classic, or signed CAN FD in the
+/// authenticated mode (`can.auth_key`, src/can/auth.rs).
+fn command_frame(
+    cmd: &CommandFrame,
+    map: &IdMap,
+    auth: Option<&mut crate::can::auth::Authenticator>,
+    t_ns: i64,
+) -> Result<can::WireFrame, crate::can::auth::AuthError> {
+    match auth {
+        Some(a) => a.sign(cmd, map, t_ns),
+        None => cmd.encode(map).map_err(crate::can::auth::AuthError::from),
+    }
 }
 
 /// STATUS when due: fail-safe → SENSOR_TIMEOUT, rejected frames → BAD_FRAMES,
