@@ -65,6 +65,11 @@ pub enum SocketError {
 }
 
 impl SocketError {
+    /// The interface exists but is down (`ip link set … down`): a temporary state.
+    pub fn is_interface_down(&self) -> bool {
+        matches!(self, Self::InterfaceDown { .. })
+    }
+
     /// CAN is not available at all here (kernel, interface, link state, FD).
     pub fn is_no_can(&self) -> bool {
         matches!(

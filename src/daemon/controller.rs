@@ -1034,7 +1034,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
                 }
                 Err(e) => {
                     tx_failed.set(tx_failed.get() + 1);
-                    if e.is_no_can() && !matches!(e, can::SocketError::InterfaceDown { .. }) {
+                    if e.is_no_can() && !e.is_interface_down() {
                         return Err(e.into_anyhow());
                     }
                     tracing::warn!("controller: command not sent: {e}");

@@ -391,10 +391,13 @@ struct DirIo<'a> {
 }
 
 impl DirIo<'_> {
-    fn note_down(&self, ix: u8, e: &crate::can::SocketError) {
-        if matches!(e, crate::can::SocketError::InterfaceDown { .. }) {
+    /// Counts an interface-down error for the main thread; whether it was one.
+    fn note_down(&self, ix: u8, e: &crate::can::SocketError) -> bool {
+        let down = e.is_interface_down();
+        if down {
             self.down[usize::from(ix & 1)].fetch_add(1, Relaxed);
         }
+        down
     }
 }
 
@@ -450,9 +453,8 @@ fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
                 }
             }
             Err(e) => {
-                io.note_down(io.tx_ix, &e);
                 // An interface down is logged once by the main thread (LinkWatch).
-                let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
+                let down = io.note_down(io.tx_ix, &e);
                 if !down && let Some(n) = warn.ready(Instant::now()) {
                     tracing::warn!(
                         "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
@@ -642,8 +644,7 @@ fn forward_loop(
                     Ok(None) => break,
                     Err(e) => {
                         c.rx_errors.fetch_add(1, Relaxed);
-                        io.note_down(io.rx_ix, &e);
-                        let down = matches!(e, crate::can::SocketError::InterfaceDown { .. });
+                        let down = io.note_down(io.rx_ix, &e);
                         if !down && let Some(n) = warn_rx.ready(Instant::now()) {
                             tracing::warn!("{}: receive failed: {e} ({n} suppressed)", io.label);
                         }
