@@ -120,7 +120,8 @@ pub struct LinkWatch {
     down_since: Option<Instant>,
     /// When the link came back and how many STATUS frames reported the outage since.
     recovered: Option<(Instant, u32)>,
-    last_probe: Option<Instant>,
+    /// While down, how often the interface flags are read.
+    probe: RateLimit,
     warn: RateLimit,
     /// Outages seen.
     pub outages: u64,
@@ -139,7 +140,7 @@ impl LinkWatch {
             ifname: String::new(),
             down_since: None,
             recovered: None,
-            last_probe: None,
+            probe: RateLimit::new(PROBE_EVERY),
             warn: RateLimit::new(Duration::from_secs(1)),
             outages: 0,
         }
@@ -190,10 +191,9 @@ impl LinkWatch {
     /// While down, read the interface flags (at most every 50 ms): recovery is
     /// seen even when no frame arrives. `up` overrides the sysfs read (tests).
     fn probe(&mut self, now: Instant, up: Option<bool>) {
-        if self.down_since.is_none() || self.last_probe.is_some_and(|t| now.saturating_duration_since(t) < PROBE_EVERY) {
+        if self.down_since.is_none() || self.probe.ready(now).is_none() {
             return;
         }
-        self.last_probe = Some(now);
         if up.or_else(|| crate::can::socket::is_up(&self.ifname)) == Some(true) {
             self.came_up(now);
         }
