@@ -321,6 +321,26 @@ impl<T: TimePoint> RateLimit<T> {
     }
 }
 
+/// The authenticated command mode's authenticator of a daemon (`None` when
+/// `can.auth_key` is not set), logged as on with what it does for `who`.
+/// A bad key file is a config error (exit code 2) naming `can.auth_key`.
+pub fn load_authenticator(
+    cfg: &crate::config::LoopConfig,
+    base: Option<&std::path::Path>,
+    who: &str,
+    effect: &str,
+) -> anyhow::Result<Option<crate::can::auth::Authenticator>> {
+    let auth = cfg.can.authenticator(base).map_err(|e| crate::cli::CliError::Config(e.to_string()))?;
+    if let Some(a) = &auth {
+        tracing::info!(
+            "{who}: authenticated commands on (key file {}, freshness window {} us): {effect}",
+            cfg.can.auth_key_path(base).map(|p| p.display().to_string()).unwrap_or_default(),
+            a.window_us()
+        );
+    }
+    Ok(auth)
+}
+
 /// How many earlier versions of an output file [`create_output`] keeps.
 pub const KEEP_PREVIOUS: usize = 5;
 

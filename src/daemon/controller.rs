@@ -952,14 +952,7 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &ControllerOptions, stop
     let (bus, map) = open_bus(cfg, &iface)?;
     let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
     // Authenticated mode: commands are signed CAN FD frames (src/can/auth.rs).
-    let mut auth = cfg.can.authenticator(base).map_err(|e| crate::cli::CliError::Config(e.to_string()))?;
-    if let Some(a) = &auth {
-        tracing::info!(
-            "controller: authenticated commands on (key file {}, freshness window {} us): COMMAND frames are signed 20-byte CAN FD frames",
-            cfg.can.auth_key_path(base).map(|p| p.display().to_string()).unwrap_or_default(),
-            a.window_us()
-        );
-    }
+    let mut auth = super::common::load_authenticator(cfg, base, "controller", "COMMAND frames are signed 20-byte CAN FD frames")?;
     let csv_path = opts.log_csv.clone().or_else(|| cfg.controller.log_csv.clone());
     let mut csv = match &csv_path {
         Some(p) => {

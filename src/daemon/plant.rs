@@ -444,14 +444,12 @@ pub fn run(cfg: &LoopConfig, base: Option<&Path>, opts: &PlantOptions, stop: &St
     let fd = cfg.can.fd;
     let on_sync = cfg.plant_daemon.sample_on_sync;
     // Authenticated mode: only signed FD COMMAND frames act (src/can/auth.rs).
-    let auth = std::cell::RefCell::new(cfg.can.authenticator(base).map_err(|e| crate::cli::CliError::Config(e.to_string()))?);
-    if let Some(a) = auth.borrow().as_ref() {
-        tracing::info!(
-            "plant: authenticated commands on (key file {}, freshness window {} us): unsigned, forged, replayed and stale COMMAND frames are rejected",
-            cfg.can.auth_key_path(base).map(|p| p.display().to_string()).unwrap_or_default(),
-            a.window_us()
-        );
-    }
+    let auth = std::cell::RefCell::new(super::common::load_authenticator(
+        cfg,
+        base,
+        "plant",
+        "unsigned, forged, replayed and stale COMMAND frames are rejected",
+    )?);
     tracing::info!(
         "plant: {} on {iface} (base 0x{:03X}, {}), h = {h} s, n = {n}, actuator {:?}, tau_ca from {:?}, hold {} periods then u = {}, sampling on {}",
         cfg.title,
