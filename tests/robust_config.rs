@@ -128,6 +128,9 @@ const OUT_OF_RANGE: &[(&[&str], &str, &str, &str)] = &[
     (&["network.sc.loss.p=1.5"], "network.sc.loss.p", "1.5", "p ≤ 1"),
     (&["network.sc.loss.p=-0.1"], "network.sc.loss.p", "-0.1", "0 ≤ p"),
     (&["disturbance.freq=-1"], "disturbance.freq", "-1", ">= 0"),
+    // finite, but ω = 2π·freq overflows (hung `dsmc sim` in an unbounded SVD)
+    (&["disturbance.freq=1e308"], "disturbance.freq", "1e308", "2π·freq finite"),
+    (&["reference={kind=\"sine\",amplitude=1.0,freq=1e308}"], "reference.freq", "1e308", "2π·freq finite"),
     (&["disturbance.amplitude=nan"], "disturbance.amplitude", "NaN", "finite"),
     (&["disturbance={kind=\"step\",at=-1.0,value=1.0}"], "disturbance.at", "-1", ">= 0"),
     (&["reference.value=inf"], "reference.value", "inf", "finite"),

@@ -487,9 +487,7 @@ impl LoopConfig {
                 fin("amplitude", *amplitude)?;
                 fin("phase", *phase)?;
                 fin("offset", *offset)?;
-                if !(freq.is_finite() && *freq >= 0.0) {
-                    return Err(ConfigError::range("disturbance.freq", freq, ">= 0 (Hz)"));
-                }
+                check_freq("disturbance.freq", *freq)?;
             }
             Disturbance::Noise {
                 std, bandwidth, dt, ..
@@ -574,9 +572,7 @@ impl LoopConfig {
             } => {
                 fin("amplitude", *amplitude)?;
                 fin("offset", *offset)?;
-                if !(freq.is_finite() && *freq >= 0.0) {
-                    return Err(ConfigError::range("reference.freq", freq, ">= 0 (Hz)"));
-                }
+                check_freq("reference.freq", *freq)?;
             }
             Reference::Csv { path } => {
                 if path.is_empty() {
@@ -590,6 +586,19 @@ impl LoopConfig {
         }
         Ok(())
     }
+}
+
+/// A sine's frequency (Hz): finite, ≥ 0, and ω = 2π·freq finite too (1e308 Hz
+/// is finite, its ω is not: a NaN sine, and an SVD that never returned).
+fn check_freq(key: &str, freq: f64) -> Result<(), ConfigError> {
+    if !(freq.is_finite() && freq >= 0.0) {
+        return Err(ConfigError::range(key, freq, ">= 0 (Hz)"));
+    }
+    if !(2.0 * std::f64::consts::PI * freq).is_finite() {
+        let max = f64::MAX / (2.0 * std::f64::consts::PI);
+        return Err(ConfigError::range(key, format!("{freq:e}"), format!("<= {max:.3e} Hz (2π·freq finite)")));
+    }
+    Ok(())
 }
 
 fn plant_error(e: &crate::control::model::ModelError) -> ConfigError {

@@ -287,8 +287,10 @@ pub fn care(
         .copy_from(&(-(z.view((0, 0), (n, n)) + &idn)));
     rhs.view_mut((n, 0), (n, n))
         .copy_from(&(-z.view((n, 0), (n, n))));
+    // Bounded: nalgebra's unbounded SVD never returns on a non-finite matrix.
     let mut x = sym(lhs
-        .svd(true, true)
+        .try_svd(true, true, f64::EPSILON, 10_000)
+        .ok_or_else(|| LqrError::NoSolution("the SVD did not converge".into()))?
         .solve(&rhs, 1e-14)
         .map_err(|e| LqrError::NoSolution(format!("least squares: {e}")))?);
     // Kleinman–Newton polish: Acl' X + X Acl = −(Q + K' R K).

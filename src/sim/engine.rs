@@ -851,6 +851,9 @@ struct Particular {
     phase: f64,
 }
 
+/// Iteration bound of the SVDs here (they converge in tens on finite input).
+const SVD_MAX_ITER: usize = 10_000;
+
 impl Particular {
     /// None if (iωI − A) is (nearly) singular.
     fn new(a: &DMatrix<f64>, d: &DVector<f64>, amp: f64, w: f64, phase: f64) -> Option<Particular> {
@@ -869,7 +872,8 @@ impl Particular {
         for i in 0..n {
             rhs[i] = amp * d[i];
         }
-        let svd = m.clone().svd(false, false);
+        // Bounded: nalgebra's unbounded SVD never returns on a non-finite matrix.
+        let svd = m.clone().try_svd(false, false, f64::EPSILON, SVD_MAX_ITER)?;
         let smin = svd.singular_values.min();
         let smax = svd.singular_values.max();
         if smin.is_nan() || smin <= 1e-9 * smax.max(1.0) {
@@ -894,5 +898,21 @@ impl Particular {
         for ((xi, r), im) in x.iter_mut().zip(&self.xr[..self.n]).zip(&self.xi[..self.n]) {
             *xi += sign * (r * s + im * c);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_non_finite_disturbance_frequency_has_no_particular_solution_and_returns() {
+        // DC motor (thesis 3.35); ω = 2π·1e308 overflows to inf. The unbounded
+        // SVD never returned on this matrix: `dsmc sim` hung.
+        let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -36.0]);
+        let d = DVector::from_column_slice(&[0.0, 1.0]);
+        assert!(Particular::new(&a, &d, 0.2, f64::INFINITY, 0.0).is_none());
+        assert!(Particular::new(&a, &d, 0.2, f64::NAN, 0.0).is_none());
+        assert!(Particular::new(&a, &d, 0.2, 2.0 * std::f64::consts::PI * 0.5, 0.0).is_some(), "a normal sine has one");
     }
 }
