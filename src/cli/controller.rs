@@ -11,7 +11,7 @@ use crate::daemon::controller::{self, ControllerOptions};
 pub struct Args {
     #[command(flatten)]
     pub daemon: DaemonArgs,
-    /// Per-period CSV log (overrides controller.log_csv).
+    /// Per-period CSV log (overrides controller.log_csv); an existing file is kept as FILE.1 (up to .5).
     #[arg(long, value_name = "FILE")]
     pub log_csv: Option<String>,
     /// Where τsc comes from: timestamp, gateway-report or sync (overrides controller.delay_source).

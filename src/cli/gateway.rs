@@ -98,7 +98,7 @@ pub struct Args {
     /// Release queue capacity per direction (default 4096).
     #[arg(long, value_name = "FRAMES")]
     pub queue: Option<usize>,
-    /// candump -L log of every frame received and sent.
+    /// candump -L log of every frame received and sent; an existing file is kept as FILE.1 (up to .5).
     #[arg(long, value_name = "FILE")]
     pub log: Option<PathBuf>,
     /// Write the final statistics as JSON.

@@ -11,7 +11,8 @@ use crate::daemon::plant::{self, PlantOptions};
 pub struct Args {
     #[command(flatten)]
     pub daemon: DaemonArgs,
-    /// Trace CSV (overrides plant_daemon.trace); one row per period, flushed per row.
+    /// Trace CSV (overrides plant_daemon.trace); one row per period, flushed per row;
+    /// an existing file is kept as FILE.1 (up to .5).
     #[arg(long, value_name = "FILE")]
     pub trace: Option<String>,
     /// CANopen (CiA 402) mode: see docs/canopen.md.
