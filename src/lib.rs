@@ -20,6 +20,7 @@
 pub mod bench;
 pub mod can;
 pub mod canopen;
+pub mod closedloop;
 pub mod cli;
 pub mod config;
 pub mod control;

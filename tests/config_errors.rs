@@ -192,7 +192,7 @@ fn alpha_bar_at_the_law_limit_names_the_dotted_key_and_the_line() {
 /// dotted key; `locate` adds the file and line.
 #[test]
 fn a_law_build_error_names_the_dotted_key_and_locate_adds_the_line() {
-    use dsmc_can::sim::Design;
+    use dsmc_can::closedloop::Design;
     // Multirate with Λ = 2 = n passes the config check; measuring the velocity
     // only (C = [1, 0]) leaves the position unobservable, found at build time.
     let src = BASE

@@ -150,7 +150,7 @@ fn command_equals_the_simulators_law_on_the_same_observation() {
         "{}[reference]\nkind = \"step\"\nvalue = 1.0\n",
         bart()
     ));
-    let design = dsmc_can::sim::Design::new(&c).expect("design");
+    let design = dsmc_can::closedloop::Design::new(&c).expect("design");
     let ctx: LawContext = design.law_context();
     let mut law = c.law.build(&ctx).expect("law");
     let mut h = Harness {

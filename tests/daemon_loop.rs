@@ -10,7 +10,7 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::controller::{ControllerCore, RejectCounts};
 use dsmc_can::daemon::plant::PlantCore;
 use dsmc_can::sim::simulate;
-use dsmc_can::sim::trace::TraceRow;
+use dsmc_can::closedloop::trace::TraceRow;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;

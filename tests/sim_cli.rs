@@ -26,7 +26,7 @@ fn sim_writes_trace_summary_and_plot() {
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("seed 5"), "{stdout}");
-    let (n, rows) = dsmc_can::sim::read_trace(std::io::BufReader::new(
+    let (n, rows) = dsmc_can::closedloop::read_trace(std::io::BufReader::new(
         std::fs::File::open(dir.path().join("trace.csv")).unwrap(),
     ))
     .unwrap();

@@ -2,7 +2,8 @@
 //! different seed → different delays; CSV round trip is bit-exact.
 
 use dsmc_can::config::LoopConfig;
-use dsmc_can::sim::{TraceWriter, read_trace, simulate};
+use dsmc_can::closedloop::{TraceWriter, read_trace};
+use dsmc_can::sim::simulate;
 
 fn ch6(extra: &[&str]) -> LoopConfig {
     let p = concat!(
@@ -13,7 +14,7 @@ fn ch6(extra: &[&str]) -> LoopConfig {
     LoopConfig::load(p, &o).unwrap()
 }
 
-fn bits(rows: &[dsmc_can::sim::TraceRow]) -> Vec<u64> {
+fn bits(rows: &[dsmc_can::closedloop::TraceRow]) -> Vec<u64> {
     rows.iter()
         .flat_map(|r| [r.t, r.x[0], r.x[1], r.s, r.u, r.u_a, r.tau_sc, r.tau_ca].map(f64::to_bits))
         .collect()

@@ -89,7 +89,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 summary.band.guaranteed,
             )?;
             std::fs::write(dir.join("trace.csv"), {
-                let mut w = crate::sim::TraceWriter::new(Vec::new(), res.n)?;
+                let mut w = crate::closedloop::TraceWriter::new(Vec::new(), res.n)?;
                 for r in &res.rows {
                     w.write(r)?;
                 }

@@ -20,7 +20,7 @@ use crate::config::LoopConfig;
 /// daemons.
 ///
 /// Writes into --out: trace.csv (one row per period; columns documented in
-/// docs/config.md and `sim::trace`), summary.json (IAE, ISE, ITAE, 2 %
+/// docs/config.md and `closedloop::trace`), summary.json (IAE, ISE, ITAE, 2 %
 /// settling per reference step, overshoot, max |u| and max |u_a|, chattering,
 /// |s| disturbance band, final error, the same between the samples, stability
 /// verdict with its rule, seed, design and the config echoed) and
@@ -84,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let trace_path = args.out.join("trace.csv");
     let f = std::fs::File::create(&trace_path)
         .with_context(|| format!("creating {}", trace_path.display()))?;
-    let mut w = crate::sim::TraceWriter::new(std::io::BufWriter::new(f), res.n)?;
+    let mut w = crate::closedloop::TraceWriter::new(std::io::BufWriter::new(f), res.n)?;
     for r in &res.rows {
         w.write(r)?;
     }
@@ -93,7 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.intersample_trace {
         let p = args.out.join("intersample.csv");
         let f = std::fs::File::create(&p).with_context(|| format!("creating {}", p.display()))?;
-        let mut w = crate::sim::trace::FineWriter::new(std::io::BufWriter::new(f), res.n)?;
+        let mut w = crate::closedloop::trace::FineWriter::new(std::io::BufWriter::new(f), res.n)?;
         for r in &res.fine {
             w.write(r)?;
         }

@@ -198,7 +198,7 @@ impl Default for Controller {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantDaemon {
-    /// Trace CSV path (columns of `sim::trace`).
+    /// Trace CSV path (columns of `closedloop::trace`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trace: Option<String>,
     /// Periods without a command before the actuator applies `safe_input` (≥ 1);

@@ -45,12 +45,14 @@ use crate::can::{
     Sample, SampleAssembler, SampleKind, SensorFdFrame, SensorFrame, SeqClass, SeqTracker,
     SyncFrame, WireError, fault,
 };
+use crate::closedloop::{
+    Design, DisturbanceGen, MeasuredDelay, ReferenceGen, TrackingLaw, check_measured_delay,
+};
 use crate::config::LoopConfig;
 use crate::config::daemon::{DelaySource, SafeCommand};
-use crate::control::law::{Law, LawSpec, Observation};
+use crate::control::law::{LawSpec, Observation};
 use crate::control::model::MAX_STATES;
 use crate::rt::{MonoTime, PeriodicTimer};
-use crate::sim::signals::ReferenceGen;
 
 use super::common::{RateLimit, StopFlag};
 use super::plant::{BusLog, open_bus};
@@ -381,12 +383,11 @@ pub struct ControllerCore {
     h: f64,
     h_ns: i64,
     fd: bool,
-    law: Box<dyn Law>,
+    /// The law with the reference's error state and feed-forward.
+    law: TrackingLaw,
     /// Law packet p covers components bounds[p]..bounds[p+1].
     bounds: [usize; MAX_STATES + 1],
     packets: usize,
-    x_ref: [f64; MAX_STATES],
-    u_ref: f64,
     reference: ReferenceGen,
     delay_source: DelaySource,
     failsafe_periods: u32,
@@ -456,10 +457,10 @@ impl ControllerCore {
             )
             .into());
         }
-        let design = crate::sim::Design::new(cfg)?;
+        let design = Design::new(cfg)?;
         let n = design.plant.n();
         let h = cfg.timing.h;
-        let law = cfg.build_law(&design.law_context())?;
+        let law = TrackingLaw::new(&design, cfg.build_law(&design.law_context())?);
         let mut bounds = [0usize; MAX_STATES + 1];
         let mut packets = 1;
         bounds[1] = n;
@@ -488,9 +489,7 @@ impl ControllerCore {
             h_ns.max(FUTURE_TOLERANCE_NS)
         };
         let limits = Bounds::new(cfg, n);
-        let d_max =
-            crate::sim::signals::DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?
-                .bound();
+        let d_max = DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?.bound();
         let envelope = Envelope::new(
             &design.sim_plant,
             h,
@@ -507,8 +506,6 @@ impl ControllerCore {
             law,
             bounds,
             packets,
-            x_ref: design.x_ref,
-            u_ref: design.u_ref,
             reference,
             delay_source: ctl.delay_source,
             failsafe_periods: ctl.failsafe_periods,
@@ -1027,15 +1024,17 @@ impl ControllerCore {
                 }
             }
         };
-        if !raw.is_finite() || raw >= 16.0 * self.h {
-            self.stats.delay_implausible += 1;
-            return (self.tau_sc, TauSource::Held);
+        match check_measured_delay(raw, self.h) {
+            MeasuredDelay::Valid(v) => (v, src),
+            MeasuredDelay::Negative => {
+                self.stats.delay_negative += 1;
+                (0.0, src)
+            }
+            MeasuredDelay::Implausible => {
+                self.stats.delay_implausible += 1;
+                (self.tau_sc, TauSource::Held)
+            }
         }
-        if raw < 0.0 {
-            self.stats.delay_negative += 1;
-            return (0.0, src);
-        }
-        (raw, src)
     }
 
     /// Decide period k from what arrived of its sample (None: nothing).
@@ -1092,7 +1091,7 @@ impl ControllerCore {
             lost_packets = 0;
             for i in 0..self.n {
                 if s.have & (1 << i) != 0 {
-                    x[i] = f64::from(s.values[i]) - self.x_ref[i] * r;
+                    x[i] = self.law.error(i, f64::from(s.values[i]), r);
                 } else {
                     lost_packets += 1;
                 }
@@ -1129,10 +1128,10 @@ impl ControllerCore {
             tau_ca: self.tau_ca,
             lost: &lost[..self.packets],
         };
-        match self.law.step(&obs) {
+        match self.law.step(&obs, r) {
             Ok(o) => {
-                step.u = o.u + self.u_ref * r;
-                step.u_unsat = o.u_unsat + self.u_ref * r;
+                step.u = o.u;
+                step.u_unsat = o.u_unsat;
                 step.s = o.s;
                 step.alpha = o.alpha;
                 step.saturated = o.saturated;

@@ -32,7 +32,7 @@ use serde::Serialize;
 use crate::cli::CliError;
 use crate::config::{Disturbance, LoopConfig, Reference};
 use crate::net::{DelaySpec, LinkSpec, LossSpec};
-use crate::sim::trace::{TraceRow, read_trace};
+use crate::closedloop::trace::{TraceRow, read_trace};
 
 use children::Daemon;
 use compare::{Comparison, ControllerLog, DelayStats};
@@ -636,7 +636,7 @@ pub fn analyse(
     let sim = crate::sim::simulate(cfg, base).context("offline simulation of the demo config")?;
     let sf = std::fs::File::create(&files.sim_trace)
         .with_context(|| format!("creating {}", files.sim_trace.display()))?;
-    let mut w = crate::sim::TraceWriter::new(std::io::BufWriter::new(sf), sim.n)?;
+    let mut w = crate::closedloop::TraceWriter::new(std::io::BufWriter::new(sf), sim.n)?;
     for r in &sim.rows {
         w.write(r)?;
     }

@@ -31,14 +31,15 @@ use crate::can::{
     self, BusOptions, CanBus, CommandFrame, FrameKind, IdMap, Message, NodeKind, NodeState,
     RxEvent, SensorFdFrame, SensorFrame, SeqClass, SeqTracker, WireFrame, fault,
 };
+use crate::closedloop::{
+    DisturbanceGen, MeasuredDelay, PlantPhysics, ReferenceGen, SineHandling, TraceRow,
+    TraceWriter, check_measured_delay, plant_models,
+};
+use crate::config::LoopConfig;
 use crate::config::daemon::DelaySource;
-use crate::config::{Channel, LoopConfig};
 use crate::control::actuator::ActuatorCompensator;
-use crate::control::discretize::Propagator;
-use crate::control::model::{MAX_STATES, StateSpace};
+use crate::control::model::MAX_STATES;
 use crate::rt::{ClockOffset, MonoTime, PeriodicTimer, sleep_until};
-use crate::sim::signals::{DisturbanceGen, ReferenceGen};
-use crate::sim::trace::{TraceRow, TraceWriter};
 
 use super::common::{RateLimit, StopFlag};
 use super::controller::RejectCounts;
@@ -144,9 +145,8 @@ pub enum CommandOutcome {
 pub struct PlantCore {
     n: usize,
     h: f64,
-    prop: Propagator,
-    dist: DisturbanceGen,
-    max_hold: f64,
+    /// Exact propagation between events, shared with the simulator.
+    phys: PlantPhysics,
     reference: ReferenceGen,
     c: [f64; MAX_STATES],
     x: [f64; MAX_STATES],
@@ -191,31 +191,21 @@ impl PlantCore {
     /// Build from a validated config. Relative CSV paths resolve against `base`.
     pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<PlantCore> {
         let h = cfg.timing.h;
-        let plant = cfg.plant.spec().build().context("plant")?;
+        let (plant, sim_plant) = plant_models(cfg)?;
         let n = plant.n();
-        let dcol = match cfg.disturbance.channel() {
-            Channel::B => plant.b.clone(),
-            Channel::D => plant.d.clone(),
-        };
-        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol)
-            .context("plant")?;
-        let prop = Propagator::new(&sim_plant, h).context("propagator")?;
         let dist = DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?;
-        let max_hold = dist.max_hold(h);
+        let phys = PlantPhysics::new(&sim_plant, h, &cfg.disturbance, dist, SineHandling::Held)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
         let act = cfg.actuator.build(h).context("actuator")?;
         let mut c = [0.0; MAX_STATES];
         c[..n].copy_from_slice(plant.c.as_slice());
-        let mut x = [0.0; MAX_STATES];
-        x[..n].copy_from_slice(&cfg.plant.x0);
+        let x = phys.initial_state(&cfg.plant.x0);
         let pd = &cfg.plant_daemon;
         let h_ns = (h * 1e9).round() as i64;
         Ok(PlantCore {
             n,
             h,
-            prop,
-            dist,
-            max_hold,
+            phys,
             reference,
             c,
             x,
@@ -279,17 +269,8 @@ impl PlantCore {
             }
             return Ok(());
         }
-        while self.t < t {
-            let end = t
-                .min(self.t + self.max_hold)
-                .min(self.dist.next_break(self.t));
-            let end = if end <= self.t { t } else { end };
-            let d = self.dist.at(0.5 * (self.t + end));
-            self.prop
-                .advance(&mut self.x[..self.n], self.u_a, d, end - self.t)
-                .map_err(|e| anyhow::anyhow!("plant propagation at t = {:.6} s: {e}", self.t))?;
-            self.t = end;
-        }
+        self.phys
+            .advance_to(&mut self.x, &mut self.t, self.u_a, t)?;
         if self.x[..self.n].iter().any(|v| !v.is_finite()) {
             anyhow::bail!(
                 "emulated plant state became non-finite at t = {:.6} s",
@@ -340,13 +321,8 @@ impl PlantCore {
         // (later only if an event was applied past t_k after an overrun).
         let tk = t_k;
         let r = self.reference.at(tk);
-        let y: f64 = (0..n).map(|i| self.c[i] * self.x[i]).sum();
-        let mut row = TraceRow::empty(k, tk);
-        row.r = r;
-        row.x[..n].copy_from_slice(&self.x[..n]);
-        row.y = y;
-        row.e = r - y;
-        row.d = self.dist.at(tk);
+        let d = self.phys.disturbance(tk);
+        let mut row = TraceRow::sampled(k, tk, &self.x[..n], &self.c[..n], r, d);
         row.lost_sc = 0;
         self.row = Some(row);
         self.row_has_cmd = false;
@@ -384,15 +360,16 @@ impl PlantCore {
                 stamp_delay
             }
         };
-        if !raw.is_finite() || raw >= 16.0 * self.h {
-            self.stats.delay_implausible += 1;
-            return self.last_tau_ca;
-        }
-        let v = if raw < 0.0 {
-            self.stats.delay_negative += 1;
-            0.0
-        } else {
-            raw
+        let v = match check_measured_delay(raw, self.h) {
+            MeasuredDelay::Valid(v) => v,
+            MeasuredDelay::Negative => {
+                self.stats.delay_negative += 1;
+                0.0
+            }
+            MeasuredDelay::Implausible => {
+                self.stats.delay_implausible += 1;
+                return self.last_tau_ca;
+            }
         };
         self.last_tau_ca = v;
         v

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use plotters::style::RGBColor;
 
-use super::trace::TraceRow;
+use crate::closedloop::trace::TraceRow;
 use crate::plot::{Band, Markers, Panel, PlotError, Series, TimeSeriesFigure};
 
 const RED: RGBColor = RGBColor(200, 40, 40);

@@ -5,7 +5,7 @@ use serde::Serialize;
 
 use super::engine::SimResult;
 use super::metrics::{BandScale, FineSignals, Metrics, MetricsOptions, Signals, SteadyState};
-use super::trace::{FineRow, TraceRow};
+use crate::closedloop::trace::{FineRow, TraceRow};
 use crate::config::{Disturbance, LoopConfig};
 use crate::control::band;
 use crate::control::law::LawSpec;
@@ -102,7 +102,7 @@ pub fn run_metrics(cfg: &LoopConfig, res: &SimResult) -> anyhow::Result<Metrics>
 /// Metrics of a trace without an inter-sample grid (e.g. a bus run), judged
 /// by the same rule with the design of `cfg`.
 pub fn trace_metrics(cfg: &LoopConfig, rows: &[TraceRow]) -> anyhow::Result<Metrics> {
-    let design = super::engine::Design::new(cfg)?;
+    let design = crate::closedloop::Design::new(cfg)?;
     let n = design.plant.n();
     let cs: Vec<f64> = design.cs.iter().copied().collect();
     let cs_g = (&design.cs * &design.disc.g)[0];
@@ -236,7 +236,7 @@ pub fn theory_band(cfg: &LoopConfig, d2_s: f64) -> TheoryBand {
 /// Summarise a finished run.
 pub fn summarize(cfg: &LoopConfig, res: &SimResult) -> anyhow::Result<Summary> {
     let metrics = run_metrics(cfg, res)?;
-    let design = super::engine::Design::new(cfg)?;
+    let design = crate::closedloop::Design::new(cfg)?;
     let cs_g = (&design.cs * &design.disc.g)[0];
     let mut warnings = Vec::new();
     let d_max = disturbance_bound(&cfg.disturbance).unwrap_or_else(|| {

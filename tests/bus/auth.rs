@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use dsmc_can::can::auth::{AuthError, Authenticator, Key};
 use dsmc_can::can::{self, BusOptions, CanBus, CommandFrame, IdMap, Received, RxEvent};
-use dsmc_can::sim::trace::{TraceRow, read_trace};
+use dsmc_can::closedloop::trace::{TraceRow, read_trace};
 
 use crate::common::*;
 use crate::harness::*;

@@ -28,7 +28,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use dsmc_can::daemon::demo::{self, DemoOptions, DemoReport};
-use dsmc_can::sim::trace::{TraceRow, read_trace};
+use dsmc_can::closedloop::trace::{TraceRow, read_trace};
 
 use crate::common::{ChildGuard, TempVcan, candump, dsmc_bin, parse_log, project_dir};
 

@@ -15,7 +15,7 @@ use dsmc_can::can::{
     BusOptions, CanBus, CommandFrame, IdMap, RxEvent, SampleKind, SensorFrame, SyncFrame,
     now_realtime_ns, stamp_us,
 };
-use dsmc_can::sim::trace::{TraceRow, read_trace};
+use dsmc_can::closedloop::trace::{TraceRow, read_trace};
 
 use crate::common::*;
 use crate::harness::*;

@@ -14,7 +14,7 @@ use dsmc_can::can::{
     self, BusOptions, CanBus, CommandFrame, IdMap, Message, NodeKind, RxEvent, SampleKind,
     SensorFrame, WireFrame, fault,
 };
-use dsmc_can::sim::trace::read_trace;
+use dsmc_can::closedloop::trace::read_trace;
 use socketcan::{CanAnyFrame, CanErrorFrame, Id, StandardId};
 
 use crate::common::*;

@@ -11,7 +11,7 @@ use serde::Serialize;
 use crate::config::LoopConfig;
 use crate::sim::metrics::Metrics;
 use crate::sim::summary::trace_metrics;
-use crate::sim::trace::TraceRow;
+use crate::closedloop::trace::TraceRow;
 
 /// Tracking figures of one run over the compared window.
 #[derive(Debug, Clone, Serialize)]

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use plotters::style::RGBColor;
 
 use crate::plot::{Band, HistSeries, Histogram, Panel, PlotError, Series, TimeSeriesFigure};
-use crate::sim::trace::TraceRow;
+use crate::closedloop::trace::TraceRow;
 
 const RED: RGBColor = RGBColor(200, 40, 40);
 const BLUE: RGBColor = RGBColor(30, 90, 200);

@@ -4,7 +4,7 @@
 //! x(k+m) = Φᵐ x(k) + ∫₀^{mh} e^{A(mh−s)} (B u(s) + D d(s)) ds, whatever
 //! commands, holds, safe inputs or delays happened in between. With every
 //! applied input within ±u_max (the plant's actuator clips to it) and every
-//! disturbance within ±d_max ([`DisturbanceGen::bound`](crate::sim::signals::DisturbanceGen::bound)),
+//! disturbance within ±d_max ([`DisturbanceGen::bound`](crate::closedloop::signals::DisturbanceGen::bound)),
 //! component i obeys
 //!
 //! |x_i(k+m) − (Φᵐ x(k))_i| ≤ Σ_{j<m} (|Φʲ| b)_i, with

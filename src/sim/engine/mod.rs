@@ -35,205 +35,34 @@
 //! interpolated). The copy leaves the simulated trajectory untouched: the
 //! sampled rows are bit-identical with and without the grid.
 
-use std::cmp::{Ordering, Reverse};
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::Path;
 
 use anyhow::{Context, bail};
-use nalgebra::{DMatrix, DVector, RowDVector};
 
-use super::signals::{DisturbanceGen, ReferenceGen};
-use super::trace::{FineRow, TraceRow};
-use crate::config::{Channel, LatePolicy, LoopConfig};
+use crate::closedloop::{
+    Design, DisturbanceGen, FineRow, PlantPhysics, ReferenceGen, SineHandling, TraceRow,
+    TrackingLaw,
+};
+use crate::config::{LatePolicy, LoopConfig};
 use crate::control::actuator::ActuatorCompensator;
-use crate::control::discretize::{Discrete, Propagator, c2d};
-use crate::control::law::{Law, LawContext, LawSpec, Observation};
-use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
-use crate::control::model::{MAX_STATES, StateSpace};
+use crate::control::law::{LawSpec, Observation};
+use crate::control::model::MAX_STATES;
 use crate::net::{Link, STREAM_CA, STREAM_SC};
+
+mod events;
+mod fine;
+mod result;
+
+use events::{Command, Event, Frame, Kind};
+use fine::FineGrid;
+pub use result::{RunStats, SimResult, simulate};
 
 /// Ring sizes (power of two); a row must complete within RING periods.
 const RING: usize = 512;
 /// Largest Λ of the multirate law handled.
 pub const MAX_LAMBDA: usize = 16;
-
-/// Everything derived from a config that does not change during a run:
-/// plant, discretisation, sliding gain, reference steady state.
-#[derive(Debug, Clone)]
-pub struct Design {
-    /// The plant as configured (D as configured).
-    pub plant: StateSpace,
-    /// The plant the simulator propagates: disturbance column = B (matched) or D.
-    pub sim_plant: StateSpace,
-    pub disc: Discrete,
-    /// Sliding gain Cs.
-    pub cs: RowDVector<f64>,
-    /// How Cs was obtained (for summaries).
-    pub cs_rule: String,
-    /// Steady state per unit reference: A x_ref + B u_ref = 0, C x_ref = 1.
-    pub x_ref: [f64; MAX_STATES],
-    pub u_ref: f64,
-    pub h: f64,
-}
-
-impl Design {
-    /// Plant, ZOH model and Cs from the config's `[plant]`, `[timing]`, `[design]`.
-    pub fn new(cfg: &LoopConfig) -> anyhow::Result<Design> {
-        let plant = cfg.plant.spec().build().context("plant")?;
-        let n = plant.n();
-        let h = cfg.timing.h;
-        let dcol = match cfg.disturbance.channel() {
-            Channel::B => plant.b.clone(),
-            Channel::D => plant.d.clone(),
-        };
-        let sim_plant = StateSpace::new(plant.a.clone(), plant.b.clone(), plant.c.clone(), dcol)
-            .context("plant")?;
-        let disc = c2d(&plant, h).context("discretising the plant")?;
-        let (cs, cs_rule) = match (&cfg.design.cs, cfg.design.method) {
-            (Some(cs), _) => (
-                RowDVector::from_row_slice(cs),
-                format!("explicit design.cs = {cs:?}"),
-            ),
-            (None, m) => {
-                let m = m.unwrap_or(GainMethod::Dlqr);
-                let q = match &cfg.design.q {
-                    Some(w) => {
-                        let rows = w.to_rows();
-                        DMatrix::from_fn(n, n, |i, j| rows[i][j])
-                    }
-                    None => q_diag(&vec![1.0; n]),
-                };
-                let cs =
-                    sliding_gain(&plant, h, &q, cfg.design.r, m).context("design: sliding gain")?;
-                let q_text = match &cfg.design.q {
-                    Some(crate::config::Weight::Diag(d)) => format!("diag({d:?})"),
-                    Some(crate::config::Weight::Full(r)) => format!("{r:?}"),
-                    None => "identity".to_string(),
-                };
-                let rule = format!(
-                    "{} with Q = {q_text}, R = {}",
-                    format!("{m:?}").to_lowercase(),
-                    cfg.design.r
-                );
-                (cs, rule)
-            }
-        };
-        let (x_ref, u_ref) = if matches!(cfg.reference, crate::config::Reference::None) {
-            ([0.0; MAX_STATES], 0.0)
-        } else {
-            steady_state(&plant).context(
-                "reference: no steady state with C x = r (the plant cannot hold a constant output)",
-            )?
-        };
-        Ok(Design {
-            plant,
-            sim_plant,
-            disc,
-            cs,
-            cs_rule,
-            x_ref,
-            u_ref,
-            h,
-        })
-    }
-
-    /// The context a law is built for.
-    pub fn law_context(&self) -> LawContext {
-        LawContext {
-            f: self.disc.f.clone(),
-            g: self.disc.g.clone(),
-            cs: self.cs.clone(),
-            h: self.h,
-            a: Some(self.plant.a.clone()),
-            b: Some(self.plant.b.clone()),
-            c: Some(self.plant.c.clone()),
-        }
-    }
-}
-
-/// Solve [A B; C 0] [x; u] = [0; 1].
-fn steady_state(p: &StateSpace) -> anyhow::Result<([f64; MAX_STATES], f64)> {
-    let n = p.n();
-    let mut m = DMatrix::zeros(n + 1, n + 1);
-    m.view_mut((0, 0), (n, n)).copy_from(&p.a);
-    m.view_mut((0, n), (n, 1)).copy_from(&p.b);
-    m.view_mut((n, 0), (1, n)).copy_from(&p.c);
-    let mut rhs = DVector::zeros(n + 1);
-    rhs[n] = 1.0;
-    let sol = m
-        .lu()
-        .solve(&rhs)
-        .ok_or_else(|| anyhow::anyhow!("[A B; C 0] is singular"))?;
-    let mut x = [0.0; MAX_STATES];
-    x[..n].copy_from_slice(&sol.as_slice()[..n]);
-    Ok((x, sol[n]))
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    Sample,
-    SubSample(u8),
-    SensorArrive,
-    CommandArrive,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Event {
-    t: f64,
-    seq: u64,
-    k: u64,
-    kind: Kind,
-}
-
-impl PartialEq for Event {
-    fn eq(&self, o: &Self) -> bool {
-        self.cmp(o) == Ordering::Equal
-    }
-}
-impl Eq for Event {}
-impl PartialOrd for Event {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Event {
-    fn cmp(&self, o: &Self) -> Ordering {
-        self.t.total_cmp(&o.t).then(self.seq.cmp(&o.seq))
-    }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Frame {
-    /// Law input: error state (n) or stacked output errors (Λ).
-    x: [f64; MAX_LAMBDA],
-    lost: [bool; MAX_STATES],
-    tau: f64,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Command {
-    u: f64,
-    tau: f64,
-    lost: bool,
-}
-
-/// Counters of one run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct RunStats {
-    pub periods: u64,
-    pub sensor_frames_lost: u64,
-    pub sensor_samples_lost: u64,
-    pub sensor_late: u64,
-    pub sensor_stale: u64,
-    pub commands_lost: u64,
-    pub commands_late: u64,
-    pub commands_stale: u64,
-    pub saturated: u64,
-    /// The run stopped early because the state became non-finite or too large.
-    pub diverged: bool,
-    /// Period at which it diverged.
-    pub diverged_at: Option<u64>,
-}
 
 /// One closed loop, ready to run.
 pub struct Simulation {
@@ -245,28 +74,22 @@ pub struct Simulation {
     lambda: usize,
     late_lost: bool,
     compute_time: f64,
-    prop: Propagator,
     c: [f64; MAX_STATES],
-    law: Box<dyn Law>,
+    law: TrackingLaw,
     act: Box<dyn ActuatorCompensator>,
     sc: Link,
     ca: Link,
     total: Option<Box<dyn crate::net::DelayModel>>,
     split: f64,
     tau_ca_pending: Box<[f64]>,
-    dist: DisturbanceGen,
-    max_hold: f64,
-    /// Propagated dimension: n, or n + 2 with the sine oscillator states.
-    n_prop: usize,
-    /// Sine disturbance inside the propagator: the held `d` is then its offset only.
-    sine_exact: Option<f64>,
-    /// Periodic particular solution of the sine disturbance (x = z + x_p).
-    particular: Option<Particular>,
+    /// The plant and its disturbance (exact propagation between events).
+    phys: PlantPhysics,
     /// Scratch: the true state x at the last read.
     xs: [f64; MAX_STATES],
     reference: ReferenceGen,
     // dynamic state
     t: f64,
+    /// The propagated vector (z with the exact sine, see [`PlantPhysics`]).
     x: [f64; MAX_STATES],
     u_a: f64,
     seq: u64,
@@ -285,13 +108,8 @@ pub struct Simulation {
     stats: RunStats,
     diverge_limit: f64,
     ran: bool,
-    /// Inter-sample grid: points per period (1 = off), next index, last index,
-    /// whether this run records it, and the points not yet handed out.
-    fine_m: u64,
-    fine_next: u64,
-    fine_last: u64,
-    fine_on: bool,
-    fine_buf: Vec<FineRow>,
+    /// The inter-sample grid.
+    fine: FineGrid,
 }
 
 impl std::fmt::Debug for Simulation {
@@ -345,74 +163,14 @@ impl Simulation {
         };
         let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
-        // A sine disturbance a·sin(ωt + φ) + c is handled exactly. Preferred:
-        // superposition x = z + x_p(t) with the periodic particular solution
-        // x_p = X_r sin θ + X_i cos θ, (iωI − A)(X_r + iX_i) = a D, θ = ωt + φ;
-        // z obeys the plant with constant disturbance c, propagated in n dims.
-        // If iω is (nearly) an eigenvalue of A, two oscillator states
-        // [cos θ, sin θ] join the plant instead (n + 2 ≤ MAX_STATES).
-        let mut particular = None;
-        let (prop, n_prop, sine_exact, max_hold, x_osc) = match &cfg.disturbance {
-            crate::config::Disturbance::Sine {
-                amplitude,
-                freq,
-                phase,
-                offset,
-                ..
-            } => {
-                let w = 2.0 * std::f64::consts::PI * freq;
-                let sp = &design.sim_plant;
-                if let Some(pp) = Particular::new(&sp.a, &sp.d, *amplitude, w, *phase) {
-                    particular = Some(pp);
-                    (
-                        Propagator::new(sp, h).context("propagator")?,
-                        n,
-                        Some(*offset),
-                        f64::INFINITY,
-                        None,
-                    )
-                } else if n + 2 <= MAX_STATES {
-                    let m = n + 2;
-                    let mut a = DMatrix::zeros(m, m);
-                    a.view_mut((0, 0), (n, n)).copy_from(&sp.a);
-                    for i in 0..n {
-                        a[(i, n + 1)] = amplitude * sp.d[i];
-                    }
-                    a[(n, n + 1)] = -w;
-                    a[(n + 1, n)] = w;
-                    let mut b = DVector::zeros(m);
-                    b.rows_mut(0, n).copy_from(&sp.b);
-                    let mut dd = DVector::zeros(m);
-                    dd.rows_mut(0, n).copy_from(&sp.d);
-                    let mut c = RowDVector::zeros(m);
-                    c.columns_mut(0, n).copy_from(&sp.c);
-                    let aug = StateSpace::new(a, b, c, dd).context("augmented plant")?;
-                    let prop = Propagator::new(&aug, h).context("propagator")?;
-                    (
-                        prop,
-                        m,
-                        Some(*offset),
-                        f64::INFINITY,
-                        Some((phase.cos(), phase.sin())),
-                    )
-                } else {
-                    (
-                        Propagator::new(sp, h).context("propagator")?,
-                        n,
-                        None,
-                        dist.max_hold(h),
-                        None,
-                    )
-                }
-            }
-            _ => (
-                Propagator::new(&design.sim_plant, h).context("propagator")?,
-                n,
-                None,
-                dist.max_hold(h),
-                None,
-            ),
-        };
+        let phys = PlantPhysics::new(
+            &design.sim_plant,
+            h,
+            &cfg.disturbance,
+            dist,
+            SineHandling::Exact,
+        )?;
+        let law = TrackingLaw::new(&design, law);
         let mut c = [0.0; MAX_STATES];
         c[..n].copy_from_slice(design.plant.c.as_slice());
         let lambda = match &cfg.law {
@@ -437,7 +195,7 @@ impl Simulation {
             tau: 0.0,
         };
         let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
-        let mut sim = Simulation {
+        let sim = Simulation {
             design,
             n,
             h,
@@ -446,7 +204,6 @@ impl Simulation {
             lambda,
             late_lost: cfg.sim.late_policy == LatePolicy::Lost,
             compute_time: cfg.sim.compute_time,
-            prop,
             c,
             law,
             act,
@@ -455,15 +212,11 @@ impl Simulation {
             total,
             split,
             tau_ca_pending: vec![0.0; RING].into_boxed_slice(),
-            dist,
-            max_hold,
-            n_prop,
-            sine_exact,
-            particular,
             xs: [0.0; MAX_STATES],
             reference,
             t: 0.0,
-            x: [0.0; MAX_STATES],
+            x: phys.initial_state(&cfg.plant.x0),
+            phys,
             u_a: 0.0,
             seq: 0,
             heap: BinaryHeap::with_capacity(4 * RING + 16),
@@ -489,21 +242,8 @@ impl Simulation {
             stats: RunStats::default(),
             diverge_limit: scale.max(1e12),
             ran: false,
-            fine_m: cfg.sim.intersample.max(1) as u64,
-            fine_next: 0,
-            fine_last: (cfg.periods() as u64 - 1) * cfg.sim.intersample.max(1) as u64,
-            fine_on: false,
-            fine_buf: Vec::new(),
+            fine: FineGrid::new(cfg.sim.intersample, cfg.periods() as u64, h),
         };
-        sim.x[..n].copy_from_slice(&cfg.plant.x0);
-        if let Some(p) = &sim.particular {
-            // z(0) = x0 − x_p(0)
-            p.add(0.0, &mut sim.x[..n], -1.0);
-        }
-        if let Some((c, sn)) = x_osc {
-            sim.x[n] = c;
-            sim.x[n + 1] = sn;
-        }
         Ok(sim)
     }
 
@@ -529,7 +269,7 @@ impl Simulation {
 
     /// Points per period of the inter-sample grid (`sim.intersample`).
     pub fn intersample(&self) -> usize {
-        self.fine_m as usize
+        self.fine.m as usize
     }
 
     /// Run to the end, handing every finished row (in order of k) to `sink`.
@@ -561,10 +301,7 @@ impl Simulation {
             bail!("a Simulation runs once; build a new one (Simulation::new) for another run");
         }
         self.ran = true;
-        self.fine_on = fine.is_some() && self.fine_m > 1;
-        if self.fine_on {
-            self.fine_buf.reserve(4 * self.fine_m as usize + 16);
-        }
+        self.fine.start(fine.is_some());
         self.push(0.0, 0, Kind::Sample);
         while let Some(Reverse(ev)) = self.heap.pop() {
             if self.stats.diverged {
@@ -581,8 +318,7 @@ impl Simulation {
             }
             self.emit(&mut sink)?;
             if let Some(f) = fine.as_mut() {
-                self.fine_buf.iter().for_each(&mut *f);
-                self.fine_buf.clear();
+                self.fine.drain(&mut *f);
             }
         }
         if self.stats.diverged {
@@ -631,73 +367,21 @@ impl Simulation {
         Ok(())
     }
 
-    /// Exact propagation from self.t to `t` with the held u_a and d.
+    /// Exact propagation from self.t to `t` with the held u_a and d
+    /// (recording the inter-sample grid on the way when it is on).
     fn advance_to(&mut self, t: f64) {
-        while self.t < t {
-            let end = t
-                .min(self.t + self.max_hold)
-                .min(self.dist.next_break(self.t));
-            let end = if end <= self.t { t } else { end };
-            let d = match self.sine_exact {
-                Some(offset) => offset,
-                None => self.dist.at(0.5 * (self.t + end)),
-            };
-            if self.fine_on {
-                self.record_fine(end, d);
-            }
-            // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
-            if self
-                .prop
-                .advance(&mut self.x[..self.n_prop], self.u_a, d, end - self.t)
-                .is_err()
-            {
-                self.mark_diverged();
-                return;
-            }
-            self.t = end;
-        }
-    }
-
-    /// Time of inter-sample point i: k·h + j·(h/M), so that j = 0 is exactly k·h.
-    fn fine_time(&self, i: u64) -> f64 {
-        (i / self.fine_m) as f64 * self.h + (i % self.fine_m) as f64 * (self.h / self.fine_m as f64)
-    }
-
-    /// Record the grid points in [self.t, end]: a copy of the state propagated
-    /// from self.t with the u_a and d of this sub-interval (the trajectory itself
-    /// is not split, so it stays bit-identical to a run without the grid).
-    fn record_fine(&mut self, end: f64, d: f64) {
-        while self.fine_next <= self.fine_last {
-            let tf = self.fine_time(self.fine_next);
-            if tf > end {
-                break;
-            }
-            let np = self.n_prop;
-            let mut z = self.x;
-            let dt = (tf - self.t).max(0.0);
-            if dt > 0.0 && self.prop.advance(&mut z[..np], self.u_a, d, dt).is_err() {
-                return;
-            }
-            let n = self.n;
-            let mut x = [0.0; MAX_STATES];
-            x[..n].copy_from_slice(&z[..n]);
-            if let Some(p) = &self.particular {
-                p.add(tf, &mut x[..n], 1.0);
-            }
-            let y: f64 = (0..n).map(|i| self.c[i] * x[i]).sum();
-            let r = self.reference.at(tf);
-            self.fine_buf.push(FineRow {
-                k: self.fine_next / self.fine_m,
-                j: (self.fine_next % self.fine_m) as u32,
-                t: tf,
-                r,
-                x,
-                y,
-                e: r - y,
-                u_a: self.u_a,
-                d: self.dist.at(tf),
-            });
-            self.fine_next += 1;
+        let res = if self.fine.on {
+            let (fine, c, reference) = (&mut self.fine, &self.c, &self.reference);
+            self.phys
+                .advance(&mut self.x, &mut self.t, self.u_a, t, |ph, x, from, end, d| {
+                    fine.record(ph, x, from, end, d, c, reference, self.u_a)
+                })
+        } else {
+            self.phys.advance_to(&mut self.x, &mut self.t, self.u_a, t)
+        };
+        // Propagator errors only on bad lengths / non-finite inputs: treat as divergence.
+        if res.is_err() {
+            self.mark_diverged();
         }
     }
 
@@ -710,11 +394,7 @@ impl Simulation {
 
     /// The true plant state at the current time self.t into self.xs.
     fn read_state(&mut self) {
-        let n = self.n;
-        self.xs[..n].copy_from_slice(&self.x[..n]);
-        if let Some(p) = &self.particular {
-            p.add(self.t, &mut self.xs[..n], 1.0);
-        }
+        self.xs = self.phys.true_state(&self.x, self.t);
     }
 
     fn output_error(&mut self, t: f64) -> f64 {
@@ -736,14 +416,10 @@ impl Simulation {
             return Ok(());
         }
         let r = self.reference.at(tk);
-        let y: f64 = (0..n).map(|i| self.c[i] * self.xs[i]).sum();
         let i = (k as usize) % RING;
-        let mut row = TraceRow::empty(k, tk);
-        row.r = r;
-        row.x[..n].copy_from_slice(&self.xs[..n]);
-        row.y = y;
-        row.e = r - y;
-        row.d = self.dist.at(tk);
+        let d = self.phys.disturbance(tk);
+        let mut row = TraceRow::sampled(k, tk, &self.xs[..n], &self.c[..n], r, d);
+        let y = row.y;
         // the frame
         let tau = match &mut self.total {
             Some(m) => {
@@ -790,7 +466,7 @@ impl Simulation {
             }
         } else {
             for j in 0..n {
-                frame.x[j] = self.xs[j] - self.design.x_ref[j] * r;
+                frame.x[j] = self.law.error(j, self.xs[j], r);
             }
         }
         row.tau_sc = tau;
@@ -842,7 +518,8 @@ impl Simulation {
             tau_ca: self.tau_ca_known,
             lost,
         };
-        let out = match self.law.step(&obs) {
+        let r = self.rows[i].r;
+        let out = match self.law.step(&obs, r) {
             Ok(o) => o,
             Err(e) => {
                 if frame.x[..len].iter().any(|v| !v.is_finite()) {
@@ -853,7 +530,7 @@ impl Simulation {
             }
         };
         let row = &mut self.rows[i];
-        let u = out.u + self.design.u_ref * row.r;
+        let u = out.u;
         row.s = out.s;
         row.u = u;
         row.alpha = out.alpha;
@@ -915,128 +592,5 @@ impl Simulation {
         row.alpha_p = out.alpha;
         row.lost_ca = cmd.lost;
         self.done[i] = true;
-    }
-}
-
-/// A finished run.
-#[derive(Debug, Clone)]
-pub struct SimResult {
-    pub n: usize,
-    pub rows: Vec<TraceRow>,
-    /// The inter-sample grid (empty when `sim.intersample` = 1).
-    pub fine: Vec<FineRow>,
-    /// Points per period of `fine`.
-    pub intersample: usize,
-    pub stats: RunStats,
-    pub cs: Vec<f64>,
-    pub cs_rule: String,
-    /// CsG, the control gain the laws divide by.
-    pub cs_g: f64,
-    /// Steady state per unit reference (x_ref of [`Design`]), length n.
-    pub x_ref: Vec<f64>,
-}
-
-/// Build and run `cfg`, collecting the trace and the inter-sample grid.
-pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResult> {
-    let mut sim = Simulation::new(cfg, base)?;
-    let mut rows = Vec::with_capacity(sim.periods as usize);
-    let mut fine = Vec::new();
-    if sim.fine_m > 1 {
-        fine.reserve((sim.fine_last + 1) as usize);
-    }
-    let stats = sim.run_with(|r| rows.push(*r), |f| fine.push(*f))?;
-    let d = &sim.design;
-    Ok(SimResult {
-        n: sim.n,
-        rows,
-        fine,
-        intersample: sim.fine_m as usize,
-        stats,
-        cs: d.cs.iter().copied().collect(),
-        cs_rule: d.cs_rule.clone(),
-        cs_g: (&d.cs * &d.disc.g)[0],
-        x_ref: d.x_ref[..sim.n].to_vec(),
-    })
-}
-
-/// Periodic particular solution x_p(t) = X_r sin(ωt+φ) + X_i cos(ωt+φ) of
-/// dx/dt = A x + D a sin(ωt + φ).
-#[derive(Debug, Clone)]
-struct Particular {
-    xr: [f64; MAX_STATES],
-    xi: [f64; MAX_STATES],
-    n: usize,
-    w: f64,
-    phase: f64,
-}
-
-/// Iteration bound of the SVDs here (they converge in tens on finite input).
-const SVD_MAX_ITER: usize = 10_000;
-
-impl Particular {
-    /// None if (iωI − A) is (nearly) singular.
-    fn new(a: &DMatrix<f64>, d: &DVector<f64>, amp: f64, w: f64, phase: f64) -> Option<Particular> {
-        let n = a.nrows();
-        let mut m = DMatrix::zeros(2 * n, 2 * n);
-        // [−A, −ωI; ωI, −A] [Xr; Xi] = [a D; 0]
-        for i in 0..n {
-            for j in 0..n {
-                m[(i, j)] = -a[(i, j)];
-                m[(n + i, n + j)] = -a[(i, j)];
-            }
-            m[(i, n + i)] = -w;
-            m[(n + i, i)] = w;
-        }
-        let mut rhs = DVector::zeros(2 * n);
-        for i in 0..n {
-            rhs[i] = amp * d[i];
-        }
-        // Bounded: nalgebra's unbounded SVD never returns on a non-finite matrix.
-        let svd = m
-            .clone()
-            .try_svd(false, false, f64::EPSILON, SVD_MAX_ITER)?;
-        let smin = svd.singular_values.min();
-        let smax = svd.singular_values.max();
-        if smin.is_nan() || smin <= 1e-9 * smax.max(1.0) {
-            return None;
-        }
-        let sol = m.lu().solve(&rhs)?;
-        let mut p = Particular {
-            xr: [0.0; MAX_STATES],
-            xi: [0.0; MAX_STATES],
-            n,
-            w,
-            phase,
-        };
-        p.xr[..n].copy_from_slice(&sol.as_slice()[..n]);
-        p.xi[..n].copy_from_slice(&sol.as_slice()[n..]);
-        Some(p)
-    }
-
-    /// x += sign · x_p(t)
-    fn add(&self, t: f64, x: &mut [f64], sign: f64) {
-        let (s, c) = (self.w * t + self.phase).sin_cos();
-        for ((xi, r), im) in x.iter_mut().zip(&self.xr[..self.n]).zip(&self.xi[..self.n]) {
-            *xi += sign * (r * s + im * c);
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_non_finite_disturbance_frequency_has_no_particular_solution_and_returns() {
-        // DC motor (thesis 3.35); ω = 2π·1e308 overflows to inf. The unbounded
-        // SVD never returned on this matrix: `dsmc sim` hung.
-        let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -36.0]);
-        let d = DVector::from_column_slice(&[0.0, 1.0]);
-        assert!(Particular::new(&a, &d, 0.2, f64::INFINITY, 0.0).is_none());
-        assert!(Particular::new(&a, &d, 0.2, f64::NAN, 0.0).is_none());
-        assert!(
-            Particular::new(&a, &d, 0.2, 2.0 * std::f64::consts::PI * 0.5, 0.0).is_some(),
-            "a normal sine has one"
-        );
     }
 }

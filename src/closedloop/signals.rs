@@ -1,4 +1,5 @@
-//! Disturbance d(t) and reference r(t) generators built from the config.
+//! Disturbance d(t) and reference r(t) generators built from the config
+//! (closed-loop floor: the simulator and the daemons draw the same signals).
 //!
 //! Exactness: between events the simulator propagates the plant exactly
 //! (matrix exponential of the augmented plant). A sine disturbance is exact:

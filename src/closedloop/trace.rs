@@ -1,4 +1,4 @@
-//! The per-period trace: one row per sampling period k, the same columns for
+//! The per-period trace (closed-loop floor): one row per sampling period k, the same columns for
 //! the simulator and the plant/controller daemons, so runs compare directly.
 //!
 //! Columns (CSV header, in order; `x0..x{n-1}` expand to the state dimension):
@@ -76,6 +76,21 @@ impl TraceRow {
             lost_ca: false,
             saturated: false,
         }
+    }
+
+    /// The row of sample k as the sensor side fills it at t = k·h: the true
+    /// state `x` (length n), y = C x, reference `r`, e = r − y, disturbance
+    /// `d`; the rest as [`empty`](Self::empty).
+    pub fn sampled(k: u64, t: f64, x: &[f64], c: &[f64], r: f64, d: f64) -> Self {
+        let n = x.len();
+        let y: f64 = (0..n).map(|i| c[i] * x[i]).sum();
+        let mut row = TraceRow::empty(k, t);
+        row.r = r;
+        row.x[..n].copy_from_slice(x);
+        row.y = y;
+        row.e = r - y;
+        row.d = d;
+        row
     }
 }
 
