@@ -145,7 +145,7 @@ fn tau_sc_is_measured_from_stamps_and_alpha_follows_it_every_period() {
 #[test]
 fn command_equals_the_simulators_law_on_the_same_observation() {
     // Reference tracking: the law sees x - x_ref r and u gets u_ref r added,
-    // as the simulator does (sim::engine).
+    // as the simulator does (closedloop::TrackingLaw).
     let c = cfg(&format!(
         "{}[reference]\nkind = \"step\"\nvalue = 1.0\n",
         bart()

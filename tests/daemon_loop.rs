@@ -6,11 +6,11 @@
 //! difference is the f32 quantisation of state and command on the wire.
 
 use dsmc_can::can::{CommandFrame, IdMap, Message, SampleKind, SensorFrame, stamp_us};
+use dsmc_can::closedloop::trace::TraceRow;
 use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::controller::{ControllerCore, RejectCounts};
 use dsmc_can::daemon::plant::PlantCore;
 use dsmc_can::sim::simulate;
-use dsmc_can::closedloop::trace::TraceRow;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;

@@ -6,9 +6,9 @@
 //! hold → safe → recover state machine, and the trace format.
 
 use dsmc_can::can::{CommandFrame, SeqClass};
+use dsmc_can::closedloop::trace::{TraceWriter, columns, read_trace};
 use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::plant::{ActuatorMode, CommandOutcome, PlantCore};
-use dsmc_can::closedloop::trace::{TraceWriter, columns, read_trace};
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;

@@ -3,7 +3,7 @@
 //! (the bus runs themselves are in tests/bus/e2e.rs).
 
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::demo::{self, compare, figures};
+use dsmc_can::demo::{self, compare, figures};
 
 fn cfg(sets: &[&str]) -> LoopConfig {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();

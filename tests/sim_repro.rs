@@ -1,8 +1,8 @@
 //! Reproducibility and the trace format: same seed → identical trace,
 //! different seed → different delays; CSV round trip is bit-exact.
 
-use dsmc_can::config::LoopConfig;
 use dsmc_can::closedloop::{TraceWriter, read_trace};
+use dsmc_can::config::LoopConfig;
 use dsmc_can::sim::simulate;
 
 fn ch6(extra: &[&str]) -> LoopConfig {

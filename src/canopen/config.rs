@@ -693,7 +693,8 @@ impl CanopenFile {
     /// start; its `at` is ignored), turned into the state set-point
     /// x_ref · value and the feed-forward u_ref · value of the simulator's design.
     pub fn use_loop_config(&mut self, lc: &LoopConfig) -> Result<(), ConfigError> {
-        let design = crate::closedloop::Design::new(lc).map_err(|e| err("loop", format!("{e:#}")))?;
+        let design =
+            crate::closedloop::Design::new(lc).map_err(|e| err("loop", format!("{e:#}")))?;
         let n = design.plant.n();
         let (reference, u_ff) = match &lc.reference {
             Reference::None => (None, 0.0),

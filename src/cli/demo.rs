@@ -1,12 +1,12 @@
 //! `dsmc demo`: the closed loop on vcan (plant, gateway, controller), with
-//! summary, plots and the offline simulation beside it. Logic: `daemon::demo`.
+//! summary, plots and the offline simulation beside it. Logic: `crate::demo`.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
 
-use crate::daemon::demo::{self, DemoOptions};
+use crate::demo::{self, DemoError, DemoOptions};
 
 /// Run plant (interface A), gateway (A <-> B) and controller (B) as child
 /// processes for N seconds, stop them (controller first, so the plant sees
@@ -83,7 +83,47 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     opts.create_interfaces = !args.no_create;
     opts.patience = Duration::try_from_secs_f64(args.patience)
         .map_err(|e| crate::cli::CliError::Config(format!("--patience {}: {e}", args.patience)))?;
-    let report = demo::run(&opts)?;
+    let report = demo::run(&opts).map_err(exit_class)?;
     print!("{}", report.text());
     Ok(())
+}
+
+/// A [`DemoError`] anywhere in the chain decides the exit code: the same
+/// message (the whole chain) as a [`CliError`](crate::cli::CliError).
+fn exit_class(err: anyhow::Error) -> anyhow::Error {
+    use crate::cli::CliError;
+    let Some(kind) = err.chain().find_map(|c| c.downcast_ref::<DemoError>()) else {
+        return err;
+    };
+    let text = format!("{err:#}");
+    match kind {
+        DemoError::Config(_) => CliError::Config(text).into(),
+        DemoError::NoCan(_) => CliError::NoCan(text).into(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_demo_error_under_context_keeps_its_message_and_sets_the_exit_code() {
+        let e = anyhow::Error::from(DemoError::NoCan("no vcan0".into())).context("setting up");
+        let mapped = exit_class(e);
+        assert_eq!(format!("{mapped:#}"), "setting up: no vcan0");
+        assert_eq!(
+            super::super::exit_code_of(&mapped),
+            crate::cli::exit::NO_CAN
+        );
+        let e = anyhow::Error::from(DemoError::Config("--seconds -1".into()));
+        assert_eq!(
+            super::super::exit_code_of(&exit_class(e)),
+            crate::cli::exit::CONFIG
+        );
+        let plain = exit_class(anyhow::anyhow!("the plant died"));
+        assert_eq!(
+            super::super::exit_code_of(&plain),
+            crate::cli::exit::FAILURE
+        );
+    }
 }

@@ -38,9 +38,21 @@ mod tests {
         assert_eq!(check_measured_delay(0.0, h), MeasuredDelay::Valid(0.0));
         assert_eq!(check_measured_delay(-1e-6, h), MeasuredDelay::Negative);
         assert_eq!(check_measured_delay(0.16, h), MeasuredDelay::Implausible);
-        assert!(matches!(check_measured_delay(0.159, h), MeasuredDelay::Valid(_)));
-        assert_eq!(check_measured_delay(f64::NAN, h), MeasuredDelay::Implausible);
-        assert_eq!(check_measured_delay(f64::INFINITY, h), MeasuredDelay::Implausible);
-        assert_eq!(check_measured_delay(f64::NEG_INFINITY, h), MeasuredDelay::Implausible);
+        assert!(matches!(
+            check_measured_delay(0.159, h),
+            MeasuredDelay::Valid(_)
+        ));
+        assert_eq!(
+            check_measured_delay(f64::NAN, h),
+            MeasuredDelay::Implausible
+        );
+        assert_eq!(
+            check_measured_delay(f64::INFINITY, h),
+            MeasuredDelay::Implausible
+        );
+        assert_eq!(
+            check_measured_delay(f64::NEG_INFINITY, h),
+            MeasuredDelay::Implausible
+        );
     }
 }

@@ -251,7 +251,12 @@ impl PlantPhysics {
     ) -> Option<[f64; MAX_STATES]> {
         let mut z = *x;
         let dt = (tf - from).max(0.0);
-        if dt > 0.0 && self.prop.advance(&mut z[..self.n_prop], u_a, d, dt).is_err() {
+        if dt > 0.0
+            && self
+                .prop
+                .advance(&mut z[..self.n_prop], u_a, d, dt)
+                .is_err()
+        {
             return None;
         }
         Some(self.true_state(&z, tf))

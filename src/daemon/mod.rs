@@ -3,7 +3,6 @@
 //! * [`plant`]: plant emulator (sensor + actuator + exact real-time physics).
 //! * [`controller`]: reads sensor frames, measures delays, runs the DSMC law, sends commands.
 //! * [`gateway`]: forwards frames between two interfaces with modelled delay and loss.
-//! * [`demo`]: runs all three on vcan and compares with the offline simulation.
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
 //!   sample index ↔ time, limits, physics envelope), pure.
@@ -11,7 +10,6 @@
 pub mod canopen;
 pub mod common;
 pub mod controller;
-pub mod demo;
 pub mod gateway;
 pub mod plant;
 pub mod plausibility;

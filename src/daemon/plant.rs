@@ -32,8 +32,8 @@ use crate::can::{
     RxEvent, SensorFdFrame, SensorFrame, SeqClass, SeqTracker, WireFrame, fault,
 };
 use crate::closedloop::{
-    DisturbanceGen, MeasuredDelay, PlantPhysics, ReferenceGen, SineHandling, TraceRow,
-    TraceWriter, check_measured_delay, plant_models,
+    DisturbanceGen, MeasuredDelay, PlantPhysics, ReferenceGen, SineHandling, TraceRow, TraceWriter,
+    check_measured_delay, plant_models,
 };
 use crate::config::LoopConfig;
 use crate::config::daemon::DelaySource;

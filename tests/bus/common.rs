@@ -275,11 +275,11 @@ pub fn parse_log(out: &[u8]) -> Vec<LogFrame> {
 /// The `dsmc` binary the tests run: `DSMC_BIN` if set (e.g. an optimised
 /// build), else the one cargo built for these tests; staged to tmpfs when it
 /// lives on the VM's 9p share, where every exec re-reads ~100 MB slowly
-/// (`daemon::demo::children::staged_exe`).
+/// (`demo::children::staged_exe`).
 pub fn dsmc_bin() -> PathBuf {
     let b = std::env::var_os("DSMC_BIN")
         .map_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_dsmc")), PathBuf::from);
-    dsmc_can::daemon::demo::children::staged_exe(&b)
+    dsmc_can::demo::children::staged_exe(&b)
 }
 
 /// The project root (for dbc/, tests/data/ ...).

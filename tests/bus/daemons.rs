@@ -13,9 +13,9 @@ use std::process::Command;
 use std::time::Duration;
 
 use dsmc_can::can::{IdMap, Message, NodeKind, NodeState, WireFrame, fault};
+use dsmc_can::closedloop::trace::{TraceRow, read_trace};
 use dsmc_can::config::LoopConfig;
 use dsmc_can::sim::metrics::{max_abs_from, settling_time};
-use dsmc_can::closedloop::trace::{TraceRow, read_trace};
 
 use crate::common::*;
 use crate::harness::*;

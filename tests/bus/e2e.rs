@@ -27,8 +27,8 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use dsmc_can::daemon::demo::{self, DemoOptions, DemoReport};
 use dsmc_can::closedloop::trace::{TraceRow, read_trace};
+use dsmc_can::demo::{self, DemoOptions, DemoReport};
 
 use crate::common::{ChildGuard, TempVcan, candump, dsmc_bin, parse_log, project_dir};
 

@@ -52,4 +52,3 @@ pub(super) struct Command {
     pub(super) tau: f64,
     pub(super) lost: bool,
 }
-

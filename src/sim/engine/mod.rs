@@ -372,10 +372,13 @@ impl Simulation {
     fn advance_to(&mut self, t: f64) {
         let res = if self.fine.on {
             let (fine, c, reference) = (&mut self.fine, &self.c, &self.reference);
-            self.phys
-                .advance(&mut self.x, &mut self.t, self.u_a, t, |ph, x, from, end, d| {
-                    fine.record(ph, x, from, end, d, c, reference, self.u_a)
-                })
+            self.phys.advance(
+                &mut self.x,
+                &mut self.t,
+                self.u_a,
+                t,
+                |ph, x, from, end, d| fine.record(ph, x, from, end, d, c, reference, self.u_a),
+            )
         } else {
             self.phys.advance_to(&mut self.x, &mut self.t, self.u_a, t)
         };

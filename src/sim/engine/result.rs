@@ -64,4 +64,3 @@ pub fn simulate(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<SimResu
         x_ref: d.x_ref[..sim.n].to_vec(),
     })
 }
-

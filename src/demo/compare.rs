@@ -8,10 +8,10 @@ use std::path::Path;
 use anyhow::Context;
 use serde::Serialize;
 
+use crate::closedloop::trace::TraceRow;
 use crate::config::LoopConfig;
 use crate::sim::metrics::Metrics;
 use crate::sim::summary::trace_metrics;
-use crate::closedloop::trace::TraceRow;
 
 /// Tracking figures of one run over the compared window.
 #[derive(Debug, Clone, Serialize)]

@@ -3,8 +3,8 @@
 
 use std::process::Command;
 
+use super::DemoError;
 use crate::can::socket::{is_up, probe_can_support};
-use crate::cli::CliError;
 
 const VM_HINT: &str = "run `scripts/demo`, which runs the demo inside a qemu VM with real SocketCAN \
                        when the host kernel has none (or: scripts/vm-run -- dsmc demo --out DIR)";
@@ -44,7 +44,7 @@ pub fn ensure(ifaces: &[&str], create: bool) -> anyhow::Result<VcanSetup> {
         }
         if let Err(e) = probe_can_support() {
             return Err(
-                CliError::NoCan(format!("this kernel has no SocketCAN ({e}); {VM_HINT}")).into(),
+                DemoError::NoCan(format!("this kernel has no SocketCAN ({e}); {VM_HINT}")).into(),
             );
         }
     }
@@ -64,7 +64,7 @@ pub fn ensure(ifaces: &[&str], create: bool) -> anyhow::Result<VcanSetup> {
                     } else {
                         "--no-create was given"
                     };
-                    return Err(CliError::NoCan(format!(
+                    return Err(DemoError::NoCan(format!(
                         "CAN interface {i} {what} and {why}: `sudo scripts/vcan-up 2` \
                          (or `sudo ip link add dev {i} type vcan && sudo ip link set {i} up`), then run \
                              again; or {VM_HINT}"
@@ -74,11 +74,11 @@ pub fn ensure(ifaces: &[&str], create: bool) -> anyhow::Result<VcanSetup> {
                 if state.is_none() {
                     let _ = run("modprobe", &["vcan"]);
                     run("ip", &["link", "add", "dev", i, "type", "vcan"]).map_err(|e| {
-                        CliError::NoCan(format!("cannot create {i}: {e}; {VM_HINT}"))
+                        DemoError::NoCan(format!("cannot create {i}: {e}; {VM_HINT}"))
                     })?;
                 }
                 run("ip", &["link", "set", "dev", i, "txqueuelen", "1000", "up"])
-                    .map_err(|e| CliError::NoCan(format!("cannot bring {i} up: {e}")))?;
+                    .map_err(|e| DemoError::NoCan(format!("cannot bring {i} up: {e}")))?;
                 setup.created.push(i.to_string());
             }
         }

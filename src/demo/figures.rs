@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use plotters::style::RGBColor;
 
-use crate::plot::{Band, HistSeries, Histogram, Panel, PlotError, Series, TimeSeriesFigure};
 use crate::closedloop::trace::TraceRow;
+use crate::plot::{Band, HistSeries, Histogram, Panel, PlotError, Series, TimeSeriesFigure};
 
 const RED: RGBColor = RGBColor(200, 40, 40);
 const BLUE: RGBColor = RGBColor(30, 90, 200);
