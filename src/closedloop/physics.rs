@@ -1,10 +1,12 @@
 //! Plant physics (closed-loop floor): the continuous plant
-//! dx/dt = A x + B u_a + D_d d propagated exactly between events, shared by the
-//! simulator and the plant emulator daemon so that the two cannot drift apart.
+//! dx/dt = A x + B u_a + D_d d (thesis eq. 3.1) propagated exactly between
+//! events, shared by the simulator and the plant emulator daemon so that the
+//! two cannot drift apart.
 //!
 //! Over every interval on which the applied input u_a and the disturbance d
 //! are constant, the state is advanced with [`Propagator`] (exponential of
-//! the augmented plant, the ZOH solution behind thesis eq. 2.3). The interval
+//! the augmented plant: the zero-order-hold solution whose one-period form is
+//! thesis eq. 3.3, F = e^{Ah}, G = ∫₀ʰ e^{At} B dt). The interval
 //! ends at the next disturbance breakpoint or after the disturbance's
 //! [`max_hold`](DisturbanceGen::max_hold); d is held at its midpoint value.
 //!

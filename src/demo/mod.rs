@@ -5,6 +5,10 @@
 //! plant sees the safe command, holds and goes safe), then compares the plant's
 //! trace with the offline simulation of the same config and writes plots.
 //!
+//! Floor: a runner above both [`crate::sim`] and [`crate::daemon`] (it runs
+//! the simulator and starts the daemons), below [`crate::cli`]; its
+//! [`DemoError`] is turned into an exit code there.
+//!
 //! Layout of `--out DIR`:
 //!
 //! ```text

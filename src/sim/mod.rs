@@ -1,4 +1,6 @@
 //! Offline closed-loop simulation that runs the same law types as the controller daemon.
+//! Floor: beside [`crate::daemon`], above [`crate::closedloop`]; below the
+//! demo and the command line.
 //!
 //! * [`engine`]: the event-driven simulator ([`Simulation`], [`simulate`]).
 //! * [`metrics`]: IAE, settling, chattering, verdict.
