@@ -345,4 +345,125 @@ mod tests {
             "a normal sine has one"
         );
     }
+
+    const AMP: f64 = 0.2;
+    const W: f64 = 2.0 * std::f64::consts::PI * 0.5;
+    const PHASE: f64 = 0.3;
+    const OFFSET: f64 = 0.05;
+
+    /// DC motor (thesis 3.35) with B = D = [0, 1] and a sine disturbance.
+    fn motor(sine: SineHandling) -> PlantPhysics {
+        let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, -36.0]);
+        let b = DVector::from_column_slice(&[0.0, 1.0]);
+        let c = RowDVector::from_row_slice(&[1.0, 0.0]);
+        let plant = StateSpace::new(a, b.clone(), c, b).expect("plant");
+        let spec = Disturbance::Sine {
+            amplitude: AMP,
+            freq: 0.5,
+            phase: PHASE,
+            offset: OFFSET,
+            through: Default::default(),
+        };
+        let dist = DisturbanceGen::new(&spec, 0.03, 1, None).expect("disturbance");
+        PlantPhysics::new(&plant, 0.03, &spec, dist, sine).expect("physics")
+    }
+
+    /// Independent reference: classic RK4 on dx/dt = A x + B u + D d(t), step dt.
+    fn rk4(x0: [f64; 2], u: f64, t_end: f64, dt: f64) -> [f64; 2] {
+        let f = |t: f64, x: [f64; 2]| {
+            let d = AMP * (W * t + PHASE).sin() + OFFSET;
+            [x[1], -36.0 * x[1] + u + d]
+        };
+        let (mut x, mut t) = (x0, 0.0);
+        let steps = (t_end / dt).round() as usize;
+        for _ in 0..steps {
+            let k1 = f(t, x);
+            let k2 = f(
+                t + dt / 2.0,
+                [x[0] + dt / 2.0 * k1[0], x[1] + dt / 2.0 * k1[1]],
+            );
+            let k3 = f(
+                t + dt / 2.0,
+                [x[0] + dt / 2.0 * k2[0], x[1] + dt / 2.0 * k2[1]],
+            );
+            let k4 = f(t + dt, [x[0] + dt * k3[0], x[1] + dt * k3[1]]);
+            for i in 0..2 {
+                x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+            }
+            t += dt;
+        }
+        x
+    }
+
+    #[test]
+    fn exact_sine_propagation_matches_an_independent_rk4_and_held_is_close_but_not_equal() {
+        let x0 = [0.1, -0.2];
+        let reference = rk4(x0, 0.5, 1.5, 1e-5);
+        let mut ends = Vec::new();
+        for sine in [SineHandling::Exact, SineHandling::Held] {
+            let mut ph = motor(sine);
+            let mut x = ph.initial_state(&x0);
+            let mut t = 0.0;
+            // uneven event times, as commands arrive
+            for te in [0.013, 0.4, 0.41, 1.0, 1.5] {
+                ph.advance_to(&mut x, &mut t, 0.5, te).expect("advance");
+            }
+            assert_eq!(t, 1.5);
+            let xs = ph.true_state(&x, t);
+            ends.push([xs[0], xs[1]]);
+        }
+        let err = |v: [f64; 2]| (v[0] - reference[0]).abs().max((v[1] - reference[1]).abs());
+        assert!(
+            err(ends[0]) < 1e-9,
+            "exact: {:?} vs RK4 {reference:?}",
+            ends[0]
+        );
+        // the midpoint rule on sub-intervals of at most 1/32 of the period: O(dt²)
+        assert!(
+            err(ends[1]) < 1e-4,
+            "held: {:?} vs RK4 {reference:?}",
+            ends[1]
+        );
+        assert!(err(ends[1]) > err(ends[0]), "held is an approximation");
+    }
+
+    #[test]
+    fn the_interval_hook_sees_contiguous_intervals_and_state_at_agrees_with_advancing() {
+        let mut ph = motor(SineHandling::Held);
+        let mut x = ph.initial_state(&[0.1, -0.2]);
+        let mut t = 0.0;
+        let mut seen = Vec::new();
+        let mut probes = Vec::new();
+        ph.advance(&mut x, &mut t, 0.5, 0.09, |ph, x, from, end, d| {
+            seen.push((from, end));
+            probes.push((end, ph.state_at(x, from, 0.5, end, d).expect("probe")));
+        })
+        .expect("advance");
+        assert!(seen.len() > 1, "a sine is held on sub-intervals: {seen:?}");
+        assert_eq!(seen[0].0, 0.0);
+        assert_eq!(seen.last().unwrap().1, 0.09);
+        for w in seen.windows(2) {
+            assert_eq!(w[0].1, w[1].0, "intervals are contiguous: {seen:?}");
+        }
+        // the probe at the end of the last interval is where the state went
+        let (t_end, x_probe) = probes.last().copied().unwrap();
+        assert_eq!(t_end, t);
+        assert_eq!(x_probe[..2], ph.true_state(&x, t)[..2]);
+    }
+
+    #[test]
+    fn a_non_finite_input_is_an_error_naming_the_time_and_leaves_the_clock() {
+        let mut ph = motor(SineHandling::Exact);
+        let mut x = ph.initial_state(&[0.0, 0.0]);
+        let mut t = 0.0;
+        ph.advance_to(&mut x, &mut t, 0.0, 0.25).expect("finite");
+        let e = ph.advance_to(&mut x, &mut t, f64::NAN, 0.5).unwrap_err();
+        assert_eq!(e.t, 0.25);
+        assert_eq!(t, 0.25);
+        assert!(
+            e.to_string()
+                .starts_with("plant propagation at t = 0.250000 s: "),
+            "{e}"
+        );
+    }
 }
