@@ -84,6 +84,17 @@ pub fn locate_config_error(err: anyhow::Error, path: &std::path::Path) -> anyhow
     CliError::Config(ce.clone().locate(&src, Some(path)).to_string()).into()
 }
 
+/// The exit code of a daemon error (the daemons only say what went wrong).
+fn daemon_exit_code(e: &crate::daemon::error::DaemonError) -> u8 {
+    use crate::daemon::error::DaemonError;
+    match e {
+        DaemonError::Config(_) => exit::CONFIG,
+        DaemonError::NoCan(_) => exit::NO_CAN,
+        DaemonError::SocketPermission(_) | DaemonError::Rt(_) => exit::PERMISSION,
+        DaemonError::Socket(_) => exit::FAILURE,
+    }
+}
+
 fn exit_code_of(err: &anyhow::Error) -> u8 {
     for cause in err.chain() {
         if let Some(e) = cause.downcast_ref::<CliError>() {
@@ -92,6 +103,9 @@ fn exit_code_of(err: &anyhow::Error) -> u8 {
                 CliError::NoCan(_) => exit::NO_CAN,
                 CliError::Permission(_) => exit::PERMISSION,
             };
+        }
+        if let Some(e) = cause.downcast_ref::<crate::daemon::error::DaemonError>() {
+            return daemon_exit_code(e);
         }
     }
     exit::FAILURE
@@ -139,6 +153,35 @@ pub fn main() -> ExitCode {
 mod tests {
     /// clap's own consistency checks (unique argument ids across flattened
     /// structs, valid defaults) for every subcommand.
+    #[test]
+    fn daemon_errors_get_their_exit_codes() {
+        use crate::can::SocketError;
+        use crate::daemon::error::DaemonError;
+        let code =
+            |e: DaemonError| super::exit_code_of(&anyhow::Error::new(e).context("while running"));
+        assert_eq!(code(DaemonError::config("bad")), super::exit::CONFIG);
+        let missing = SocketError::NoInterface {
+            ifname: "vcan9".into(),
+        };
+        assert_eq!(code(missing.into()), super::exit::NO_CAN);
+        let denied = SocketError::Permission {
+            ifname: "vcan0".into(),
+            source: std::io::Error::from_raw_os_error(libc::EACCES),
+        };
+        assert_eq!(code(denied.into()), super::exit::PERMISSION);
+        let rt = crate::rt::RtError::InvalidPriority {
+            value: 0,
+            min: 1,
+            max: 99,
+        };
+        assert_eq!(code(DaemonError::Rt(rt)), super::exit::PERMISSION);
+        let full = SocketError::TxQueueFull {
+            ifname: "vcan0".into(),
+            attempts: 2,
+        };
+        assert_eq!(code(full.into()), super::exit::FAILURE);
+    }
+
     #[test]
     fn command_line_definition_is_consistent() {
         use clap::CommandFactory;

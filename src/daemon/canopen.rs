@@ -14,8 +14,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use socketcan::{Id, StandardId};
 
+use super::bus::{Bus, BusRole, open_bus};
 use super::common::{RateLimit, StopFlag};
-use crate::can::{BusOptions, CanBus, RxEvent, WireFrame, now_realtime_ns};
+use super::error::{DaemonError, socket_error};
+use crate::can::{RxEvent, WireFrame, now_realtime_ns};
 use crate::canopen::cia402::{Goal, State, Statusword};
 use crate::canopen::config::CanopenFile;
 use crate::canopen::drive::{DriveCore, DriveEvent};
@@ -29,7 +31,6 @@ use crate::canopen::sdo::{
 use crate::canopen::{
     CoFrame, Emcy, SyncCounter, cob, emcy_code, error_register_names, parse_emcy, sync_frame,
 };
-use crate::cli::CliError;
 use crate::rt::PeriodicTimer;
 
 /// The CANopen flags of `dsmc plant` (the emulated CiA 402 drive) and
@@ -83,25 +84,25 @@ fn load(
 ) -> anyhow::Result<CanopenFile> {
     let Some(path) = config else {
         return Err(
-            CliError::Config("--canopen FILE is required for the CANopen mode".into()).into(),
+            DaemonError::Config("--canopen FILE is required for the CANopen mode".into()).into(),
         );
     };
     // ([loop] may be absent from the file when a loop config is given)
-    let mut cfg = CanopenFile::load(path).map_err(|e| CliError::Config(e.to_string()))?;
+    let mut cfg = CanopenFile::load(path).map_err(|e| DaemonError::Config(e.to_string()))?;
     if let Some(lp) = loop_config {
         let lc = crate::config::LoopConfig::from_file(lp)
-            .map_err(|e| CliError::Config(e.to_string()))?;
+            .map_err(|e| DaemonError::Config(e.to_string()))?;
         cfg.use_loop_config(&lc).map_err(|e| {
-            CliError::Config(format!("{} with {}: {e}", path.display(), lp.display()))
+            DaemonError::Config(format!("{} with {}: {e}", path.display(), lp.display()))
         })?;
     }
     if let Some(n) = node {
         cfg.canopen.node_id = n;
         cfg.validate()
-            .map_err(|e| CliError::Config(format!("--canopen-node: {e}")))?;
+            .map_err(|e| DaemonError::Config(format!("--canopen-node: {e}")))?;
     }
     cfg.loop_section()
-        .map_err(|e| CliError::Config(format!("{}: {e}", path.display())))?;
+        .map_err(|e| DaemonError::Config(format!("{}: {e}", path.display())))?;
     Ok(cfg)
 }
 
@@ -123,10 +124,10 @@ fn from_wire(w: &WireFrame) -> Option<CoFrame> {
 static SEND_WARN: std::sync::Mutex<RateLimit> =
     std::sync::Mutex::new(RateLimit::new(Duration::from_secs(1)));
 
-fn send(bus: &CanBus, f: &CoFrame) -> anyhow::Result<i64> {
+fn send(bus: &impl Bus, f: &CoFrame) -> anyhow::Result<i64> {
     match bus.send(&to_wire(f)) {
         Ok(info) => Ok(info.t_tx_ns),
-        Err(e) if e.is_no_can() => Err(e.into_anyhow()),
+        Err(e) if e.is_no_can() => Err(socket_error(e)),
         Err(e) => {
             let ready = SEND_WARN
                 .lock()
@@ -140,20 +141,6 @@ fn send(bus: &CanBus, f: &CoFrame) -> anyhow::Result<i64> {
             Ok(now_realtime_ns())
         }
     }
-}
-
-fn open_bus(
-    iface: &str,
-    recv_own: bool,
-    filters: Option<Vec<(u32, u32)>>,
-) -> anyhow::Result<CanBus> {
-    let opts = BusOptions {
-        recv_own,
-        filters,
-        error_frames: false,
-        ..BusOptions::default()
-    };
-    CanBus::open(iface, opts).map_err(|e| e.into_anyhow())
 }
 
 // ---------------------------------------------------------------- drive
@@ -194,8 +181,14 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
         .iface
         .clone()
         .unwrap_or_else(|| cfg.canopen.iface.clone());
-    let mut core = DriveCore::from_config(&cfg).map_err(|e| CliError::Config(e.to_string()))?;
-    let bus = open_bus(&iface, false, None)?;
+    let mut core = DriveCore::from_config(&cfg).map_err(|e| DaemonError::Config(e.to_string()))?;
+    let bus = open_bus(
+        &iface,
+        &BusRole::Canopen {
+            recv_own: false,
+            filters: None,
+        },
+    )?;
     let node = core.node();
     tracing::info!("CiA 402 drive emulator: node {node} on {iface}");
     let mut trace = match &args.trace {
@@ -238,7 +231,7 @@ pub fn run_drive_with(args: &DriveArgs, stop: StopFlag) -> anyhow::Result<DriveS
                 None => core.stats.rejected += 1,
             },
             Ok(_) => {}
-            Err(e) => return Err(e.into_anyhow()),
+            Err(e) => return Err(socket_error(e)),
         }
         // timeouts only with the socket drained: frames already queued (stamped
         // before `now`) must count, or a scheduling hiccup would look like a lost SYNC
@@ -359,8 +352,8 @@ fn tau_clocks(s: &crate::canopen::master::MasterStats) -> String {
     }
 }
 
-struct Master<'a> {
-    bus: &'a CanBus,
+struct Master<'a, B: Bus> {
+    bus: &'a B,
     cfg: CanopenFile,
     node: u8,
     hb: Option<HeartbeatConsumer>,
@@ -372,7 +365,7 @@ struct Master<'a> {
     bus_warn: RateLimit,
 }
 
-impl Master<'_> {
+impl<B: Bus> Master<'_, B> {
     fn sdo_timeout(&self) -> Duration {
         Duration::from_millis(u64::from(self.cfg.canopen.sdo_timeout_ms))
     }
@@ -535,7 +528,9 @@ impl Master<'_> {
         );
         send(self.bus, &nmt_frame(NmtCommand::EnterPreOperational, node))?;
         if self.cfg.canopen.configure {
-            for w in configuration_writes(&self.cfg).map_err(|e| CliError::Config(e.to_string()))? {
+            for w in
+                configuration_writes(&self.cfg).map_err(|e| DaemonError::Config(e.to_string()))?
+            {
                 self.sdo_write(w.index, w.sub, &w.data)
                     .with_context(|| format!("configuring drive {node}: {}", w.what))?;
                 tracing::debug!("drive {node}: {}", w.what);
@@ -579,10 +574,10 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     let node = cfg.canopen.node_id;
     let h = cfg
         .loop_section()
-        .map_err(|e| CliError::Config(e.to_string()))?
+        .map_err(|e| DaemonError::Config(e.to_string()))?
         .h;
-    let law = law_from_config(&cfg).map_err(|e| CliError::Config(e.to_string()))?;
-    let mut core = MasterCore::new(&cfg, law).map_err(|e| CliError::Config(e.to_string()))?;
+    let law = law_from_config(&cfg).map_err(|e| DaemonError::Config(e.to_string()))?;
+    let mut core = MasterCore::new(&cfg, law).map_err(|e| DaemonError::Config(e.to_string()))?;
     let mut ids: Vec<(u32, u32)> = vec![
         (u32::from(cob::SYNC), 0x7FF),
         (u32::from(cob::emcy(node)), 0x7FF),
@@ -591,7 +586,13 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     ];
     ids.extend(core.tpdos().iter().map(|p| (u32::from(p.cob_id), 0x7FF)));
     // our own SYNC comes back with its kernel timestamp: the delay reference
-    let bus = open_bus(&iface, true, Some(ids))?;
+    let bus = open_bus(
+        &iface,
+        &BusRole::Canopen {
+            recv_own: true,
+            filters: Some(ids),
+        },
+    )?;
     tracing::info!(
         "CANopen master: drive node {node} on {iface}, h = {} ms, {:?}",
         h * 1e3,
@@ -723,8 +724,8 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
 }
 
 #[allow(clippy::too_many_arguments)]
-fn control_loop(
-    m: &mut Master<'_>,
+fn control_loop<B: Bus>(
+    m: &mut Master<'_, B>,
     core: &mut MasterCore,
     stop: &StopFlag,
     end: Option<Instant>,
@@ -774,7 +775,7 @@ fn control_loop(
         let r = match m.bus.recv(Some(wait)) {
             Ok(Some(RxEvent::Frame(r))) => r,
             Ok(_) => continue,
-            Err(e) => return Err(e.into_anyhow()),
+            Err(e) => return Err(socket_error(e)),
         };
         let Some(f) = from_wire(&r.frame) else {
             core.stats.rejected += 1;

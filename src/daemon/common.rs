@@ -59,7 +59,7 @@ impl RtArgs {
                 }
                 Ok(())
             }
-            Err(e) => Err(crate::cli::CliError::Permission(format!("--rt: {e}")).into()),
+            Err(e) => Err(super::error::DaemonError::Rt(e).into()),
         }
     }
 }
@@ -296,7 +296,7 @@ impl LinkWatch {
                 std::thread::sleep(backoff.max(Duration::from_millis(1)));
                 Ok(None)
             }
-            Err(e) => Err(e.into_anyhow()),
+            Err(e) => Err(super::error::socket_error(e)),
         }
     }
 }
@@ -368,7 +368,7 @@ pub fn load_authenticator(
     let auth = cfg
         .can
         .authenticator(base)
-        .map_err(|e| crate::cli::CliError::Config(e.to_string()))?;
+        .map_err(super::error::DaemonError::config)?;
     if let Some(a) = &auth {
         tracing::info!(
             "{who}: authenticated commands on (key file {}, freshness window {} us): {effect}",
@@ -464,9 +464,9 @@ impl Heartbeat {
     #[allow(clippy::too_many_arguments)]
     pub fn send(
         &mut self,
-        bus: &crate::can::CanBus,
+        bus: &impl super::bus::Bus,
         map: &crate::can::IdMap,
-        log: &mut super::plant::BusLog,
+        log: &mut super::bus::BusLog,
         link: &mut LinkWatch,
         state: crate::can::NodeState,
         faults: u16,
@@ -739,7 +739,13 @@ mod tests {
                 B,
             )
             .unwrap_err();
-        assert!(e.downcast_ref::<crate::cli::CliError>().is_some(), "{e}");
+        assert!(
+            matches!(
+                e.downcast_ref::<crate::daemon::error::DaemonError>(),
+                Some(crate::daemon::error::DaemonError::NoCan(_))
+            ),
+            "{e}"
+        );
         assert!(!w.is_down());
         assert_eq!(w.outages, 0);
     }

@@ -52,8 +52,8 @@ use crate::control::model::MAX_STATES;
 use crate::rt::{MonoTime, PeriodicTimer};
 use crate::sim::signals::ReferenceGen;
 
+use super::bus::{Bus, BusLog, BusRole, loop_ids, open_bus};
 use super::common::{RateLimit, StopFlag};
-use super::plant::{BusLog, open_bus};
 use super::plausibility::{Bounds, Envelope, ErrorRun, Implausible, timing};
 
 /// Consecutive in-order fresh samples (counter + 1, stamp + h ± h/2 each)
@@ -450,7 +450,7 @@ impl ControllerCore {
     /// Build from a validated config (law, design, reference, `[controller]`).
     pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<ControllerCore> {
         if let LawSpec::Multirate { .. } = cfg.law {
-            return Err(crate::cli::CliError::Config(
+            return Err(super::error::DaemonError::Config(
                 "law.kind = \"multirate\" needs output samples between periods; the daemons carry full-state \
                     samples only (use `dsmc sim`)".into(),
             )
@@ -1266,7 +1266,14 @@ pub fn run(
     let h = cfg.timing.h;
     let h_ns = (h * 1e9).round() as u64;
     let iface = cfg.can.interface.clone();
-    let (bus, map) = open_bus(cfg, &iface)?;
+    let map = loop_ids(cfg)?;
+    let bus = open_bus(
+        &iface,
+        &BusRole::Loop {
+            fd: cfg.can.fd,
+            ids: map,
+        },
+    )?;
     let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
     // Authenticated mode: commands are signed CAN FD frames (src/can/auth.rs).
     let mut auth = super::common::load_authenticator(
@@ -1385,7 +1392,7 @@ pub fn run(
                 Err(e) => {
                     tx_failed.set(tx_failed.get() + 1);
                     if e.is_no_can() && !e.is_interface_down() {
-                        return Err(e.into_anyhow());
+                        return Err(super::error::socket_error(e));
                     }
                     if let Some(n) = send_warn.borrow_mut().ready(Instant::now()) {
                         tracing::warn!(
@@ -1709,7 +1716,7 @@ fn command_frame(
 /// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
     hb: &mut super::common::Heartbeat,
-    bus: &can::CanBus,
+    bus: &impl Bus,
     map: &IdMap,
     core: &ControllerCore,
     rejects: &RejectCounts,

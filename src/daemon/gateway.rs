@@ -23,20 +23,20 @@ pub mod shaper;
 pub mod spec;
 pub mod stats;
 
+use super::bus::{Alarm, Bus, BusRole, open_bus};
+use super::error::DaemonError;
 use crate::can::dump::DumpWriter;
 use crate::can::{
-    BusOptions, CanBus, DelayReport, Direction, IdMap, NodeKind, NodeState, RxEvent, Status,
-    WireFrame, fault,
+    DelayReport, Direction, IdMap, NodeKind, NodeState, RxEvent, Status, WireFrame, fault,
 };
 use crate::config::daemon::{GatewayRule, Granularity, ReportOn};
 use crate::daemon::common::{LinkWatch, RateLimit, RtArgs, StopFlag};
 use crate::net::{LinkSpec, OrderPolicy, STREAM_CA, STREAM_SC};
-use crate::rt::{ClockOffset, MonoTime, RealTime};
+use crate::rt::{ClockOffset, MonoTime, RealTime, set_timer_slack_1ns};
 use anyhow::Context;
 use shaper::{Ingress, LaneCounts, Shaper, ShaperConfig};
 use stats::{DelayStats, DirCounters, DirSnapshot};
 use std::io::{self, BufWriter, Write};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
@@ -298,81 +298,11 @@ fn logger(rx: Receiver<LogRec>, file: std::fs::File, names: [String; 2]) -> io::
     Ok(n)
 }
 
-// ---------- absolute-time timer ----------
-
-/// A timerfd on CLOCK_MONOTONIC armed with absolute expiry times.
-struct AbsTimer {
-    fd: OwnedFd,
-    armed: Option<u64>,
-}
-
-impl AbsTimer {
-    fn new() -> io::Result<Self> {
-        // SAFETY: plain syscall; the fd is owned right away.
-        let fd = unsafe {
-            libc::timerfd_create(
-                libc::CLOCK_MONOTONIC,
-                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
-            )
-        };
-        if fd < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        // SAFETY: fd is a fresh, valid descriptor we own.
-        Ok(AbsTimer {
-            fd: unsafe { OwnedFd::from_raw_fd(fd) },
-            armed: None,
-        })
-    }
-
-    /// Fire at monotonic `t` ns (`None`: disarm). A time in the past fires at once.
-    fn arm(&mut self, t: Option<u64>) -> io::Result<()> {
-        if t == self.armed {
-            return Ok(());
-        }
-        let t_ns = t.map_or(0, |t| t.max(1));
-        let spec = libc::itimerspec {
-            it_interval: libc::timespec {
-                tv_sec: 0,
-                tv_nsec: 0,
-            },
-            it_value: libc::timespec {
-                tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
-                tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
-            },
-        };
-        // SAFETY: valid fd and itimerspec; old value not requested.
-        let r = unsafe {
-            libc::timerfd_settime(
-                self.fd.as_raw_fd(),
-                libc::TFD_TIMER_ABSTIME,
-                &spec,
-                std::ptr::null_mut(),
-            )
-        };
-        if r < 0 {
-            return Err(io::Error::last_os_error());
-        }
-        self.armed = t;
-        Ok(())
-    }
-
-    /// Consume an expiry (non-blocking); the timer is disarmed after firing.
-    fn clear(&mut self) {
-        let mut buf = [0u8; 8];
-        // SAFETY: reading 8 bytes into a live buffer from our fd.
-        let n = unsafe { libc::read(self.fd.as_raw_fd(), buf.as_mut_ptr().cast(), 8) };
-        if n == 8 {
-            self.armed = None;
-        }
-    }
-}
-
 // ---------- one direction ----------
 
-struct DirIo<'a> {
-    rx: &'a CanBus,
-    tx: &'a CanBus,
+struct DirIo<'a, B: Bus> {
+    rx: &'a B,
+    tx: &'a B,
     /// Index (0 = a, 1 = b) of rx / tx, for the log.
     rx_ix: u8,
     tx_ix: u8,
@@ -385,7 +315,7 @@ struct DirIo<'a> {
     down: &'a [AtomicU64; 2],
 }
 
-impl DirIo<'_> {
+impl<B: Bus> DirIo<'_, B> {
     /// Counts an interface-down error for the main thread; whether it was one.
     fn note_down(&self, ix: u8, e: &crate::can::SocketError) -> bool {
         let down = e.is_interface_down();
@@ -396,14 +326,7 @@ impl DirIo<'_> {
     }
 }
 
-fn set_timer_slack_1ns() {
-    // SAFETY: prctl with integer arguments; harmless if refused.
-    unsafe {
-        libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0);
-    }
-}
-
-fn send_report(io: &DirIo<'_>, sh: &Shaper, rep: DelayReport) {
+fn send_report<B: Bus>(io: &DirIo<'_, B>, sh: &Shaper, rep: DelayReport) {
     let c = sh.counters();
     let frame = match rep.encode(&io.ids) {
         Ok(f) => f,
@@ -413,7 +336,7 @@ fn send_report(io: &DirIo<'_>, sh: &Shaper, rep: DelayReport) {
             return;
         }
     };
-    let targets: &[(&CanBus, u8)] = if io.report_both {
+    let targets: &[(&B, u8)] = if io.report_both {
         &[(io.tx, io.tx_ix), (io.rx, io.rx_ix)]
     } else {
         &[(io.tx, io.tx_ix)]
@@ -434,7 +357,7 @@ fn send_report(io: &DirIo<'_>, sh: &Shaper, rep: DelayReport) {
     }
 }
 
-fn release_due(io: &DirIo<'_>, sh: &mut Shaper, warn: &mut RateLimit) {
+fn release_due<B: Bus>(io: &DirIo<'_, B>, sh: &mut Shaper, warn: &mut RateLimit) {
     let now = MonoTime::now().0;
     while let Some(r) = sh.pop_due(now) {
         match io.tx.send(&r.item.frame) {
@@ -510,15 +433,15 @@ fn warm_up(cfg: &ShaperConfig, ids: &IdMap) {
     let _ = sh.delays().summary_ms();
 }
 
-fn forward_loop(
-    io: &DirIo<'_>,
+fn forward_loop<B: Bus>(
+    io: &DirIo<'_, B>,
     sh: &mut Shaper,
     warm: &ShaperConfig,
     ready: std::sync::mpsc::Sender<()>,
 ) -> io::Result<()> {
     set_timer_slack_1ns();
     warm_up(warm, &io.ids);
-    let mut timer = AbsTimer::new()?;
+    let mut timer = io.rx.alarm()?;
     let mut offset = ClockOffset::measure();
     let mut offset_at = Instant::now();
     let mut warn_tx = RateLimit::new(Duration::from_secs(5));
@@ -527,37 +450,14 @@ fn forward_loop(
     let mut warn_bad = RateLimit::new(Duration::from_secs(1));
     let mut warn_err = RateLimit::new(Duration::from_secs(1));
     let c = Arc::clone(sh.counters());
-    let mut fds = [
-        libc::pollfd {
-            fd: io.rx.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        },
-        libc::pollfd {
-            fd: timer.fd.as_raw_fd(),
-            events: libc::POLLIN,
-            revents: 0,
-        },
-    ];
     let mut ready = Some(ready);
     while !io.stop.is_stopped() {
-        fds[0].revents = 0;
-        fds[1].revents = 0;
         // The 100 ms cap only bounds how long a stop request waits.
-        // SAFETY: two valid pollfds.
-        let n = unsafe { libc::poll(fds.as_mut_ptr(), 2, 100) };
-        if n < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                continue;
-            }
-            return Err(e);
-        }
-        if fds[1].revents != 0 {
-            if let Some(t) = timer.armed {
-                sh.record_wakeup(MonoTime::now().0.saturating_sub(t));
-            }
-            timer.clear();
+        if let Some(t) = io
+            .rx
+            .wait_or_alarm(&mut timer, Duration::from_millis(100))?
+        {
+            sh.record_wakeup(MonoTime::now().0.saturating_sub(t));
         }
         if offset_at.elapsed() >= Duration::from_secs(1) {
             offset = ClockOffset::measure();
@@ -667,21 +567,6 @@ fn forward_loop(
     Ok(())
 }
 
-fn open_bus(name: &str) -> anyhow::Result<CanBus> {
-    let mtu: u32 = std::fs::read_to_string(format!("/sys/class/net/{name}/mtu"))
-        .ok()
-        .and_then(|s| s.trim().parse().ok())
-        .unwrap_or(16);
-    let opts = BusOptions {
-        fd: mtu >= libc::CANFD_MTU as u32,
-        // A burst waits here while the forwarding thread is descheduled (the
-        // kernel's default holds ~200 frames); SO_RCVBUFFORCE when permitted.
-        rcvbuf: Some(4 << 20),
-        ..BusOptions::default()
-    };
-    CanBus::open(name, opts).map_err(|e| e.into_anyhow())
-}
-
 fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSummary {
     DirSummary {
         direction: label,
@@ -740,24 +625,23 @@ fn status_frame(
 }
 
 /// Run the gateway until `stop` is set (or `settings.duration` has passed).
-/// Errors: missing interface / no SocketCAN (`CliError::NoCan`), bad models
-/// (`CliError::Config`), files that cannot be written.
+/// Errors: missing interface / no SocketCAN (`DaemonError::NoCan`), bad models
+/// (`DaemonError::Config`), files that cannot be written.
 pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummary> {
-    use crate::cli::CliError;
     let started = Instant::now();
     let counters = [
         Arc::new(DirCounters::default()),
         Arc::new(DirCounters::default()),
     ];
     let mut sh_ab = Shaper::new(&s.shaper_config(Direction::AtoB), Arc::clone(&counters[0]))
-        .map_err(|e| CliError::Config(e.to_string()))?;
+        .map_err(DaemonError::config)?;
     let mut sh_ba = Shaper::new(&s.shaper_config(Direction::BtoA), Arc::clone(&counters[1]))
-        .map_err(|e| CliError::Config(e.to_string()))?;
+        .map_err(DaemonError::config)?;
     // Before the sockets exist: mlockall can take long (it faults in every
     // mapping), and frames arriving meanwhile would wait in the socket buffers.
     s.rt.apply()?;
-    let bus_a = open_bus(&s.a)?;
-    let bus_b = open_bus(&s.b)?;
+    let bus_a = open_bus(&s.a, &BusRole::Gateway)?;
+    let bus_b = open_bus(&s.b, &BusRole::Gateway)?;
     let log_dropped = Arc::new(AtomicU64::new(0));
     let (log_tx, log_thread) = match &s.log {
         Some(p) => {

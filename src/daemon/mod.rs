@@ -4,14 +4,18 @@
 //! * [`controller`]: reads sensor frames, measures delays, runs the DSMC law, sends commands.
 //! * [`gateway`]: forwards frames between two interfaces with modelled delay and loss.
 //! * [`demo`]: runs all three on vcan and compares with the offline simulation.
+//! * [`bus`]: the [`bus::Bus`] trait the shells run over: SocketCAN, and in memory for host tests.
+//! * [`error`]: [`error::DaemonError`], what went wrong (the CLI picks the exit code).
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
 //!   sample index ↔ time, limits, physics envelope), pure.
 
+pub mod bus;
 pub mod canopen;
 pub mod common;
 pub mod controller;
 pub mod demo;
+pub mod error;
 pub mod gateway;
 pub mod plant;
 pub mod plausibility;

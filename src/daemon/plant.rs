@@ -28,8 +28,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 
 use crate::can::{
-    self, BusOptions, CanBus, CommandFrame, FrameKind, IdMap, Message, NodeKind, NodeState,
-    RxEvent, SensorFdFrame, SensorFrame, SeqClass, SeqTracker, WireFrame, fault,
+    self, CommandFrame, FrameKind, IdMap, Message, NodeKind, NodeState, RxEvent, SensorFdFrame,
+    SensorFrame, SeqClass, SeqTracker, WireFrame, fault,
 };
 use crate::config::daemon::DelaySource;
 use crate::config::{Channel, LoopConfig};
@@ -40,6 +40,7 @@ use crate::rt::{ClockOffset, MonoTime, PeriodicTimer, sleep_until};
 use crate::sim::signals::{DisturbanceGen, ReferenceGen};
 use crate::sim::trace::{TraceRow, TraceWriter};
 
+use super::bus::{Bus, BusLog, BusRole, SocketBus, loop_ids, open_bus};
 use super::common::{RateLimit, StopFlag};
 use super::controller::RejectCounts;
 use super::plausibility::timing::{self, SyncClock, SyncStep};
@@ -539,65 +540,6 @@ pub struct PlantOptions {
     pub summary_every: Duration,
 }
 
-/// Receive buffer of the plant's and the controller's socket, bytes (about
-/// 1300 classic frames; SO_RCVBUFFORCE when permitted, else capped by
-/// net.core.rmem_max).
-pub const DAEMON_RCVBUF: usize = 1 << 20;
-
-/// Open the bus a daemon uses: the loop's ID block, kernel RX timestamps.
-pub fn open_bus(cfg: &LoopConfig, iface: &str) -> anyhow::Result<(CanBus, IdMap)> {
-    let map = IdMap::new(cfg.can.base_id)
-        .map_err(|e| crate::cli::CliError::Config(format!("can.base_id: {e}")))?;
-    let opts = BusOptions {
-        fd: cfg.can.fd,
-        filters: Some(vec![map.block_filter()]),
-        // A flood on the loop's IDs while the daemon is descheduled must not
-        // overflow the kernel's default buffer (~200 frames) and drop real
-        // frames: every frame is read and counted.
-        rcvbuf: Some(DAEMON_RCVBUF),
-        ..BusOptions::default()
-    };
-    let bus = CanBus::open(iface, opts).map_err(|e| e.into_anyhow())?;
-    Ok((bus, map))
-}
-
-/// candump `-L` log of everything a daemon sends and receives (`can.log`).
-pub struct BusLog {
-    w: Option<can::dump::DumpWriter<LineWriter<std::fs::File>>>,
-    iface: String,
-}
-
-impl BusLog {
-    pub fn open(path: Option<&str>, iface: &str) -> anyhow::Result<BusLog> {
-        let w = match path {
-            Some(p) => {
-                let f = super::common::create_output(Path::new(p), "can.log")?;
-                Some(can::dump::DumpWriter::new(LineWriter::new(f)))
-            }
-            None => None,
-        };
-        Ok(BusLog {
-            w,
-            iface: iface.to_string(),
-        })
-    }
-    pub fn rx(&mut self, ev: &RxEvent) {
-        if let Some(w) = &mut self.w {
-            let _ = w.write_event(&self.iface, ev);
-        }
-    }
-    pub fn tx(&mut self, t_ns: i64, f: &WireFrame) {
-        if let Some(w) = &mut self.w {
-            let _ = w.write_frame(t_ns, &self.iface, f);
-        }
-    }
-    pub fn flush(&mut self) {
-        if let Some(w) = &mut self.w {
-            let _ = w.flush();
-        }
-    }
-}
-
 /// Run the plant emulator until `stop` or the duration ends.
 pub fn run(
     cfg: &LoopConfig,
@@ -610,7 +552,14 @@ pub fn run(
     let h = cfg.timing.h;
     let h_ns = (h * 1e9).round() as i64;
     let iface = cfg.can.interface.clone();
-    let (bus, map) = open_bus(cfg, &iface)?;
+    let map = loop_ids(cfg)?;
+    let bus = open_bus(
+        &iface,
+        &BusRole::Loop {
+            fd: cfg.can.fd,
+            ids: map,
+        },
+    )?;
     let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
     let trace_path = opts
         .trace
@@ -820,47 +769,51 @@ pub fn run(
         Ok(None)
     };
 
-    let send_sample =
-        |bus: &CanBus, log: &mut BusLog, seq: u8, t_us: u32, x: &[f64; MAX_STATES]| -> (u64, u64) {
-            let (mut sent, mut failed) = (0u64, 0u64);
-            let mut tx = |f: Result<WireFrame, can::WireError>| match f {
-                Ok(f) => match bus.send(&f) {
-                    Ok(info) => {
-                        log.tx(info.t_tx_ns, &f);
-                        sent += 1;
-                    }
-                    Err(_) => failed += 1,
-                },
-                Err(_) => failed += 1,
-            };
-            if fd {
-                let mut values = [0f32; MAX_STATES];
-                for i in 0..n {
-                    values[i] = x[i] as f32;
+    let send_sample = |bus: &SocketBus,
+                       log: &mut BusLog,
+                       seq: u8,
+                       t_us: u32,
+                       x: &[f64; MAX_STATES]|
+     -> (u64, u64) {
+        let (mut sent, mut failed) = (0u64, 0u64);
+        let mut tx = |f: Result<WireFrame, can::WireError>| match f {
+            Ok(f) => match bus.send(&f) {
+                Ok(info) => {
+                    log.tx(info.t_tx_ns, &f);
+                    sent += 1;
                 }
-                tx(SensorFdFrame {
+                Err(_) => failed += 1,
+            },
+            Err(_) => failed += 1,
+        };
+        if fd {
+            let mut values = [0f32; MAX_STATES];
+            for i in 0..n {
+                values[i] = x[i] as f32;
+            }
+            tx(SensorFdFrame {
+                seq,
+                count: n as u8,
+                kind: can::SampleKind::State,
+                t_us,
+                values,
+            }
+            .encode(&map));
+        } else {
+            for i in 0..n {
+                tx(SensorFrame {
                     seq,
+                    index: i as u8,
                     count: n as u8,
                     kind: can::SampleKind::State,
                     t_us,
-                    values,
+                    value: x[i] as f32,
                 }
                 .encode(&map));
-            } else {
-                for i in 0..n {
-                    tx(SensorFrame {
-                        seq,
-                        index: i as u8,
-                        count: n as u8,
-                        kind: can::SampleKind::State,
-                        t_us,
-                        value: x[i] as f32,
-                    }
-                    .encode(&map));
-                }
             }
-            (sent, failed)
-        };
+        }
+        (sent, failed)
+    };
 
     let mut k: u64 = 0;
     let mut tx_failed = 0u64;
@@ -1145,7 +1098,7 @@ pub fn run(
 /// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
     hb: &mut super::common::Heartbeat,
-    bus: &CanBus,
+    bus: &impl Bus,
     map: &IdMap,
     core: &PlantCore,
     rejects: &RejectCounts,

@@ -5,12 +5,15 @@
 //!   CLOCK_REALTIME, while timers run on CLOCK_MONOTONIC).
 //! * [`sleep_until`]: `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`, restarted on EINTR.
 //! * [`PeriodicTimer`]: ticks at exactly `start + k·h` (no drift), reports overruns.
+//! * [`AbsTimer`]: a timerfd armed with absolute monotonic times, to `poll` on with a socket.
 //! * [`RtRequest`]: the daemons' `--rt` flag, degrading to warnings when not permitted.
 
+mod abstimer;
 mod clock;
 mod sched;
 mod timer;
 
+pub use abstimer::{AbsTimer, set_timer_slack_1ns};
 pub use clock::{ClockOffset, MonoTime, RealTime, thread_cpu_ns};
 pub use sched::{RtReport, RtRequest, RtStep, RtWarning};
 pub use timer::{PeriodicTimer, Tick, sleep_until};

@@ -1,0 +1,578 @@
+//! What a daemon shell needs from a CAN bus, as a trait: send a frame,
+//! receive one with its kernel RX time (error frames included), wait for
+//! readiness, alone or together with an absolute-time alarm, and the
+//! interface's state.
+//!
+//! * [`SocketBus`]: the real thing, a SocketCAN socket ([`CanBus`]) opened by
+//!   [`open_bus`] with the options of one [`BusRole`].
+//! * [`MemNet`] / [`MemBus`]: interfaces and sockets joined in-process, for
+//!   host tests of the shells. It behaves like a vcan: every frame a socket
+//!   sends reaches every other socket on that interface (never the sender),
+//!   through the socket's ID filters, stamped with CLOCK_REALTIME; an
+//!   interface set down fails sends and receives with `InterfaceDown`; error
+//!   frames can be injected.
+
+use crate::can::{
+    BusOptions, CanBus, ErrorReport, IdMap, Received, RxEvent, SocketError, TxInfo, WireFrame,
+    now_realtime_ns,
+};
+use crate::rt::{AbsTimer, MonoTime};
+use std::collections::{HashMap, VecDeque};
+use std::io;
+use std::os::fd::{AsFd, AsRawFd};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use super::error::DaemonError;
+
+/// A one-shot alarm at an absolute CLOCK_MONOTONIC time (ns), waited on
+/// together with a bus ([`Bus::wait_or_alarm`]).
+pub trait Alarm: Send {
+    /// Fire at monotonic `t` ns (`None`: disarm). A time in the past fires at once.
+    fn arm(&mut self, t: Option<u64>) -> io::Result<()>;
+    /// The time it is armed with.
+    fn armed(&self) -> Option<u64>;
+}
+
+impl Alarm for AbsTimer {
+    fn arm(&mut self, t: Option<u64>) -> io::Result<()> {
+        AbsTimer::arm(self, t)
+    }
+    fn armed(&self) -> Option<u64> {
+        AbsTimer::armed(self)
+    }
+}
+
+/// One CAN socket as the daemon shells use it. Shared between threads by
+/// reference (the gateway receives on a socket in one direction and sends on
+/// it in the other).
+pub trait Bus: Send + Sync {
+    /// The alarm [`wait_or_alarm`](Self::wait_or_alarm) waits on.
+    type Alarm: Alarm;
+
+    /// The interface's name.
+    fn ifname(&self) -> &str;
+    /// Send one frame (bounded retry while the transmit queue is full).
+    fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError>;
+    /// Receive one frame or error frame, waiting at most `timeout` (`None`:
+    /// forever, `Some(ZERO)`: non-blocking); `Ok(None)`: nothing in time.
+    fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError>;
+    /// Non-blocking receive.
+    fn try_recv(&self) -> Result<Option<RxEvent>, SocketError> {
+        self.recv(Some(Duration::ZERO))
+    }
+    /// Wait until a frame can be read; false on timeout (or a signal).
+    fn wait_readable(&self, timeout: Option<Duration>) -> Result<bool, SocketError>;
+    /// Whether the interface is up (`None`: unknown or missing).
+    fn is_up(&self) -> Option<bool>;
+    /// A new, disarmed alarm for [`wait_or_alarm`](Self::wait_or_alarm).
+    fn alarm(&self) -> io::Result<Self::Alarm>;
+    /// Wait at most `cap` until a frame can be read or `alarm` fires.
+    /// `Some(t)` when the alarm fired (it was armed for `t`; it is disarmed
+    /// now), `None` otherwise. A signal ends the wait early with `None`.
+    fn wait_or_alarm(&self, alarm: &mut Self::Alarm, cap: Duration) -> io::Result<Option<u64>>;
+}
+
+// ---------------------------------------------------------------- SocketCAN
+
+/// The daemons' SocketCAN socket.
+#[derive(Debug)]
+pub struct SocketBus(CanBus);
+
+impl SocketBus {
+    /// The socket itself (stamps, stats, filters).
+    pub fn socket(&self) -> &CanBus {
+        &self.0
+    }
+}
+
+impl Bus for SocketBus {
+    type Alarm = AbsTimer;
+
+    fn ifname(&self) -> &str {
+        self.0.ifname()
+    }
+    fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
+        self.0.send(frame)
+    }
+    fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError> {
+        self.0.recv(timeout)
+    }
+    fn try_recv(&self) -> Result<Option<RxEvent>, SocketError> {
+        self.0.try_recv()
+    }
+    fn wait_readable(&self, timeout: Option<Duration>) -> Result<bool, SocketError> {
+        self.0.wait_readable(timeout)
+    }
+    fn is_up(&self) -> Option<bool> {
+        crate::can::socket::is_up(self.0.ifname())
+    }
+    fn alarm(&self) -> io::Result<AbsTimer> {
+        AbsTimer::new()
+    }
+    fn wait_or_alarm(&self, alarm: &mut AbsTimer, cap: Duration) -> io::Result<Option<u64>> {
+        use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+        let ms = u16::try_from(cap.as_millis()).unwrap_or(u16::MAX);
+        // SAFETY: the socket's fd stays open while `self` is borrowed, which
+        // outlives `fds` (CanBus gives only `AsRawFd`).
+        let sock = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.0.as_raw_fd()) };
+        let mut fds = [
+            PollFd::new(sock, PollFlags::POLLIN),
+            PollFd::new(alarm.as_fd(), PollFlags::POLLIN),
+        ];
+        match poll(&mut fds, PollTimeout::from(ms)) {
+            Ok(_) => {}
+            Err(nix::errno::Errno::EINTR) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        }
+        let fired = fds[1].revents().is_some_and(|r| !r.is_empty());
+        if !fired {
+            return Ok(None);
+        }
+        let t = alarm.armed();
+        alarm.clear();
+        Ok(t)
+    }
+}
+
+/// What a socket is opened for: each role has its options in one place.
+#[derive(Clone, Debug)]
+pub enum BusRole {
+    /// The plant's or the controller's socket: the loop's ID block only,
+    /// CAN FD as configured, a large receive buffer.
+    Loop { fd: bool, ids: IdMap },
+    /// One of the gateway's two sockets: everything, FD when the
+    /// interface's MTU allows it, a very large receive buffer.
+    Gateway,
+    /// A CANopen node: our own frames back when `recv_own`, no error frames.
+    Canopen {
+        recv_own: bool,
+        filters: Option<Vec<(u32, u32)>>,
+    },
+}
+
+/// Receive buffer of the plant's and the controller's socket, bytes (about
+/// 1300 classic frames; SO_RCVBUFFORCE when permitted, else capped by
+/// net.core.rmem_max).
+pub const DAEMON_RCVBUF: usize = 1 << 20;
+
+/// Receive buffer of each gateway socket, bytes: a burst waits here while the
+/// forwarding thread is descheduled (the kernel's default holds ~200 frames).
+pub const GATEWAY_RCVBUF: usize = 4 << 20;
+
+impl BusRole {
+    /// The socket options of this role on interface `iface`.
+    pub fn options(&self, iface: &str) -> BusOptions {
+        match self {
+            BusRole::Loop { fd, ids } => BusOptions {
+                fd: *fd,
+                filters: Some(vec![ids.block_filter()]),
+                // A flood on the loop's IDs while the daemon is descheduled must not
+                // overflow the kernel's default buffer (~200 frames) and drop real
+                // frames: every frame is read and counted.
+                rcvbuf: Some(DAEMON_RCVBUF),
+                ..BusOptions::default()
+            },
+            BusRole::Gateway => {
+                let mtu: u32 = std::fs::read_to_string(format!("/sys/class/net/{iface}/mtu"))
+                    .ok()
+                    .and_then(|s| s.trim().parse().ok())
+                    .unwrap_or(16);
+                BusOptions {
+                    fd: mtu >= libc::CANFD_MTU as u32,
+                    rcvbuf: Some(GATEWAY_RCVBUF),
+                    ..BusOptions::default()
+                }
+            }
+            BusRole::Canopen { recv_own, filters } => BusOptions {
+                recv_own: *recv_own,
+                filters: filters.clone(),
+                error_frames: false,
+                ..BusOptions::default()
+            },
+        }
+    }
+}
+
+/// Open a daemon's socket on `iface` for `role`. A missing interface or
+/// kernel support is [`DaemonError::NoCan`].
+pub fn open_bus(iface: &str, role: &BusRole) -> Result<SocketBus, DaemonError> {
+    Ok(SocketBus(CanBus::open(iface, role.options(iface))?))
+}
+
+/// The loop's ID block (`can.base_id`); a bad base is a config error.
+pub fn loop_ids(cfg: &crate::config::LoopConfig) -> Result<IdMap, DaemonError> {
+    IdMap::new(cfg.can.base_id).map_err(|e| DaemonError::Config(format!("can.base_id: {e}")))
+}
+
+/// candump `-L` log of everything a daemon sends and receives (`can.log`).
+pub struct BusLog {
+    w: Option<crate::can::dump::DumpWriter<std::io::LineWriter<std::fs::File>>>,
+    iface: String,
+}
+
+impl BusLog {
+    pub fn open(path: Option<&str>, iface: &str) -> anyhow::Result<BusLog> {
+        let w = match path {
+            Some(p) => {
+                let f = super::common::create_output(std::path::Path::new(p), "can.log")?;
+                Some(crate::can::dump::DumpWriter::new(std::io::LineWriter::new(
+                    f,
+                )))
+            }
+            None => None,
+        };
+        Ok(BusLog {
+            w,
+            iface: iface.to_string(),
+        })
+    }
+    pub fn rx(&mut self, ev: &RxEvent) {
+        if let Some(w) = &mut self.w {
+            let _ = w.write_event(&self.iface, ev);
+        }
+    }
+    pub fn tx(&mut self, t_ns: i64, f: &WireFrame) {
+        if let Some(w) = &mut self.w {
+            let _ = w.write_frame(t_ns, &self.iface, f);
+        }
+    }
+    pub fn flush(&mut self) {
+        if let Some(w) = &mut self.w {
+            let _ = w.flush();
+        }
+    }
+}
+
+// ---------------------------------------------------------------- in memory
+
+/// In-process CAN interfaces for host tests: create sockets with
+/// [`MemNet::open`], take interfaces down and up, inject error frames.
+#[derive(Clone, Debug, Default)]
+pub struct MemNet(Arc<Shared>);
+
+#[derive(Debug, Default)]
+struct Shared {
+    state: Mutex<NetState>,
+    changed: Condvar,
+}
+
+#[derive(Debug, Default)]
+struct NetState {
+    /// Interface name → up.
+    up: HashMap<String, bool>,
+    sockets: Vec<Endpoint>,
+    /// Frames sent per interface (what a `candump` would see).
+    sent: HashMap<String, Vec<Received>>,
+}
+
+#[derive(Debug)]
+struct Endpoint {
+    ifname: String,
+    filters: Option<Vec<(u32, u32)>>,
+    queue: VecDeque<RxEvent>,
+    open: bool,
+}
+
+/// SocketCAN filter semantics: `(id & mask) == (filter_id & mask)` on the
+/// id word with the EFF/RTR flags.
+fn passes(filters: &Option<Vec<(u32, u32)>>, f: &WireFrame) -> bool {
+    let Some(list) = filters else {
+        return true;
+    };
+    let mut word = f.raw_id();
+    if f.is_extended() {
+        word |= 0x8000_0000;
+    }
+    if f.rtr {
+        word |= 0x4000_0000;
+    }
+    list.iter().any(|&(id, mask)| word & mask == id & mask)
+}
+
+impl MemNet {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn lock(&self) -> MutexGuard<'_, NetState> {
+        self.0.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A socket on `ifname` (created up if new) with `role`'s ID filters.
+    pub fn open(&self, ifname: &str, role: &BusRole) -> MemBus {
+        self.open_filtered(ifname, role.options(ifname).filters)
+    }
+
+    /// A socket on `ifname` with kernel-style filters (`None`: everything).
+    pub fn open_filtered(&self, ifname: &str, filters: Option<Vec<(u32, u32)>>) -> MemBus {
+        let mut st = self.lock();
+        st.up.entry(ifname.to_string()).or_insert(true);
+        st.sockets.push(Endpoint {
+            ifname: ifname.to_string(),
+            filters,
+            queue: VecDeque::new(),
+            open: true,
+        });
+        MemBus {
+            net: self.clone(),
+            ix: st.sockets.len() - 1,
+            ifname: ifname.to_string(),
+        }
+    }
+
+    /// `ip link set <ifname> up|down`.
+    pub fn set_up(&self, ifname: &str, up: bool) {
+        self.lock().up.insert(ifname.to_string(), up);
+        self.0.changed.notify_all();
+    }
+
+    /// An error frame every socket on `ifname` receives.
+    pub fn inject_error(&self, ifname: &str, class: u32, data: [u8; 8]) {
+        let t = now_realtime_ns();
+        let mut st = self.lock();
+        for s in st
+            .sockets
+            .iter_mut()
+            .filter(|s| s.open && s.ifname == ifname)
+        {
+            s.queue
+                .push_back(RxEvent::Error(ErrorReport::new(class, data, t)));
+        }
+        drop(st);
+        self.0.changed.notify_all();
+    }
+
+    /// Every frame sent on `ifname` so far, with its send time.
+    pub fn sent(&self, ifname: &str) -> Vec<Received> {
+        self.lock().sent.get(ifname).cloned().unwrap_or_default()
+    }
+}
+
+/// One in-memory socket ([`MemNet::open`]); closed when dropped.
+#[derive(Debug)]
+pub struct MemBus {
+    net: MemNet,
+    ix: usize,
+    ifname: String,
+}
+
+impl Drop for MemBus {
+    fn drop(&mut self) {
+        let mut st = self.net.lock();
+        st.sockets[self.ix].open = false;
+        st.sockets[self.ix].queue.clear();
+    }
+}
+
+impl MemBus {
+    fn down(&self) -> SocketError {
+        SocketError::InterfaceDown {
+            ifname: self.ifname.clone(),
+        }
+    }
+
+    /// Wait on the network until `ready` or `until` (None: forever).
+    fn wait_for<'a>(
+        &'a self,
+        mut st: MutexGuard<'a, NetState>,
+        until: Option<Instant>,
+        ready: impl Fn(&NetState) -> bool,
+    ) -> (MutexGuard<'a, NetState>, bool) {
+        loop {
+            if ready(&st) {
+                return (st, true);
+            }
+            let now = Instant::now();
+            match until {
+                Some(u) if now >= u => return (st, false),
+                Some(u) => {
+                    st = self
+                        .net
+                        .0
+                        .changed
+                        .wait_timeout(st, u - now)
+                        .unwrap_or_else(|p| p.into_inner())
+                        .0
+                }
+                None => {
+                    st = self
+                        .net
+                        .0
+                        .changed
+                        .wait(st)
+                        .unwrap_or_else(|p| p.into_inner())
+                }
+            }
+        }
+    }
+
+    fn readable(&self, st: &NetState) -> bool {
+        !st.sockets[self.ix].queue.is_empty() || st.up.get(&self.ifname) != Some(&true)
+    }
+}
+
+/// The alarm of a [`MemBus`]: a monotonic time the wait ends at.
+#[derive(Debug, Default)]
+pub struct MemAlarm(Option<u64>);
+
+impl Alarm for MemAlarm {
+    fn arm(&mut self, t: Option<u64>) -> io::Result<()> {
+        self.0 = t;
+        Ok(())
+    }
+    fn armed(&self) -> Option<u64> {
+        self.0
+    }
+}
+
+impl Bus for MemBus {
+    type Alarm = MemAlarm;
+
+    fn ifname(&self) -> &str {
+        &self.ifname
+    }
+
+    fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
+        let mut st = self.net.lock();
+        if st.up.get(&self.ifname) != Some(&true) {
+            return Err(self.down());
+        }
+        let t = now_realtime_ns();
+        let rx = Received::new(*frame, t);
+        for (i, s) in st.sockets.iter_mut().enumerate() {
+            if i != self.ix && s.open && s.ifname == self.ifname && passes(&s.filters, frame) {
+                s.queue.push_back(RxEvent::Frame(rx));
+            }
+        }
+        st.sent.entry(self.ifname.clone()).or_default().push(rx);
+        drop(st);
+        self.net.0.changed.notify_all();
+        Ok(TxInfo {
+            t_tx_ns: t,
+            retries: 0,
+            stamp_id: None,
+        })
+    }
+
+    fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError> {
+        let until = timeout.map(|d| Instant::now() + d);
+        let st = self.net.lock();
+        let (mut st, _) = self.wait_for(st, until, |st| self.readable(st));
+        if st.up.get(&self.ifname) != Some(&true) {
+            return Err(self.down());
+        }
+        Ok(st.sockets[self.ix].queue.pop_front())
+    }
+
+    fn wait_readable(&self, timeout: Option<Duration>) -> Result<bool, SocketError> {
+        let until = timeout.map(|d| Instant::now() + d);
+        let st = self.net.lock();
+        Ok(self.wait_for(st, until, |st| self.readable(st)).1)
+    }
+
+    fn is_up(&self) -> Option<bool> {
+        self.net.lock().up.get(&self.ifname).copied()
+    }
+
+    fn alarm(&self) -> io::Result<MemAlarm> {
+        Ok(MemAlarm::default())
+    }
+
+    fn wait_or_alarm(&self, alarm: &mut MemAlarm, cap: Duration) -> io::Result<Option<u64>> {
+        let now = MonoTime::now().0;
+        let mut until = Instant::now() + cap;
+        if let Some(t) = alarm.0 {
+            until = until.min(Instant::now() + Duration::from_nanos(t.saturating_sub(now)));
+        }
+        let st = self.net.lock();
+        let (st, _) = self.wait_for(st, Some(until), |st| self.readable(st));
+        drop(st);
+        match alarm.0 {
+            Some(t) if MonoTime::now().0 >= t => {
+                alarm.0 = None;
+                Ok(Some(t))
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use socketcan::{Id, StandardId};
+
+    fn frame(id: u16, b: u8) -> WireFrame {
+        WireFrame::new(Id::Standard(StandardId::new(id).unwrap()), false, &[b])
+    }
+
+    #[test]
+    fn mem_bus_delivers_to_others_on_the_interface_through_filters() {
+        let net = MemNet::new();
+        let ids = IdMap::new(0x100).unwrap();
+        let a = net.open_filtered("vcanA", None);
+        let b = net.open("vcanA", &BusRole::Loop { fd: false, ids });
+        let other = net.open_filtered("vcanB", None);
+        a.send(&frame(0x101, 1)).unwrap();
+        a.send(&frame(0x300, 2)).unwrap(); // outside the loop's block
+        let Some(RxEvent::Frame(r)) = b.try_recv().unwrap() else {
+            panic!("b gets the frame in its block");
+        };
+        assert_eq!(r.frame, frame(0x101, 1));
+        assert!(b.try_recv().unwrap().is_none(), "filtered out");
+        assert!(a.try_recv().unwrap().is_none(), "never the sender");
+        assert!(other.try_recv().unwrap().is_none(), "another interface");
+        assert_eq!(net.sent("vcanA").len(), 2);
+        // blocking receive wakes on a frame from another thread
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                std::thread::sleep(Duration::from_millis(20));
+                a.send(&frame(0x102, 3)).unwrap();
+            });
+            let got = b.recv(Some(Duration::from_secs(10))).unwrap();
+            assert!(matches!(got, Some(RxEvent::Frame(r)) if r.frame == frame(0x102, 3)));
+        });
+        assert!(b.recv(Some(Duration::from_millis(5))).unwrap().is_none());
+    }
+
+    #[test]
+    fn mem_bus_interface_down_fails_io_and_errors_arrive_as_error_frames() {
+        let net = MemNet::new();
+        let a = net.open_filtered("vcanA", None);
+        let b = net.open_filtered("vcanA", None);
+        net.set_up("vcanA", false);
+        assert_eq!(a.is_up(), Some(false));
+        assert!(matches!(
+            a.send(&frame(1, 1)),
+            Err(SocketError::InterfaceDown { .. })
+        ));
+        assert!(matches!(
+            b.recv(Some(Duration::from_millis(1))),
+            Err(SocketError::InterfaceDown { .. })
+        ));
+        net.set_up("vcanA", true);
+        net.inject_error("vcanA", 0x4, [0; 8]);
+        assert!(matches!(b.try_recv().unwrap(), Some(RxEvent::Error(e)) if e.class == 0x4));
+    }
+
+    #[test]
+    fn mem_bus_alarm_ends_the_wait_at_its_time() {
+        let net = MemNet::new();
+        let a = net.open_filtered("vcanA", None);
+        let mut alarm = a.alarm().unwrap();
+        assert_eq!(
+            a.wait_or_alarm(&mut alarm, Duration::from_millis(5))
+                .unwrap(),
+            None
+        );
+        let due = MonoTime::now().0 + 10_000_000;
+        alarm.arm(Some(due)).unwrap();
+        let fired = a
+            .wait_or_alarm(&mut alarm, Duration::from_secs(10))
+            .unwrap();
+        assert_eq!(fired, Some(due));
+        assert!(MonoTime::now().0 >= due);
+        assert_eq!(alarm.armed(), None);
+    }
+}
