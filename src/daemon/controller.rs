@@ -1341,13 +1341,13 @@ pub fn run(
     let frames_other = std::cell::Cell::new(0u64);
     let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
     let _ = summary.ready(Instant::now());
-    let mut hb = super::common::Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat);
+    let mut hb = super::heartbeat::Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat);
     let mut cmd_seq = 0u8;
     let tx_failed = std::cell::Cell::new(0u64);
     // Deadline steps superseded in the same pass (the controller fell behind):
     // the law steps for each, only the newest command goes on the bus.
     let superseded = std::cell::Cell::new(0u64);
-    let mut link = super::common::LinkWatch::new("controller");
+    let mut link = super::link::LinkWatch::new("controller");
     let start = MonoTime::now();
     let end = opts.duration.map(|d| start.plus(d));
     let mut timer = PeriodicTimer::starting_at(
@@ -1715,13 +1715,13 @@ fn command_frame(
 /// STATUS when due: fail-safe → SENSOR_TIMEOUT, rejected frames → BAD_FRAMES,
 /// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
-    hb: &mut super::common::Heartbeat,
+    hb: &mut super::heartbeat::Heartbeat,
     bus: &impl Bus,
     map: &IdMap,
     core: &ControllerCore,
     rejects: &RejectCounts,
     log: &mut BusLog,
-    link: &mut super::common::LinkWatch,
+    link: &mut super::link::LinkWatch,
 ) {
     let state = core.mode().node_state();
     if !hb.due(state) {

@@ -7,6 +7,8 @@
 //! * [`bus`]: the [`bus::Bus`] trait the shells run over: SocketCAN, and in memory for host tests.
 //! * [`error`]: [`error::DaemonError`], what went wrong (the CLI picks the exit code).
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
+//! * [`link`]: an interface going down and up, logged and reported ([`link::LinkWatch`]).
+//! * [`heartbeat`]: the STATUS frame every node sends.
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
 //!   sample index ↔ time, limits, physics envelope), pure.
 
@@ -17,5 +19,7 @@ pub mod controller;
 pub mod demo;
 pub mod error;
 pub mod gateway;
+pub mod heartbeat;
+pub mod link;
 pub mod plant;
 pub mod plausibility;

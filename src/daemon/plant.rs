@@ -607,10 +607,10 @@ pub fn run(
     let mut warn_limit = RateLimit::new(Duration::from_secs(1));
     let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
     let _ = summary.ready(Instant::now());
-    let mut hb = super::common::Heartbeat::new(NodeKind::Plant, cfg.can.heartbeat);
+    let mut hb = super::heartbeat::Heartbeat::new(NodeKind::Plant, cfg.can.heartbeat);
 
     let start = MonoTime::now().plus(Duration::from_millis(20));
-    let mut link = super::common::LinkWatch::new("plant");
+    let mut link = super::link::LinkWatch::new("plant");
     let timer = PeriodicTimer::starting_at(start, Duration::from_nanos(h_ns as u64))?;
     let offset = ClockOffset::measure();
     let t0_real = offset.to_real(timer.deadline(0)).as_nanos() as i64;
@@ -1097,13 +1097,13 @@ pub fn run(
 /// STATUS when due: safe input → COMMAND_TIMEOUT, rejected frames → BAD_FRAMES,
 /// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
 fn heartbeat(
-    hb: &mut super::common::Heartbeat,
+    hb: &mut super::heartbeat::Heartbeat,
     bus: &impl Bus,
     map: &IdMap,
     core: &PlantCore,
     rejects: &RejectCounts,
     log: &mut BusLog,
-    link: &mut super::common::LinkWatch,
+    link: &mut super::link::LinkWatch,
 ) {
     let state = core.mode().node_state();
     if !hb.due(state) {

@@ -29,7 +29,7 @@ pub(super) struct DirIo<'a, B: Bus> {
     pub stop: &'a StopFlag,
     pub label: &'static str,
     /// ENETDOWN errors seen per interface (0 = a, 1 = b), for the main
-    /// thread's [`LinkWatch`](crate::daemon::common::LinkWatch).
+    /// thread's [`LinkWatch`](crate::daemon::link::LinkWatch).
     pub down: &'a [AtomicU64; 2],
 }
 
