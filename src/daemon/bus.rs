@@ -7,7 +7,8 @@
 //!   [`open_bus`] with the options of one [`BusRole`].
 //! * [`MemNet`] / [`MemBus`]: interfaces and sockets joined in-process, for
 //!   host tests of the shells. It behaves like a vcan: every frame a socket
-//!   sends reaches every other socket on that interface (never the sender),
+//!   sends reaches every other socket on that interface (the sender only
+//!   with `recv_own`),
 //!   through the socket's ID filters, stamped with CLOCK_REALTIME; an
 //!   interface set down fails sends and receives with `InterfaceDown`; error
 //!   frames can be injected.
@@ -270,6 +271,7 @@ struct NetState {
 struct Endpoint {
     ifname: String,
     filters: Option<Vec<(u32, u32)>>,
+    recv_own: bool,
     queue: VecDeque<RxEvent>,
     open: bool,
 }
@@ -301,16 +303,28 @@ impl MemNet {
 
     /// A socket on `ifname` (created up if new) with `role`'s ID filters.
     pub fn open(&self, ifname: &str, role: &BusRole) -> MemBus {
-        self.open_filtered(ifname, role.options(ifname).filters)
+        let o = role.options(ifname);
+        self.open_with(ifname, o.filters, o.recv_own)
     }
 
     /// A socket on `ifname` with kernel-style filters (`None`: everything).
     pub fn open_filtered(&self, ifname: &str, filters: Option<Vec<(u32, u32)>>) -> MemBus {
+        self.open_with(ifname, filters, false)
+    }
+
+    /// ... and its own frames back (`recv_own`, marked [`Received::own`]).
+    pub fn open_with(
+        &self,
+        ifname: &str,
+        filters: Option<Vec<(u32, u32)>>,
+        recv_own: bool,
+    ) -> MemBus {
         let mut st = self.lock();
         st.up.entry(ifname.to_string()).or_insert(true);
         st.sockets.push(Endpoint {
             ifname: ifname.to_string(),
             filters,
+            recv_own,
             queue: VecDeque::new(),
             open: true,
         });
@@ -441,8 +455,13 @@ impl Bus for MemBus {
         let t = now_realtime_ns();
         let rx = Received::new(*frame, t);
         for (i, s) in st.sockets.iter_mut().enumerate() {
-            if i != self.ix && s.open && s.ifname == self.ifname && passes(&s.filters, frame) {
-                s.queue.push_back(RxEvent::Frame(rx));
+            let own = i == self.ix;
+            if (!own || s.recv_own)
+                && s.open
+                && s.ifname == self.ifname
+                && passes(&s.filters, frame)
+            {
+                s.queue.push_back(RxEvent::Frame(Received { own, ..rx }));
             }
         }
         st.sent.entry(self.ifname.clone()).or_default().push(rx);
@@ -521,9 +540,14 @@ mod tests {
         };
         assert_eq!(r.frame, frame(0x101, 1));
         assert!(b.try_recv().unwrap().is_none(), "filtered out");
-        assert!(a.try_recv().unwrap().is_none(), "never the sender");
+        assert!(a.try_recv().unwrap().is_none(), "not the sender");
+        let own = net.open_with("vcanA", None, true);
+        own.send(&frame(0x103, 4)).unwrap();
+        assert!(matches!(own.try_recv().unwrap(), Some(RxEvent::Frame(r)) if r.own));
+        assert!(matches!(a.try_recv().unwrap(), Some(RxEvent::Frame(r)) if !r.own));
+        assert!(b.try_recv().unwrap().is_some());
         assert!(other.try_recv().unwrap().is_none(), "another interface");
-        assert_eq!(net.sent("vcanA").len(), 2);
+        assert_eq!(net.sent("vcanA").len(), 3);
         // blocking receive wakes on a frame from another thread
         std::thread::scope(|s| {
             s.spawn(|| {
