@@ -3,7 +3,6 @@
 //! * [`plant`]: plant emulator (sensor + actuator + exact real-time physics).
 //! * [`controller`]: reads sensor frames, measures delays, runs the DSMC law, sends commands.
 //! * [`gateway`]: forwards frames between two interfaces with modelled delay and loss.
-//! * [`demo`]: runs all three on vcan and compares with the offline simulation.
 //! * [`bus`]: the [`bus::Bus`] trait the shells run over: SocketCAN, and in memory for host tests.
 //! * [`error`]: [`error::DaemonError`], what went wrong (the CLI picks the exit code).
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
@@ -16,7 +15,6 @@ pub mod bus;
 pub mod canopen;
 pub mod common;
 pub mod controller;
-pub mod demo;
 pub mod error;
 pub mod gateway;
 pub mod heartbeat;

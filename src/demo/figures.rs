@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use plotters::style::RGBColor;
 
+use crate::closedloop::trace::TraceRow;
 use crate::plot::{Band, HistSeries, Histogram, Panel, PlotError, Series, TimeSeriesFigure};
-use crate::sim::trace::TraceRow;
 
 const RED: RGBColor = RGBColor(200, 40, 40);
 const BLUE: RGBColor = RGBColor(30, 90, 200);
