@@ -8,6 +8,7 @@
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 //! * [`link`]: an interface going down and up, logged and reported ([`link::LinkWatch`]).
 //! * [`heartbeat`]: the STATUS frame every node sends.
+//! * [`reject`]: rejected frames counted by kind.
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
 //!   sample index ↔ time, limits, physics envelope), pure.
 
@@ -21,3 +22,4 @@ pub mod heartbeat;
 pub mod link;
 pub mod plant;
 pub mod plausibility;
+pub mod reject;

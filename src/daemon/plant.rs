@@ -43,9 +43,9 @@ use crate::rt::{ClockOffset, MonoTime, PeriodicTimer, sleep_until};
 
 use super::bus::{Bus, BusLog, BusRole, SocketBus, loop_ids, open_bus};
 use super::common::{RateLimit, StopFlag};
-use super::controller::RejectCounts;
 use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};
+use super::reject::RejectCounts;
 
 /// What the actuator is doing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
