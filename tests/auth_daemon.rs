@@ -15,8 +15,8 @@ use std::path::Path;
 use dsmc_can::can::auth::{AuthError, Authenticator, Key};
 use dsmc_can::can::{CommandFrame, IdMap, WireFrame};
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::controller::RejectCounts;
 use dsmc_can::daemon::plant::{ActuatorMode, PlantCore};
+use dsmc_can::daemon::reject::RejectCounts;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;

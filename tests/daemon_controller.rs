@@ -10,9 +10,8 @@ use dsmc_can::can::{
 };
 use dsmc_can::config::LoopConfig;
 use dsmc_can::control::law::{LawContext, Observation};
-use dsmc_can::daemon::controller::{
-    ControllerCore, CtlMode, RejectCounts, Step, StepKind, TauSource,
-};
+use dsmc_can::daemon::controller::{ControllerCore, CtlMode, Step, StepKind, TauSource};
+use dsmc_can::daemon::reject::RejectCounts;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;

@@ -8,8 +8,9 @@
 use dsmc_can::can::{CommandFrame, IdMap, Message, SampleKind, SensorFrame, stamp_us};
 use dsmc_can::closedloop::trace::TraceRow;
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::controller::{ControllerCore, RejectCounts};
+use dsmc_can::daemon::controller::ControllerCore;
 use dsmc_can::daemon::plant::PlantCore;
+use dsmc_can::daemon::reject::RejectCounts;
 use dsmc_can::sim::simulate;
 
 #[path = "support/loop_toml.rs"]

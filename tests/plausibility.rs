@@ -13,9 +13,10 @@ use dsmc_can::can::{
     stamp_us,
 };
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::controller::{ControllerCore, CtlMode, RejectCounts, Step};
+use dsmc_can::daemon::controller::{ControllerCore, CtlMode, Step};
 use dsmc_can::daemon::plant::{ActuatorMode, CommandOutcome, PlantCore};
 use dsmc_can::daemon::plausibility::LimitFault;
+use dsmc_can::daemon::reject::RejectCounts;
 use proptest::prelude::*;
 use socketcan::{Id, StandardId};
 

@@ -57,14 +57,14 @@ use crate::rt::{MonoTime, PeriodicTimer};
 use super::bus::{Bus, BusLog, BusRole, loop_ids, open_bus};
 use super::common::{RateLimit, StopFlag};
 use super::plausibility::{Bounds, Envelope, ErrorRun, Implausible, timing};
-pub use super::reject::RejectCounts;
+use super::reject::RejectCounts;
 
 mod core;
 mod decide;
 mod reception;
 mod shell;
 
-pub use shell::{ControllerOptions, LOG_COLUMNS, StepLog, run};
+pub use shell::{Controller, ControllerOptions, LOG_COLUMNS, StepLog, run};
 
 /// Consecutive in-order fresh samples (counter + 1, stamp + h ± h/2 each)
 /// that end the fail-safe; the loop resumes on the last of them. One is not

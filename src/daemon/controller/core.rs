@@ -114,6 +114,27 @@ impl ControllerCore {
     pub fn tau_ca(&self) -> f64 {
         self.tau_ca
     }
+    /// The current τsc estimate (s).
+    pub fn tau_sc(&self) -> f64 {
+        self.tau_sc
+    }
+
+    /// `[limits]` of commands and states.
+    pub fn limits(&self) -> &Bounds {
+        &self.limits
+    }
+
+    /// One command went out (the shell counts what it sends).
+    pub fn count_command(&mut self) {
+        self.stats.commands += 1;
+    }
+
+    /// The `sample_ref` of a command for the newest decided sample (0 before any).
+    pub fn last_sample_ref(&self) -> u8 {
+        self.last_decided
+            .map_or(0, |k| (k as u8).wrapping_add(self.seq_offset) & 0x0F)
+    }
+
     /// The command sent on a clean stop / in fail-safe.
     pub fn safe_u(&self) -> f64 {
         match self.safe_command {

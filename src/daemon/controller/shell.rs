@@ -1,6 +1,8 @@
 //! The controller's I/O shell: socket, timer, CSV log, STATUS frames.
 
 use super::*;
+use crate::daemon::heartbeat::Heartbeat;
+use crate::daemon::link::LinkWatch;
 
 /// Options of [`run`] beyond the config (command-line flags).
 #[derive(Debug, Clone, Default)]
@@ -95,146 +97,315 @@ impl<W: Write> StepLog<W> {
     }
 }
 
-/// Run the controller until `stop` or the duration ends.
+/// Run the controller on SocketCAN until `stop` or the duration ends.
 pub fn run(
     cfg: &LoopConfig,
     base: Option<&Path>,
     opts: &ControllerOptions,
     stop: &StopFlag,
 ) -> anyhow::Result<CtlStats> {
-    let mut core = ControllerCore::new(cfg, base)?;
-    let h = cfg.timing.h;
-    let h_ns = (h * 1e9).round() as u64;
-    let iface = cfg.can.interface.clone();
+    let core = ControllerCore::new(cfg, base)?;
     let map = loop_ids(cfg)?;
     let bus = open_bus(
-        &iface,
+        &cfg.can.interface,
         &BusRole::Loop {
             fd: cfg.can.fd,
             ids: map,
         },
     )?;
-    let mut log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
-    // Authenticated mode: commands are signed CAN FD frames (src/can/auth.rs).
-    let mut auth = crate::daemon::common::load_authenticator(
-        cfg,
-        base,
-        "controller",
-        "COMMAND frames are signed 20-byte CAN FD frames",
-    )?;
-    let csv_path = opts
-        .log_csv
-        .clone()
-        .or_else(|| cfg.controller.log_csv.clone());
-    let mut csv = match &csv_path {
-        Some(p) => {
-            let f = crate::daemon::common::create_output(Path::new(p), "--log-csv")?;
-            Some(StepLog::new(LineWriter::new(f), h).with_context(|| format!("--log-csv {p}"))?)
-        }
-        None => None,
-    };
-    let ctl = &cfg.controller;
-    tracing::info!(
-        "controller: {} on {iface} (base 0x{:03X}), law {} ({}), h = {h} s, tau_sc from {:?}, tau_ca {} s \
-            until reported, {}, fail-safe after {} periods -> {:?}{}",
-        cfg.title,
-        map.base(),
-        cfg.law.kind(),
-        match &cfg.law {
-            LawSpec::MultiPacket { .. } => "per-packet hold (ch.7)",
-            LawSpec::RandomDelay { .. } => "loss weighting (ch.6)",
-            _ => "hold last sample on loss",
-        },
-        ctl.delay_source,
-        core.tau_ca(),
-        if ctl.time_triggered {
-            "time-triggered"
-        } else {
-            "event-driven"
-        },
-        ctl.failsafe_periods,
-        ctl.safe_command,
-        if ctl.sync_producer {
-            ", SYNC producer"
-        } else {
-            ""
-        },
-    );
-    if ctl.delay_source == DelaySource::Sync && !ctl.sync_producer {
+    Controller::new(&bus, core, cfg, base, opts)?.run(stop)
+}
+
+/// The CSV log the shell writes.
+type Csv = StepLog<LineWriter<std::fs::File>>;
+
+/// The controller on a bus: the core and everything around it (log files,
+/// heartbeat, link state, timer, the counters of what the shell saw).
+pub struct Controller<'a, B: Bus> {
+    bus: &'a B,
+    map: IdMap,
+    iface: String,
+    ctl: crate::config::daemon::Controller,
+    core: ControllerCore,
+    log: BusLog,
+    auth: Option<crate::can::auth::Authenticator>,
+    csv: Option<Csv>,
+    rejects: RejectCounts,
+    /// Receive-side warnings (rejected frames, error frames).
+    warn: RateLimit,
+    /// Send-side warnings (command not sent / not encodable).
+    send_warn: RateLimit,
+    /// Mode changes: [fail-safe entries, recoveries].
+    mode_warn: [RateLimit; 2],
+    summary: RateLimit,
+    hb: Heartbeat,
+    link: LinkWatch,
+    cmd_seq: u8,
+    /// Frames received, and those other than sensor packets used (reports,
+    /// SYNC, other nodes' STATUS): with the packet and reject counters they
+    /// account for every frame.
+    frames_rx: u64,
+    frames_other: u64,
+    tx_failed: u64,
+    /// Deadline steps superseded in the same pass (the controller fell
+    /// behind): the law steps for each, only the newest command goes on the bus.
+    superseded: u64,
+    h_ns: u64,
+    end: Option<MonoTime>,
+    timer: PeriodicTimer,
+    /// Steps on a local timer (time-triggered or SYNC producer).
+    ticking: bool,
+    sync_counter: u8,
+    prev_mode: CtlMode,
+    fs_implausible_seen: u64,
+}
+
+impl<'a, B: Bus> Controller<'a, B> {
+    /// The shell for `core` on `bus` (opened with the loop's [`BusRole::Loop`]):
+    /// opens the candump and CSV logs, loads the authenticator, logs the setup.
+    pub fn new(
+        bus: &'a B,
+        core: ControllerCore,
+        cfg: &LoopConfig,
+        base: Option<&Path>,
+        opts: &ControllerOptions,
+    ) -> anyhow::Result<Self> {
+        let h = cfg.timing.h;
+        let h_ns = (h * 1e9).round() as u64;
+        let iface = cfg.can.interface.clone();
+        let map = loop_ids(cfg)?;
+        let log = BusLog::open(cfg.can.log.as_deref(), &iface)?;
+        // Authenticated mode: commands are signed CAN FD frames (src/can/auth.rs).
+        let auth = crate::daemon::common::load_authenticator(
+            cfg,
+            base,
+            "controller",
+            "COMMAND frames are signed 20-byte CAN FD frames",
+        )?;
+        let csv_path = opts
+            .log_csv
+            .clone()
+            .or_else(|| cfg.controller.log_csv.clone());
+        let csv = match &csv_path {
+            Some(p) => {
+                let f = crate::daemon::common::create_output(Path::new(p), "--log-csv")?;
+                Some(
+                    StepLog::new(LineWriter::new(f), h)
+                        .with_context(|| format!("--log-csv {p}"))?,
+                )
+            }
+            None => None,
+        };
+        let ctl = &cfg.controller;
         tracing::info!(
-            "controller: delay_source = sync: tau_sc = sample RX - RX time of the SYNC with the same counter \
-                (another node produces SYNC)"
+            "controller: {} on {iface} (base 0x{:03X}), law {} ({}), h = {h} s, tau_sc from {:?}, tau_ca {} s \
+                until reported, {}, fail-safe after {} periods -> {:?}{}",
+            cfg.title,
+            map.base(),
+            cfg.law.kind(),
+            match &cfg.law {
+                LawSpec::MultiPacket { .. } => "per-packet hold (ch.7)",
+                LawSpec::RandomDelay { .. } => "loss weighting (ch.6)",
+                _ => "hold last sample on loss",
+            },
+            ctl.delay_source,
+            core.tau_ca(),
+            if ctl.time_triggered {
+                "time-triggered"
+            } else {
+                "event-driven"
+            },
+            ctl.failsafe_periods,
+            ctl.safe_command,
+            if ctl.sync_producer {
+                ", SYNC producer"
+            } else {
+                ""
+            },
         );
+        if ctl.delay_source == DelaySource::Sync && !ctl.sync_producer {
+            tracing::info!(
+                "controller: delay_source = sync: tau_sc = sample RX - RX time of the SYNC with the same counter \
+                    (another node produces SYNC)"
+            );
+        }
+        let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
+        let _ = summary.ready(Instant::now());
+        let start = MonoTime::now();
+        let timer = PeriodicTimer::starting_at(
+            start.plus(Duration::from_nanos(h_ns)),
+            Duration::from_nanos(h_ns),
+        )?;
+        let prev_mode = core.mode();
+        Ok(Controller {
+            bus,
+            map,
+            iface,
+            ctl: ctl.clone(),
+            log,
+            auth,
+            csv,
+            rejects: RejectCounts::default(),
+            warn: RateLimit::new(Duration::from_secs(1)),
+            send_warn: RateLimit::new(Duration::from_secs(1)),
+            mode_warn: std::array::from_fn(|_| RateLimit::new(Duration::from_secs(1))),
+            summary,
+            hb: Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat),
+            link: LinkWatch::new("controller"),
+            cmd_seq: 0,
+            frames_rx: 0,
+            frames_other: 0,
+            tx_failed: 0,
+            superseded: 0,
+            h_ns,
+            end: opts.duration.map(|d| start.plus(d)),
+            timer,
+            ticking: ctl.time_triggered || ctl.sync_producer,
+            sync_counter: 0,
+            prev_mode,
+            fs_implausible_seen: 0,
+            core,
+        })
     }
 
-    let mut rejects = RejectCounts::default();
-    let mut warn = RateLimit::new(Duration::from_secs(1));
-    // Send-side warnings (command not sent / not encodable) and mode changes,
-    // each at most once a second with the number suppressed.
-    let send_warn = std::cell::RefCell::new(RateLimit::new(Duration::from_secs(1)));
-    // [fail-safe entries, recoveries]
-    let mut mode_warn: [RateLimit; 2] =
-        std::array::from_fn(|_| RateLimit::new(Duration::from_secs(1)));
-    // Frames other than sensor packets used (reports, SYNC, other nodes'
-    // STATUS): with the packet and reject counters they account for every frame.
-    let frames_rx = std::cell::Cell::new(0u64);
-    let frames_other = std::cell::Cell::new(0u64);
-    let mut summary = RateLimit::new(opts.summary_every.max(Duration::from_millis(100)));
-    let _ = summary.ready(Instant::now());
-    let mut hb = crate::daemon::heartbeat::Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat);
-    let mut cmd_seq = 0u8;
-    let tx_failed = std::cell::Cell::new(0u64);
-    // Deadline steps superseded in the same pass (the controller fell behind):
-    // the law steps for each, only the newest command goes on the bus.
-    let superseded = std::cell::Cell::new(0u64);
-    let mut link = crate::daemon::link::LinkWatch::new("controller");
-    let start = MonoTime::now();
-    let end = opts.duration.map(|d| start.plus(d));
-    let mut timer = PeriodicTimer::starting_at(
-        start.plus(Duration::from_nanos(h_ns)),
-        Duration::from_nanos(h_ns),
-    )?;
-    let ticking = ctl.time_triggered || ctl.sync_producer;
-    let mut sync_counter = 0u8;
+    /// Run until `stop` or the duration ends, then stop cleanly: the safe
+    /// command, the stopping STATUS and the final summary.
+    pub fn run(mut self, stop: &StopFlag) -> anyhow::Result<CtlStats> {
+        let result = self.serve(stop);
+        self.finish(result)
+    }
 
-    let mut send_cmd = |core: &mut ControllerCore,
-                        log: &mut BusLog,
-                        csv: &mut Option<StepLog<LineWriter<std::fs::File>>>,
-                        rejects: &RejectCounts,
-                        st: &Step,
-                        transmit: bool|
-     -> anyhow::Result<()> {
-        if !transmit {
-            superseded.set(superseded.get() + 1);
-            if let Some(w) = csv.as_mut() {
-                w.write(st, f64::NAN, cmd_seq, &core.stats(), rejects.total())
-                    .context("writing --log-csv")?;
+    fn serve(&mut self, stop: &StopFlag) -> anyhow::Result<()> {
+        loop {
+            if stop.is_stopped() || self.end.is_some_and(|e| MonoTime::now() >= e) {
+                return Ok(());
             }
-            return Ok(());
+            // Frames already queued first (by their RX time), so that a period
+            // whose packets sit in our queue is not declared lost by "now".
+            while let Some(ev) =
+                self.link
+                    .recv_on(self.bus, Some(Duration::ZERO), Duration::from_millis(5))?
+            {
+                self.on_event(ev)?;
+            }
+            self.flush_deadlines(can::now_realtime_ns())?;
+            if self.ticking && MonoTime::now() >= self.timer.deadline(self.timer.next_k()) {
+                self.tick()?;
+            }
+            self.log_mode_change();
+            self.heartbeat();
+            self.periodic_summary();
+            // Sleep until a frame, the next deadline/tick or heartbeat.
+            let mut wait_ns = (self.hb.every().as_nanos() as u64).min(self.h_ns) as i64;
+            if let Some(d) = self.core.next_deadline() {
+                wait_ns = wait_ns.min(d - can::now_realtime_ns());
+            }
+            if self.ticking {
+                wait_ns = wait_ns.min(
+                    self.timer
+                        .deadline(self.timer.next_k())
+                        .signed_since(MonoTime::now()),
+                );
+            }
+            let wait = Duration::from_nanos(wait_ns.max(0) as u64);
+            if let Some(ev) =
+                self.link
+                    .recv_on(self.bus, Some(wait), wait.min(Duration::from_millis(20)))?
+            {
+                self.on_event(ev)?;
+            }
+        }
+    }
+
+    /// Deadline steps due at `now_ns`: the law steps for each, only the
+    /// newest command goes on the bus (the others were superseded).
+    fn flush_deadlines(&mut self, now_ns: i64) -> anyhow::Result<()> {
+        let mut due = None;
+        while let Some(st) = self.core.poll_deadline(now_ns) {
+            if let Some(prev) = due.replace(st) {
+                self.send_cmd(&prev, false)?;
+            }
+        }
+        if let Some(st) = due {
+            self.send_cmd(&st, true)?;
+        }
+        Ok(())
+    }
+
+    /// One received event: deadlines due by its RX time, then the frame.
+    fn on_event(&mut self, ev: RxEvent) -> anyhow::Result<()> {
+        self.frames_rx += 1;
+        self.log.rx(&ev);
+        let rx = match ev {
+            RxEvent::Frame(rx) => rx,
+            RxEvent::Error(_) => {
+                self.rejects.error_frames += 1;
+                if let Some(s) = self.warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: CAN error frame on {}; {s} suppressed",
+                        self.iface
+                    );
+                }
+                return Ok(());
+            }
+        };
+        self.flush_deadlines(rx.t_rx_ns)?;
+        match Message::decode_frame(&rx.frame, &self.map) {
+            Ok(msg) => {
+                if matches!(msg, Message::DelayReport(_))
+                    || matches!(msg, Message::Sync(_) if !self.ctl.sync_producer)
+                    || matches!(msg, Message::Status(s) if s.node != NodeKind::Controller)
+                {
+                    self.frames_other += 1;
+                }
+                let steps = self.core.on_message(&msg, rx.t_rx_ns, &mut self.rejects);
+                for st in steps.into_iter().flatten() {
+                    self.send_cmd(&st, true)?;
+                }
+            }
+            Err(e) => {
+                self.rejects.record(&e);
+                if let Some(s) = self.warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: rejected frame {}: {e}; {s} similar warnings suppressed",
+                        rx.frame.candump_body()
+                    );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The command of step `st` (only logged when `transmit` is false: a
+    /// newer step superseded it).
+    fn send_cmd(&mut self, st: &Step, transmit: bool) -> anyhow::Result<()> {
+        if !transmit {
+            self.superseded += 1;
+            return self.write_csv(st, f64::NAN);
         }
         let t_ns = can::now_realtime_ns();
         let cmd = CommandFrame {
-            seq: cmd_seq,
+            seq: self.cmd_seq,
             index: 0,
             sample_ref: st.seq & 0x0F,
             t_us: can::stamp_us(t_ns),
             u: st.u as f32,
         };
         let mut compute_us = f64::NAN;
-        match command_frame(&cmd, &map, auth.as_mut(), t_ns) {
-            Ok(f) => match bus.send(&f) {
+        match command_frame(&cmd, &self.map, self.auth.as_mut(), t_ns) {
+            Ok(f) => match self.bus.send(&f) {
                 Ok(info) => {
-                    log.tx(info.t_tx_ns, &f);
+                    self.log.tx(info.t_tx_ns, &f);
                     if st.rx_ns > 0 {
                         compute_us = (info.t_tx_ns - st.rx_ns) as f64 * 1e-3;
                     }
                 }
                 Err(e) => {
-                    tx_failed.set(tx_failed.get() + 1);
+                    self.tx_failed += 1;
                     if e.is_no_can() && !e.is_interface_down() {
                         return Err(crate::daemon::error::socket_error(e));
                     }
-                    if let Some(n) = send_warn.borrow_mut().ready(Instant::now()) {
+                    if let Some(n) = self.send_warn.ready(Instant::now()) {
                         tracing::warn!(
                             "controller: command not sent: {e}; {n} similar warnings suppressed"
                         );
@@ -242,7 +413,7 @@ pub fn run(
                 }
             },
             Err(e) => {
-                if let Some(n) = send_warn.borrow_mut().ready(Instant::now()) {
+                if let Some(n) = self.send_warn.ready(Instant::now()) {
                     tracing::warn!(
                         "controller: command u = {} not encodable: {e}; {n} similar warnings suppressed",
                         st.u
@@ -250,292 +421,229 @@ pub fn run(
                 }
             }
         }
-        core.stats.commands += 1;
-        if let Some(w) = csv.as_mut() {
-            w.write(st, compute_us, cmd_seq, &core.stats(), rejects.total())
-                .context("writing --log-csv")?;
-        }
-        cmd_seq = cmd_seq.wrapping_add(1);
+        self.core.count_command();
+        self.write_csv(st, compute_us)?;
+        self.cmd_seq = self.cmd_seq.wrapping_add(1);
         Ok(())
-    };
+    }
 
-    // One received event: deadlines due by its RX time, then the frame.
-    #[allow(clippy::type_complexity)]
-    let on_event = |core: &mut ControllerCore,
-                    log: &mut BusLog,
-                    csv: &mut Option<StepLog<LineWriter<std::fs::File>>>,
-                    rejects: &mut RejectCounts,
-                    warn: &mut RateLimit,
-                    send_cmd: &mut dyn FnMut(
-        &mut ControllerCore,
-        &mut BusLog,
-        &mut Option<StepLog<LineWriter<std::fs::File>>>,
-        &RejectCounts,
-        &Step,
-        bool,
-    ) -> anyhow::Result<()>,
-                    ev: RxEvent|
-     -> anyhow::Result<()> {
-        match ev {
-            RxEvent::Frame(rx) => {
-                log.rx(&RxEvent::Frame(rx));
-                frames_rx.set(frames_rx.get() + 1);
-                let mut due = None;
-                while let Some(st) = core.poll_deadline(rx.t_rx_ns) {
-                    if let Some(prev) = due.replace(st) {
-                        send_cmd(core, log, csv, rejects, &prev, false)?;
-                    }
-                }
-                if let Some(st) = due {
-                    send_cmd(core, log, csv, rejects, &st, true)?;
-                }
-                match Message::decode_frame(&rx.frame, &map) {
-                    Ok(msg) => {
-                        if matches!(msg, Message::DelayReport(_))
-                            || matches!(msg, Message::Sync(_) if !ctl.sync_producer)
-                            || matches!(msg, Message::Status(s) if s.node != NodeKind::Controller)
-                        {
-                            frames_other.set(frames_other.get() + 1);
-                        }
-                        for st in core
-                            .on_message(&msg, rx.t_rx_ns, rejects)
-                            .into_iter()
-                            .flatten()
-                        {
-                            send_cmd(core, log, csv, rejects, &st, true)?;
-                        }
-                    }
-                    Err(e) => {
-                        rejects.record(&e);
-                        if let Some(s) = warn.ready(Instant::now()) {
-                            tracing::warn!(
-                                "controller: rejected frame {}: {e}; {s} similar warnings suppressed",
-                                rx.frame.candump_body()
-                            );
-                        }
-                    }
-                }
-            }
-            RxEvent::Error(_) => {
-                rejects.error_frames += 1;
-                frames_rx.set(frames_rx.get() + 1);
-                log.rx(&ev);
-                if let Some(s) = warn.ready(Instant::now()) {
-                    tracing::warn!("controller: CAN error frame on {iface}; {s} suppressed");
-                }
-            }
+    fn write_csv(&mut self, st: &Step, compute_us: f64) -> anyhow::Result<()> {
+        if let Some(w) = self.csv.as_mut() {
+            w.write(
+                st,
+                compute_us,
+                self.cmd_seq,
+                &self.core.stats(),
+                self.rejects.total(),
+            )
+            .context("writing --log-csv")?;
         }
         Ok(())
-    };
+    }
 
-    let result: anyhow::Result<()> = (|| {
-        let mut prev_mode = core.mode();
-        let mut fs_implausible_seen = 0;
-        loop {
-            if stop.is_stopped() || end.is_some_and(|e| MonoTime::now() >= e) {
-                return Ok(());
-            }
-            // Frames already queued first (by their RX time), so that a period
-            // whose packets sit in our queue is not declared lost by "now".
-            while let Some(ev) = link.recv(bus.try_recv(), Duration::from_millis(5))? {
-                on_event(
-                    &mut core,
-                    &mut log,
-                    &mut csv,
-                    &mut rejects,
-                    &mut warn,
-                    &mut send_cmd,
-                    ev,
-                )?;
-            }
-            let now_ns = can::now_realtime_ns();
-            let mut due = None;
-            while let Some(st) = core.poll_deadline(now_ns) {
-                if let Some(prev) = due.replace(st) {
-                    send_cmd(&mut core, &mut log, &mut csv, &rejects, &prev, false)?;
+    /// A local tick: the SYNC when we produce it, the time-triggered step.
+    fn tick(&mut self) -> anyhow::Result<()> {
+        let tick = self.timer.wait()?;
+        // The counter follows the periods, also those the timer skipped
+        // after an overrun: the plant's period count follows the time.
+        self.sync_counter = self.sync_counter.wrapping_add(tick.missed_periods as u8);
+        if self.ctl.sync_producer {
+            let t_ns = can::now_realtime_ns();
+            let s = SyncFrame {
+                counter: self.sync_counter,
+                t_us: can::stamp_us(t_ns),
+            };
+            if let Ok(f) = s.encode(&self.map) {
+                match self.bus.send(&f) {
+                    Ok(info) => {
+                        self.log.tx(info.t_tx_ns, &f);
+                        self.core.on_sync(&s, info.t_tx_ns);
+                    }
+                    Err(_) => self.tx_failed += 1,
                 }
             }
-            if let Some(st) = due {
-                send_cmd(&mut core, &mut log, &mut csv, &rejects, &st, true)?;
-            }
-            if ticking && MonoTime::now() >= timer.deadline(timer.next_k()) {
-                let tick = timer.wait()?;
-                // The counter follows the periods, also those the timer skipped
-                // after an overrun: the plant's period count follows the time.
-                sync_counter = sync_counter.wrapping_add(tick.missed_periods as u8);
-                if ctl.sync_producer {
-                    let t_ns = can::now_realtime_ns();
-                    let s = SyncFrame {
-                        counter: sync_counter,
-                        t_us: can::stamp_us(t_ns),
+            self.sync_counter = self.sync_counter.wrapping_add(1);
+        }
+        if let Some(st) = self.core.on_tick(can::now_realtime_ns()) {
+            self.send_cmd(&st, true)?;
+        }
+        Ok(())
+    }
+
+    /// Fail-safe entries and recoveries, logged (rate limited).
+    fn log_mode_change(&mut self) {
+        let mode = self.core.mode();
+        if mode == self.prev_mode {
+            return;
+        }
+        let s = self.core.stats();
+        let ctl = &self.ctl;
+        match mode {
+            CtlMode::FailSafe => {
+                if let Some(n) = self.mode_warn[0].ready(Instant::now()) {
+                    let why = if s.failsafe_implausible > self.fs_implausible_seen {
+                        format!(
+                            "{} implausible sensor packets in a row",
+                            ctl.implausible_failsafe
+                        )
+                    } else {
+                        format!("no valid sample for {} periods", ctl.failsafe_periods)
                     };
-                    if let Ok(f) = s.encode(&map) {
-                        match bus.send(&f) {
-                            Ok(info) => {
-                                log.tx(info.t_tx_ns, &f);
-                                core.on_sync(&s, info.t_tx_ns);
-                            }
-                            Err(_) => tx_failed.set(tx_failed.get() + 1),
-                        }
-                    }
-                    sync_counter = sync_counter.wrapping_add(1);
+                    tracing::warn!(
+                        "controller: {why}: fail-safe, sending {:?} command (entry {}; {n} more \
+                            entries not logged since the last message)",
+                        ctl.safe_command,
+                        s.failsafe_entries
+                    );
                 }
-                if let Some(st) = core.on_tick(can::now_realtime_ns()) {
-                    send_cmd(&mut core, &mut log, &mut csv, &rejects, &st, true)?;
+                self.fs_implausible_seen = s.failsafe_implausible;
+            }
+            CtlMode::Running if self.prev_mode == CtlMode::FailSafe => {
+                if let Some(n) = self.mode_warn[1].ready(Instant::now()) {
+                    tracing::info!(
+                        "controller: samples back, law reset, loop resumed (recovery {}; {n} more \
+                            recoveries not logged since the last message)",
+                        s.recoveries
+                    )
                 }
             }
-            if core.mode() != prev_mode {
-                let s = core.stats();
-                match core.mode() {
-                    CtlMode::FailSafe => {
-                        if let Some(n) = mode_warn[0].ready(Instant::now()) {
-                            let why = if s.failsafe_implausible > fs_implausible_seen {
-                                format!(
-                                    "{} implausible sensor packets in a row",
-                                    ctl.implausible_failsafe
-                                )
-                            } else {
-                                format!("no valid sample for {} periods", ctl.failsafe_periods)
-                            };
-                            tracing::warn!(
-                                "controller: {why}: fail-safe, sending {:?} command (entry {}; {n} more \
-                                    entries not logged since the last message)",
-                                ctl.safe_command,
-                                s.failsafe_entries
-                            );
-                        }
-                        fs_implausible_seen = s.failsafe_implausible;
-                    }
-                    CtlMode::Running if prev_mode == CtlMode::FailSafe => {
-                        if let Some(n) = mode_warn[1].ready(Instant::now()) {
-                            tracing::info!(
-                                "controller: samples back, law reset, loop resumed (recovery {}; {n} more \
-                                    recoveries not logged since the last message)",
-                                s.recoveries
-                            )
-                        }
-                    }
-                    CtlMode::Running => tracing::info!("controller: first sample, loop running"),
-                    CtlMode::Init => {}
-                }
-                prev_mode = core.mode();
-            }
-            heartbeat(&mut hb, &bus, &map, &core, &rejects, &mut log, &mut link);
-            if summary.ready(Instant::now()).is_some() {
-                let s = core.stats();
-                tracing::info!(
-                    "controller: {:?}, tau_sc {:.3} ms, samples complete {} partial {} lost {}; packets dup \
-                        {} out-of-order {} late {} stale {} lost {}; fail-safe entries {}; law errors {}; \
-                            rejected {} ({})",
-                    core.mode(),
-                    core.tau_sc * 1e3,
-                    s.samples_complete,
-                    s.samples_partial,
-                    s.samples_lost,
-                    s.packets_duplicate,
-                    s.packets_out_of_order,
-                    s.packets_late,
-                    s.packets_stale,
-                    s.packets_lost,
-                    s.failsafe_entries,
-                    s.law_errors,
-                    rejects.total(),
-                    rejects.summary()
-                );
-            }
-            // Sleep until a frame, the next deadline/tick or heartbeat.
-            let mut wait_ns = (hb.every().as_nanos() as u64).min(h_ns) as i64;
-            if let Some(d) = core.next_deadline() {
-                wait_ns = wait_ns.min(d - can::now_realtime_ns());
-            }
-            if ticking {
-                wait_ns = wait_ns.min(timer.deadline(timer.next_k()).signed_since(MonoTime::now()));
-            }
-            let wait = Duration::from_nanos(wait_ns.max(0) as u64);
-            if let Some(ev) =
-                link.recv(bus.recv(Some(wait)), wait.min(Duration::from_millis(20)))?
-            {
-                on_event(
-                    &mut core,
-                    &mut log,
-                    &mut csv,
-                    &mut rejects,
-                    &mut warn,
-                    &mut send_cmd,
-                    ev,
-                )?;
-            }
+            CtlMode::Running => tracing::info!("controller: first sample, loop running"),
+            CtlMode::Init => {}
         }
-    })();
-    // Clean stop: the safe command first, then the stopping status.
-    let safe = core.safe_u();
-    let t_ns = can::now_realtime_ns();
-    let k_ref = core
-        .last_decided
-        .map_or(0, |k| (k as u8).wrapping_add(core.seq_offset) & 0x0F);
-    let safe_cmd = CommandFrame {
-        seq: cmd_seq,
-        index: 0,
-        sample_ref: k_ref,
-        t_us: can::stamp_us(t_ns),
-        u: safe as f32,
-    };
-    if let Ok(f) = command_frame(&safe_cmd, &map, auth.as_mut(), t_ns)
-        && let Ok(info) = bus.send(&f)
-    {
-        log.tx(info.t_tx_ns, &f);
+        self.prev_mode = mode;
     }
-    let s = core.stats();
-    hb.send(
-        &bus,
-        &map,
-        &mut log,
-        &mut link,
-        NodeState::Stopping,
-        0,
-        rejects.total(),
-        s.samples_lost,
-    );
-    if let Some(w) = csv.as_mut() {
-        let _ = w.flush();
+
+    fn periodic_summary(&mut self) {
+        if self.summary.ready(Instant::now()).is_none() {
+            return;
+        }
+        let (core, rejects) = (&self.core, &self.rejects);
+        let s = core.stats();
+        tracing::info!(
+            "controller: {:?}, tau_sc {:.3} ms, samples complete {} partial {} lost {}; packets dup \
+                {} out-of-order {} late {} stale {} lost {}; fail-safe entries {}; law errors {}; \
+                    rejected {} ({})",
+            core.mode(),
+            core.tau_sc() * 1e3,
+            s.samples_complete,
+            s.samples_partial,
+            s.samples_lost,
+            s.packets_duplicate,
+            s.packets_out_of_order,
+            s.packets_late,
+            s.packets_stale,
+            s.packets_lost,
+            s.failsafe_entries,
+            s.law_errors,
+            rejects.total(),
+            rejects.summary()
+        );
     }
-    log.flush();
-    tracing::info!(
-        "controller: stopped (sent safe command u = {safe}); commands {} (clipped at u_max = {}: {}), \
-            samples complete {} partial {} lost {}; packets {} (used {}, dup {}, out-of-order {}, late {}, \
-            stale {} of which future-stamped {}, implausible {}, lost {}); fail-safe entries {} (by \
-            implausible packets {}), recoveries {} (packets held in fail-safe awaiting a confirming sample \
-            {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
-            missed deadlines whose command was superseded {}; interface outages {}",
-        s.commands,
-        core.limits.u_max(),
-        s.commands_clipped,
-        s.samples_complete,
-        s.samples_partial,
-        s.samples_lost,
-        s.packets,
-        s.packets_used,
-        s.packets_duplicate,
-        s.packets_out_of_order,
-        s.packets_late,
-        s.packets_stale,
-        s.packets_future,
-        s.packets_implausible,
-        s.packets_lost,
-        s.failsafe_entries,
-        s.failsafe_implausible,
-        s.recoveries,
-        s.packets_unconfirmed,
-        s.law_errors,
-        frames_rx.get(),
-        frames_other.get(),
-        rejects.total(),
-        rejects.summary(),
-        tx_failed.get(),
-        superseded.get(),
-        link.outages
-    );
-    result.map(|_| s)
+
+    /// STATUS when due: fail-safe → SENSOR_TIMEOUT, rejected frames → BAD_FRAMES,
+    /// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
+    fn heartbeat(&mut self) {
+        let (core, rejects) = (&self.core, &self.rejects);
+        let state = core.mode().node_state();
+        if !self.hb.due(state) {
+            return;
+        }
+        let s = core.stats();
+        let mut faults = 0;
+        if core.mode() == CtlMode::FailSafe {
+            faults |= fault::SENSOR_TIMEOUT;
+        }
+        if rejects.total() > 0 {
+            faults |= fault::BAD_FRAMES;
+        }
+        if rejects.implausible() > 0 {
+            faults |= fault::IMPLAUSIBLE;
+        }
+        if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
+            faults |= fault::SEQ_ANOMALY;
+        }
+        self.hb.send(
+            self.bus,
+            &self.map,
+            &mut self.log,
+            &mut self.link,
+            state,
+            faults,
+            rejects.total(),
+            s.samples_lost,
+        );
+    }
+
+    /// Clean stop: the safe command first, then the stopping status, the
+    /// final summary; `result` is how the loop ended.
+    fn finish(mut self, result: anyhow::Result<()>) -> anyhow::Result<CtlStats> {
+        let core = &self.core;
+        let safe = core.safe_u();
+        let t_ns = can::now_realtime_ns();
+        let safe_cmd = CommandFrame {
+            seq: self.cmd_seq,
+            index: 0,
+            sample_ref: core.last_sample_ref(),
+            t_us: can::stamp_us(t_ns),
+            u: safe as f32,
+        };
+        if let Ok(f) = command_frame(&safe_cmd, &self.map, self.auth.as_mut(), t_ns)
+            && let Ok(info) = self.bus.send(&f)
+        {
+            self.log.tx(info.t_tx_ns, &f);
+        }
+        let s = self.core.stats();
+        self.hb.send(
+            self.bus,
+            &self.map,
+            &mut self.log,
+            &mut self.link,
+            NodeState::Stopping,
+            0,
+            self.rejects.total(),
+            s.samples_lost,
+        );
+        if let Some(w) = self.csv.as_mut() {
+            let _ = w.flush();
+        }
+        self.log.flush();
+        tracing::info!(
+            "controller: stopped (sent safe command u = {safe}); commands {} (clipped at u_max = {}: {}), \
+                samples complete {} partial {} lost {}; packets {} (used {}, dup {}, out-of-order {}, late {}, \
+                stale {} of which future-stamped {}, implausible {}, lost {}); fail-safe entries {} (by \
+                implausible packets {}), recoveries {} (packets held in fail-safe awaiting a confirming sample \
+                {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
+                missed deadlines whose command was superseded {}; interface outages {}",
+            s.commands,
+            self.core.limits().u_max(),
+            s.commands_clipped,
+            s.samples_complete,
+            s.samples_partial,
+            s.samples_lost,
+            s.packets,
+            s.packets_used,
+            s.packets_duplicate,
+            s.packets_out_of_order,
+            s.packets_late,
+            s.packets_stale,
+            s.packets_future,
+            s.packets_implausible,
+            s.packets_lost,
+            s.failsafe_entries,
+            s.failsafe_implausible,
+            s.recoveries,
+            s.packets_unconfirmed,
+            s.law_errors,
+            self.frames_rx,
+            self.frames_other,
+            self.rejects.total(),
+            self.rejects.summary(),
+            self.tx_failed,
+            self.superseded,
+            self.link.outages
+        );
+        result.map(|_| s)
+    }
 }
 
 /// The COMMAND frame for `cmd`: classic, or signed CAN FD in the
@@ -550,45 +658,4 @@ fn command_frame(
         Some(a) => a.sign(cmd, map, t_ns),
         None => cmd.encode(map).map_err(crate::can::auth::AuthError::from),
     }
-}
-
-/// STATUS when due: fail-safe → SENSOR_TIMEOUT, rejected frames → BAD_FRAMES,
-/// sequence anomalies → SEQ_ANOMALY (plus INTERFACE_DOWN from the link).
-fn heartbeat(
-    hb: &mut crate::daemon::heartbeat::Heartbeat,
-    bus: &impl Bus,
-    map: &IdMap,
-    core: &ControllerCore,
-    rejects: &RejectCounts,
-    log: &mut BusLog,
-    link: &mut crate::daemon::link::LinkWatch,
-) {
-    let state = core.mode().node_state();
-    if !hb.due(state) {
-        return;
-    }
-    let s = core.stats();
-    let mut faults = 0;
-    if core.mode() == CtlMode::FailSafe {
-        faults |= fault::SENSOR_TIMEOUT;
-    }
-    if rejects.total() > 0 {
-        faults |= fault::BAD_FRAMES;
-    }
-    if rejects.implausible() > 0 {
-        faults |= fault::IMPLAUSIBLE;
-    }
-    if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
-        faults |= fault::SEQ_ANOMALY;
-    }
-    hb.send(
-        bus,
-        map,
-        log,
-        link,
-        state,
-        faults,
-        rejects.total(),
-        s.samples_lost,
-    );
 }

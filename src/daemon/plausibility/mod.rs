@@ -35,7 +35,7 @@ pub use envelope::Envelope;
 pub use limits::{Bounds, LimitFault};
 
 /// Why a well-formed frame was not believed. Each kind has its own counter
-/// ([`RejectCounts`](super::controller::RejectCounts)).
+/// ([`RejectCounts`](super::reject::RejectCounts)).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Implausible {
     /// Counter ahead of the newest by more than the configured maximum step.
