@@ -22,6 +22,7 @@
 //! that bit is over, with the next event the bus processes after it, so it can follow events
 //! of that one bit.
 
+use std::cell::Cell;
 use std::collections::VecDeque;
 
 use rand::SeedableRng;
@@ -311,8 +312,6 @@ struct Node {
     counters: Counters,
     /// Last reported state.
     state: ErrorState,
-    /// An error-passive transmitter may not start before this time.
-    suspend_until: u64,
     /// Auto recovery: 11-bit recessive sequences still to see.
     recover_need: u64,
     /// RestartMs recovery: restart time (u64::MAX: none).
@@ -363,6 +362,11 @@ pub struct Bus {
     /// Per node: earliest time it may start a frame (queue non-empty and suspend over),
     /// u64::MAX if it has nothing to send or is bus-off.
     ready: Vec<u64>,
+    /// Per node: an error-passive transmitter may not start before this time.
+    suspend: Vec<u64>,
+    /// What [`Bus::next_event_time`] last returned, valid until the state changes
+    /// ([`Bus::touch`]): the driving loop asks for it, then `advance_to` asks again.
+    next_cache: Cell<Option<Option<u64>>>,
     activity: Activity,
     now: u64,
     events: VecDeque<Event>,
@@ -400,6 +404,8 @@ impl Bus {
             nodes: Vec::new(),
             heads: Vec::new(),
             ready: Vec::new(),
+            suspend: Vec::new(),
+            next_cache: Cell::new(None),
             activity: Activity::Idle { since: 0 },
             now: 0,
             events: VecDeque::with_capacity(1024),
@@ -436,13 +442,14 @@ impl Bus {
             queue: TxQueue::new(spec.queue, spec.depth),
             counters: Counters::default(),
             state: ErrorState::Active,
-            suspend_until: 0,
             recover_need: 0,
             restart_at: u64::MAX,
             stats: NodeStats::default(),
         });
         self.heads.push(u64::MAX);
         self.ready.push(u64::MAX);
+        self.suspend.push(0);
+        self.touch();
         self.on_bus += 1;
         Ok(NodeId((self.nodes.len() - 1) as u16))
     }
@@ -473,6 +480,7 @@ impl Bus {
         }
         let rng = ChaCha8Rng::seed_from_u64(substream_seed(self.seed, &format!("bus.source.{i}")));
         self.traffic.add(node.0, spec, frame, rng);
+        self.touch();
         Ok(i)
     }
 
@@ -509,6 +517,7 @@ impl Bus {
             ));
         }
         self.traffic.add_replay(node.0, frames, start_ns, repeat_ns);
+        self.touch();
         Ok(i)
     }
 
@@ -550,6 +559,21 @@ impl Bus {
     /// When the bus state next changes by itself (a frame starts, ends or fails, a source
     /// releases a frame, a node recovers), if ever.
     pub fn next_event_time(&self) -> Option<u64> {
+        if let Some(t) = self.next_cache.get() {
+            return t;
+        }
+        let t = self.compute_next_event_time();
+        self.next_cache.set(Some(t));
+        t
+    }
+
+    /// Forget the cached [`Bus::next_event_time`]: called by everything that changes the state.
+    #[inline]
+    fn touch(&self) {
+        self.next_cache.set(None);
+    }
+
+    fn compute_next_event_time(&self) -> Option<u64> {
         let mut t = self
             .traffic
             .next_time()
@@ -712,6 +736,7 @@ impl Bus {
     /// Everything due at `e`, in a fixed order: background releases, restarts, the end of
     /// the current activity, recoveries, then a SOF if the bus is idle.
     fn step(&mut self, e: u64) {
+        self.touch();
         self.confirm_before(e);
         while self.traffic.next_time() == Some(e) {
             if let Some((node, frame, tag)) = self.traffic.pop() {
@@ -768,7 +793,7 @@ impl Bus {
         (self.heads[n], self.ready[n]) = match node.queue.head() {
             Some(slot) if !node.counters.is_bus_off() => (
                 node.queue.get(slot).key,
-                node.suspend_until.max(node.queue.nonempty_since()),
+                self.suspend[n].max(node.queue.nonempty_since()),
             ),
             _ => (u64::MAX, u64::MAX),
         };
@@ -806,6 +831,7 @@ impl Bus {
     }
 
     fn enqueue(&mut self, n: u16, frame: Frame, tag: u64, t: u64) -> Result<(), SubmitError> {
+        self.touch();
         let node = &mut self.nodes[usize::from(n)];
         let id = frame.id();
         let background = super::traffic::traffic_source(tag).is_some();
@@ -835,7 +861,7 @@ impl Bus {
                     *h = key;
                 }
                 if node.queue.len() == 1 {
-                    self.ready[usize::from(n)] = node.suspend_until.max(t);
+                    self.ready[usize::from(n)] = self.suspend[usize::from(n)].max(t);
                 }
                 if let Activity::Tx(tx) = self.activity
                     && !tx.confirmed
@@ -859,20 +885,34 @@ impl Bus {
     /// Choose the winner among the frames pending now for the SOF sent at `e` (again, if a
     /// frame was queued during the SOF bit: then the current pick may be replaced).
     fn arbitrate(&mut self, e: u64) {
-        let mut best = u64::MAX;
-        let mut win = usize::MAX;
-        let mut tie = false;
-        for (i, &k) in self.heads.iter().enumerate() {
-            if k <= best && k != u64::MAX && self.nodes[i].suspend_until <= e {
-                if k == best {
-                    tie = true;
-                } else {
-                    best = k;
-                    win = i;
-                    tie = false;
-                }
-            }
-        }
+        // lowest key, then lowest node index: one minimum over key·2^11 + index, without
+        // branches (keys < 2^35, nodes ≤ 1024); a second pass finds a tie
+        const NONE: u64 = u64::MAX >> 11;
+        let eligible = |(&k, &s): (&u64, &u64)| if s <= e { k.min(NONE) } else { NONE };
+        let pick = self
+            .heads
+            .iter()
+            .zip(&self.suspend)
+            .map(eligible)
+            .enumerate()
+            .map(|(i, k)| (k << 11) | i as u64)
+            .min()
+            .unwrap_or(u64::MAX);
+        let best = pick >> 11;
+        let win = if best >= NONE {
+            usize::MAX
+        } else {
+            (pick & 0x7FF) as usize
+        };
+        let tie = || {
+            self.heads
+                .iter()
+                .zip(&self.suspend)
+                .map(eligible)
+                .filter(|&k| k == best)
+                .count()
+                > 1
+        };
         let Some(slot) = self.nodes.get(win).and_then(|n| n.queue.head()) else {
             // cannot happen (the node that started SOF still has its frame); stay consistent
             if !matches!(self.activity, Activity::Tx(_)) {
@@ -889,7 +929,7 @@ impl Bus {
                 .queue
                 .get_mut(tx.slot)
                 .attempts -= 1;
-        } else if tie {
+        } else if tie() {
             self.stats.collisions += 1;
         }
         self.start_tx(win, slot, e);
@@ -942,7 +982,7 @@ impl Bus {
             node.counters.tx_ok();
             node.stats.sent += 1;
             if node.counters.state() == ErrorState::Passive {
-                node.suspend_until = tx.idle_at + self.timing.nominal_ns(SUSPEND_BITS);
+                self.suspend[n] = tx.idle_at + self.timing.nominal_ns(SUSPEND_BITS);
             }
         }
         self.refresh_head(n);
@@ -1016,7 +1056,7 @@ impl Bus {
         }
         self.note_state(n, te);
         if self.nodes[n].counters.state() == ErrorState::Passive {
-            self.nodes[n].suspend_until = until + self.timing.nominal_ns(SUSPEND_BITS);
+            self.suspend[n] = until + self.timing.nominal_ns(SUSPEND_BITS);
         }
         self.refresh_head(n);
         self.stats.error_frames += 1;
@@ -1084,6 +1124,7 @@ impl Bus {
     }
 
     fn recover(&mut self, n: usize, t: u64) {
+        self.touch();
         let node = &mut self.nodes[n];
         if !node.counters.is_bus_off() {
             return;
@@ -1093,7 +1134,7 @@ impl Bus {
         }
         node.recover_need = 0;
         node.restart_at = u64::MAX;
-        node.suspend_until = 0;
+        self.suspend[n] = 0;
         node.counters.reset();
         self.on_bus += 1;
         self.refresh_head(n);

@@ -184,16 +184,19 @@ const fn stuff_step(state: u8, bit: u8) -> (u8, bool) {
     }
 }
 
-/// Per (state, byte): new state (bits 0..2), stuff bits inserted (bits 3..4), last bit of
-/// the byte followed by a stuff bit (bit 5).
-const STUFF_TABLE: [[u8; 256]; 8] = {
-    let mut t = [[0u8; 256]; 8];
-    let mut s = 0;
-    while s < 8 {
-        let mut b = 0;
-        while b < 256 {
+/// The stuffing of one byte from every state at once: byte `8·s` of entry `b` is, for a run
+/// in state `s` before byte `b`, the state after it times 8 (bits 3..5), the stuff bits
+/// inserted (bits 0..1) and whether the byte's last bit was followed by a stuff bit (bit 2).
+/// The look-up does not wait for the state, which then costs a shift and a mask per byte
+/// instead of a dependent load (the chain of states is the length of a frame's cost).
+const STUFF_BYTE: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut b = 0;
+    while b < 256 {
+        let mut s = 0;
+        while s < 8 {
             let mut st = s as u8;
-            let mut n = 0u8;
+            let mut n = 0u64;
             let mut last = false;
             let mut i = 0;
             while i < 8 {
@@ -205,10 +208,10 @@ const STUFF_TABLE: [[u8; 256]; 8] = {
                 last = stuffed;
                 i += 1;
             }
-            t[s][b] = st | (n << 3) | ((last as u8) << 5);
-            b += 1;
+            t[b] |= ((st as u64) << 3 | (last as u64) << 2 | n) << (8 * s);
+            s += 1;
         }
-        s += 1;
+        b += 1;
     }
     t
 };
@@ -235,6 +238,29 @@ const CRC15_TABLE: [u16; 256] = {
     t
 };
 
+/// Slicing by 8 of CRC-15 kept left-aligned in 16 bits (polynomial 0x4599 << 1): table `j`
+/// is the register after a byte followed by `j` zero bytes, so 8 bytes cost 8 independent
+/// look-ups instead of a chain of 8.
+const CRC15_SLICE: [[u16; 256]; 8] = {
+    let mut t = [[0u16; 256]; 8];
+    let mut i = 0;
+    while i < 256 {
+        t[0][i] = CRC15_TABLE[i] << 1;
+        i += 1;
+    }
+    let mut j = 1;
+    while j < 8 {
+        let mut i = 0;
+        while i < 256 {
+            let r = t[j - 1][i];
+            t[j][i] = (r << 8) ^ t[0][(r >> 8) as usize];
+            i += 1;
+        }
+        j += 1;
+    }
+    t
+};
+
 #[cfg(test)]
 fn crc15_bit(crc: u16, bit: u8) -> u16 {
     let nxt = u16::from(bit) ^ ((crc >> 14) & 1);
@@ -242,7 +268,8 @@ fn crc15_bit(crc: u16, bit: u8) -> u16 {
     if nxt != 0 { c ^ CRC15_POLY } else { c }
 }
 
-/// Per (k, state, k-bit value), k = 1..=7, packed like [`STUFF_TABLE`]; the entries of k
+/// Per (k, state, k-bit value), k = 1..=7: new state (bits 0..2), stuff bits inserted (bits
+/// 3..4), last bit followed by a stuff bit (bit 5); the entries of k
 /// start at 8·(2^k − 2).
 const STUFF_SMALL: [u8; 8 * 254] = {
     let mut t = [0u8; 8 * 254];
@@ -279,7 +306,8 @@ const STUFF_SMALL: [u8; 8 * 254] = {
 /// Dynamic stuffing of a bit stream fed MSB-first in chunks of 1..=8 bits, by table.
 #[derive(Clone, Copy)]
 struct Stuffer {
-    state: u8,
+    /// The state (bit 2 level, bits 0..1 run length − 1) times 8: a shift into [`STUFF_BYTE`].
+    shift: u32,
     stuffs: u32,
     /// The last bit fed was followed by a stuff bit.
     last: bool,
@@ -289,20 +317,34 @@ impl Stuffer {
     /// Before SOF the bus is recessive: SOF (dominant) starts the first run.
     fn new() -> Self {
         Stuffer {
-            state: 1 << 2,
+            shift: 8 * (1 << 2),
             stuffs: 0,
             last: false,
         }
     }
     #[inline]
-    fn apply(&mut self, e: u8) {
-        self.state = e & 7;
-        self.stuffs += u32::from((e >> 3) & 3);
-        self.last = e & 0x20 != 0;
-    }
-    #[inline]
     fn byte(&mut self, b: u8) {
-        self.apply(STUFF_TABLE[usize::from(self.state)][usize::from(b)]);
+        let e = (STUFF_BYTE[usize::from(b)] >> self.shift) as u32;
+        self.shift = e & 0x38;
+        self.stuffs += e & 3;
+        self.last = e & 4 != 0;
+    }
+    /// Bytes in a row: the running state is the only chain (counts and flag off it).
+    #[inline]
+    fn bytes(&mut self, data: &[u8]) {
+        let mut shift = self.shift;
+        let mut stuffs = self.stuffs;
+        let mut e = 0;
+        for &b in data {
+            e = (STUFF_BYTE[usize::from(b)] >> shift) as u32;
+            shift = e & 0x38;
+            stuffs += e & 3;
+        }
+        if !data.is_empty() {
+            self.last = e & 4 != 0;
+        }
+        self.shift = shift;
+        self.stuffs = stuffs;
     }
     /// The `k` low bits of `v`, 0 ≤ k ≤ 8.
     #[inline]
@@ -312,9 +354,12 @@ impl Stuffer {
             8 => self.byte(v as u8),
             _ => {
                 let width = 1usize << k;
-                let i =
-                    8 * (width - 2) + usize::from(self.state) * width + (v as usize & (width - 1));
-                self.apply(STUFF_SMALL[i]);
+                let state = (self.shift >> 3) as usize;
+                let i = 8 * (width - 2) + state * width + (v as usize & (width - 1));
+                let e = STUFF_SMALL[i];
+                self.shift = u32::from(e & 7) << 3;
+                self.stuffs += u32::from((e >> 3) & 3);
+                self.last = e & 0x20 != 0;
             }
         }
     }
@@ -332,25 +377,49 @@ impl Stuffer {
     }
 }
 
-#[inline]
+#[cfg(test)]
 fn crc15_byte(crc: u16, byte: u8) -> u16 {
     ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from((crc >> 7) as u8 ^ byte)]
 }
 
-/// CRC-15 of the header `h` (`hn` bits) and `data`. The register starts at 0 and SOF is
-/// dominant, so zero bits in front change nothing: the header is fed as whole bytes.
+/// CRC-15 of the header `h` (`hn` ≤ 64 bits) and `data`. The register starts at 0 and SOF
+/// is dominant, so zero bits in front change nothing: the header is fed as whole bytes.
 #[inline]
 fn crc15_of(h: u64, hn: u32, data: &[u8]) -> u16 {
-    let mut crc = 0u16;
-    let mut i = hn.div_ceil(8);
-    while i > 0 {
-        i -= 1;
-        crc = crc15_byte(crc, (h >> (8 * i)) as u8);
+    let mut buf = [0u8; 8 + 64];
+    let hb = hn.div_ceil(8) as usize;
+    buf[..8].copy_from_slice(&h.to_be_bytes());
+    let n = 8 + data.len();
+    buf[8..n].copy_from_slice(data);
+    // 16-bit left-aligned register
+    let mut r = 0u16;
+    let mut m = &buf[8 - hb..n];
+    while m.len() >= 8 {
+        let [a, b] = r.to_be_bytes();
+        let s = &CRC15_SLICE;
+        r = s[7][usize::from(m[0] ^ a)]
+            ^ s[6][usize::from(m[1] ^ b)]
+            ^ s[5][usize::from(m[2])]
+            ^ s[4][usize::from(m[3])]
+            ^ s[3][usize::from(m[4])]
+            ^ s[2][usize::from(m[5])]
+            ^ s[1][usize::from(m[6])]
+            ^ s[0][usize::from(m[7])];
+        m = &m[8..];
     }
-    for &b in data {
-        crc = crc15_byte(crc, b);
+    if m.len() >= 4 {
+        let [a, b] = r.to_be_bytes();
+        let s = &CRC15_SLICE;
+        r = s[3][usize::from(m[0] ^ a)]
+            ^ s[2][usize::from(m[1] ^ b)]
+            ^ s[1][usize::from(m[2])]
+            ^ s[0][usize::from(m[3])];
+        m = &m[4..];
     }
-    crc
+    for &byte in m {
+        r = (r << 8) ^ CRC15_SLICE[0][usize::from((r >> 8) as u8 ^ byte)];
+    }
+    r >> 1
 }
 
 /// CRC-15 of a classic frame (over SOF .. data, unstuffed), as sent in its CRC field.
@@ -366,14 +435,10 @@ pub fn exact_bits(frame: &Frame, esi_passive: bool) -> FrameBits {
     let mut s = Stuffer::new();
     match frame.format() {
         Format::Data | Format::Remote => {
-            // the CRC and the stuffing are two independent chains of table look-ups: one loop
-            // over the data lets the CPU run them side by side
-            let mut crc = crc15_of(h, hn, &[]);
+            // the CRC (independent look-ups) and the stuffing (one chain) overlap
+            let crc = crc15_of(h, hn, data);
             s.field(h, hn, 0, hn);
-            for &b in data {
-                crc = crc15_byte(crc, b);
-                s.byte(b);
-            }
+            s.bytes(data);
             s.byte((crc >> 7) as u8);
             s.bits(u64::from(crc), 7);
             let unstuffed = hn + 8 * data.len() as u32 + 15 + TAIL_BITS;
@@ -389,9 +454,7 @@ pub fn exact_bits(frame: &Frame, esi_passive: bool) -> FrameBits {
             // a stuff bit right after BRS is sent at the data rate
             let arb_stuff = s.stuffs - u32::from(s.last);
             s.bits(h, hn - a);
-            for &b in data {
-                s.byte(b);
-            }
+            s.bytes(data);
             // a stuff bit due after the last data bit is replaced by the first fixed one
             let dynamic = s.stuffs - u32::from(s.last);
             let (crc_field, fixed) = fd_crc_field(data.len());
@@ -748,6 +811,22 @@ mod tests {
                 .collect();
             let crc = bytes.iter().fold(0u16, |c, &b| crc15_byte(c, b));
             assert_eq!(crc, bits.iter().fold(0u16, |c, &b| crc15_bit(c, b)));
+            // sliced, with up to 8 bytes of it as a header
+            let split = bytes.len().min((x % 9) as usize);
+            let h = bytes[..split]
+                .iter()
+                .fold(0u64, |a, &b| (a << 8) | u64::from(b));
+            assert_eq!(crc15_of(h, 8 * split as u32, &bytes[split..]), crc);
+            // whole bytes in a row give what byte by byte gives
+            let (mut one, mut row) = (Stuffer::new(), Stuffer::new());
+            for &b in &bytes {
+                one.byte(b);
+            }
+            row.bytes(&bytes);
+            assert_eq!(
+                (one.shift, one.stuffs, one.last),
+                (row.shift, row.stuffs, row.last)
+            );
         }
     }
 
