@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use super::fault::{Counters, ErrorState, RECOVERY_SEQUENCE_BITS, RECOVERY_SEQUENCES, Recovery};
 use super::frame::{Frame, Id};
 use super::inject::{ERROR_DELIMITER_BITS, ErrorSpec, Injector, SUSPEND_BITS};
-use super::queue::{Entry, MAX_DEPTH, QueueOrder, TxQueue};
+use super::queue::{MAX_DEPTH, QueueOrder, TxQueue};
 use super::timing::{
     BitTiming, EOF_BITS, Field, FrameBits, INTERMISSION_BITS, LengthMode, field_of_bit, frame_bits,
 };
@@ -362,6 +362,8 @@ pub struct Bus {
     /// Per node: earliest time it may start a frame (queue non-empty and suspend over),
     /// u64::MAX if it has nothing to send or is bus-off.
     ready: Vec<u64>,
+    /// A frame to release background frames into (its contents do not matter).
+    scratch: Frame,
     /// Per node: an error-passive transmitter may not start before this time.
     suspend: Vec<u64>,
     /// What [`Bus::next_event_time`] last returned, valid until the state changes
@@ -405,6 +407,7 @@ impl Bus {
             heads: Vec::new(),
             ready: Vec::new(),
             suspend: Vec::new(),
+            scratch: Frame::data(Id::Standard(0), &[]).expect("empty frame"),
             next_cache: Cell::new(None),
             activity: Activity::Idle { since: 0 },
             now: 0,
@@ -543,7 +546,7 @@ impl Bus {
         }
         self.run(t, false);
         self.now = t;
-        self.enqueue(node.0, frame, tag, t)
+        self.enqueue(node.0, &frame, tag, t)
     }
 
     /// Run the bus through every event due at or before `t` (no-op if `t` is before the bus
@@ -739,8 +742,9 @@ impl Bus {
         self.touch();
         self.confirm_before(e);
         while self.traffic.next_time() == Some(e) {
-            if let Some((node, frame, tag)) = self.traffic.pop() {
-                let _ = self.enqueue(node, frame, tag, e);
+            let mut frame = self.scratch;
+            if let Some((node, tag)) = self.traffic.pop_into(&mut frame) {
+                let _ = self.enqueue(node, &frame, tag, e);
             }
         }
         if self.restart_due <= e {
@@ -830,7 +834,7 @@ impl Bus {
         });
     }
 
-    fn enqueue(&mut self, n: u16, frame: Frame, tag: u64, t: u64) -> Result<(), SubmitError> {
+    fn enqueue(&mut self, n: u16, frame: &Frame, tag: u64, t: u64) -> Result<(), SubmitError> {
         self.touch();
         let node = &mut self.nodes[usize::from(n)];
         let id = frame.id();
@@ -845,8 +849,8 @@ impl Bus {
         let depth = node.queue.depth();
         let pushed = if node.queue.len() < depth {
             let passive = node.counters.state() == ErrorState::Passive;
-            let bits = frame_bits(&frame, self.length, passive);
-            node.queue.push(Entry::new(frame, tag, t, bits, passive), t)
+            let bits = frame_bits(frame, self.length, passive);
+            node.queue.push(frame, tag, t, bits, passive)
         } else {
             None
         };

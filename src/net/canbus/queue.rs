@@ -63,14 +63,19 @@ impl Entry {
     }
 }
 
+/// Priority order of an entry: arbitration key, then queueing order.
+fn prio_key(e: &Entry) -> u128 {
+    (u128::from(e.key) << 64) | u128::from(e.seq)
+}
+
 #[derive(Debug)]
 pub(crate) struct TxQueue {
     order: QueueOrder,
     depth: usize,
     slots: Vec<Entry>,
     free: Vec<u32>,
-    /// Priority order: sorted by (key, seq) descending, the head is the last element.
-    prio: Vec<(u64, u64, u32)>,
+    /// Priority order: (key << 64 | seq, slot) sorted descending, the head is the last element.
+    prio: Vec<(u128, u32)>,
     /// FIFO order: slots, oldest first.
     fifo: VecDeque<u32>,
     seq: u64,
@@ -121,23 +126,38 @@ impl TxQueue {
         self.nonempty_since
     }
 
-    /// Queue `e` at time `t`; its slot, or `None` if the queue is full.
-    pub fn push(&mut self, mut e: Entry, t: u64) -> Option<u32> {
+    /// Queue `frame` (with its length `bits` for `bits_passive`) at time `t`, written in
+    /// place; its slot, or `None` if the queue is full.
+    pub fn push(
+        &mut self,
+        frame: &Frame,
+        tag: u64,
+        t: u64,
+        bits: FrameBits,
+        bits_passive: bool,
+    ) -> Option<u32> {
         let slot = self.free.pop()?;
         if self.free.len() + 1 == self.depth {
             self.nonempty_since = t;
         }
         self.seq += 1;
+        let e = &mut self.slots[slot as usize];
+        e.frame = *frame;
+        e.tag = tag;
+        e.queued = t;
+        e.key = frame.arbitration_key();
+        e.bits = bits;
+        e.bits_passive = bits_passive;
+        e.attempts = 0;
         e.seq = self.seq;
-        let (key, seq) = (e.key, e.seq);
-        self.slots[slot as usize] = e;
+        let order = prio_key(e);
         match self.order {
             QueueOrder::Priority => {
                 let pos = self
                     .prio
-                    .binary_search_by(|p| (key, seq).cmp(&(p.0, p.1)))
+                    .binary_search_by(|p| order.cmp(&p.0))
                     .unwrap_or_else(|p| p);
-                self.prio.insert(pos, (key, seq, slot));
+                self.prio.insert(pos, (order, slot));
             }
             QueueOrder::Fifo => self.fifo.push_back(slot),
         }
@@ -148,7 +168,7 @@ impl TxQueue {
     #[inline]
     pub fn head(&self) -> Option<u32> {
         match self.order {
-            QueueOrder::Priority => self.prio.last().map(|p| p.2),
+            QueueOrder::Priority => self.prio.last().map(|p| p.1),
             QueueOrder::Fifo => self.fifo.front().copied(),
         }
     }
@@ -167,12 +187,9 @@ impl TxQueue {
         let e = self.slots[slot as usize];
         match self.order {
             QueueOrder::Priority => {
-                if self.prio.last().is_some_and(|p| p.2 == slot) {
+                if self.prio.last().is_some_and(|p| p.1 == slot) {
                     self.prio.pop();
-                } else if let Ok(i) = self
-                    .prio
-                    .binary_search_by(|p| (e.key, e.seq).cmp(&(p.0, p.1)))
-                {
+                } else if let Ok(i) = self.prio.binary_search_by(|p| prio_key(&e).cmp(&p.0)) {
                     self.prio.remove(i);
                 }
             }
@@ -200,6 +217,12 @@ impl TxQueue {
 mod tests {
     use super::*;
 
+    impl TxQueue {
+        fn push_entry(&mut self, e: Entry, t: u64) -> Option<u32> {
+            self.push(&e.frame, e.tag, t, e.bits, e.bits_passive)
+        }
+    }
+
     fn entry(id: u32) -> Entry {
         let f = Frame::data(Id::Standard(id as u16), &[1]).unwrap();
         Entry::new(f, u64::from(id), 0, FrameBits::default(), false)
@@ -210,8 +233,8 @@ mod tests {
         let mut p = TxQueue::new(QueueOrder::Priority, 4);
         let mut f = TxQueue::new(QueueOrder::Fifo, 4);
         for id in [0x300, 0x100, 0x200] {
-            p.push(entry(id), 0).unwrap();
-            f.push(entry(id), 0).unwrap();
+            p.push_entry(entry(id), 0).unwrap();
+            f.push_entry(entry(id), 0).unwrap();
         }
         assert_eq!(p.get(p.head().unwrap()).tag, 0x100);
         assert_eq!(f.get(f.head().unwrap()).tag, 0x300);
@@ -221,8 +244,8 @@ mod tests {
         a.tag = 1;
         let mut b = entry(0x100);
         b.tag = 2;
-        q.push(a, 0).unwrap();
-        q.push(b, 0).unwrap();
+        q.push_entry(a, 0).unwrap();
+        q.push_entry(b, 0).unwrap();
         assert_eq!(q.remove(q.head().unwrap()).tag, 1);
         assert_eq!(q.remove(q.head().unwrap()).tag, 2);
     }
@@ -230,20 +253,20 @@ mod tests {
     #[test]
     fn depth_and_removal_of_a_non_head_entry() {
         let mut p = TxQueue::new(QueueOrder::Priority, 2);
-        let s1 = p.push(entry(0x200), 5).unwrap();
+        let s1 = p.push_entry(entry(0x200), 5).unwrap();
         assert_eq!(p.nonempty_since(), 5);
-        p.push(entry(0x100), 6).unwrap();
-        assert!(p.push(entry(0x050), 7).is_none());
+        p.push_entry(entry(0x100), 6).unwrap();
+        assert!(p.push_entry(entry(0x050), 7).is_none());
         assert_eq!(p.len(), 2);
         // the frame being sent (0x200) is not the head any more; remove it by slot
         assert_eq!(p.remove(s1).tag, 0x200);
         assert_eq!(p.get(p.head().unwrap()).tag, 0x100);
         let mut order = vec![];
-        p.push(entry(0x010), 9).unwrap();
+        p.push_entry(entry(0x010), 9).unwrap();
         p.drain(|e| order.push(e.tag));
         assert_eq!(order, [0x010, 0x100]);
         assert!(p.is_empty());
-        p.push(entry(0x010), 11).unwrap();
+        p.push_entry(entry(0x010), 11).unwrap();
         assert_eq!(p.nonempty_since(), 11);
     }
 }

@@ -192,10 +192,10 @@ struct Source {
 }
 
 impl Source {
-    fn frame_now(&mut self) -> Frame {
+    fn frame_now(&mut self, f: &mut Frame) {
         match &mut self.kind {
             Kind::Gen(g) => {
-                let mut f = g.template;
+                *f = g.template;
                 match &g.spec.payload {
                     Payload::Zeros => {}
                     Payload::Fixed { bytes } => {
@@ -205,9 +205,8 @@ impl Source {
                     }
                     Payload::Random => g.rng.fill_bytes(f.payload_mut()),
                 }
-                f
             }
-            Kind::Replay { frames, pos, .. } => frames[*pos].frame,
+            Kind::Replay { frames, pos, .. } => *f = frames[*pos].frame,
         }
     }
 
@@ -276,11 +275,16 @@ impl Source {
     }
 }
 
+fn heap_key(next: u64, source: u32) -> u128 {
+    (u128::from(next) << 32) | u128::from(source)
+}
+
 /// The background sources of a bus, ordered by next release.
 #[derive(Debug, Default)]
 pub(crate) struct Traffic {
     sources: Vec<Source>,
-    heap: BinaryHeap<Reverse<(u64, u32)>>,
+    /// (next release << 32 | source index): one integer compare per heap step.
+    heap: BinaryHeap<Reverse<u128>>,
 }
 
 impl Traffic {
@@ -340,7 +344,7 @@ impl Traffic {
     fn push(&mut self, src: Source) {
         let i = self.sources.len() as u32;
         if src.next != u64::MAX {
-            self.heap.push(Reverse((src.next, i)));
+            self.heap.push(Reverse(heap_key(src.next, i)));
         }
         self.sources.push(src);
     }
@@ -351,15 +355,22 @@ impl Traffic {
 
     #[inline]
     pub fn next_time(&self) -> Option<u64> {
-        self.heap.peek().map(|r| r.0.0)
+        self.heap.peek().map(|r| (r.0 >> 32) as u64)
     }
 
     /// Release the next frame: (node, frame, tag).
+    #[cfg(test)]
     pub fn pop(&mut self) -> Option<(u16, Frame, u64)> {
+        let mut f = Frame::data(Id::Standard(0), &[]).expect("empty frame");
+        self.pop_into(&mut f).map(|(n, tag)| (n, f, tag))
+    }
+
+    /// Release the next frame into `frame`: (node, tag).
+    pub fn pop_into(&mut self, frame: &mut Frame) -> Option<(u16, u64)> {
         let mut top = self.heap.peek_mut()?;
-        let i = top.0.1;
+        let i = top.0 as u32;
         let src = &mut self.sources[i as usize];
-        let frame = src.frame_now();
+        src.frame_now(frame);
         let tag = TRAFFIC_TAG | (u64::from(i) << 32) | (src.released & 0xFFFF_FFFF);
         let node = src.node;
         src.advance();
@@ -367,9 +378,9 @@ impl Traffic {
             std::collections::binary_heap::PeekMut::pop(top);
         } else {
             // one sift-down instead of a pop and a push
-            *top = Reverse((src.next, i));
+            *top = Reverse(heap_key(src.next, i));
         }
-        Some((node, frame, tag))
+        Some((node, tag))
     }
 }
 
