@@ -12,7 +12,7 @@
 //! | [`fault`] | TEC/REC, error active / passive / bus-off, recovery |
 //! | [`inject`] | bit-error rate and scripted error bursts |
 //! | [`traffic`] | periodic, sporadic and replayed background frames; DBC cycle times |
-//! | [`bus`] | the event-driven engine: [`Bus::submit`], [`Bus::next_event_time`], [`Bus::advance_to`] |
+//! | [`bus`] | the event-driven engine: [`Bus::submit`], [`Bus::next_event_time`], [`Bus::advance_to`] (spec, events, event loop, fault confinement) |
 //! | [`rta`] | worst-case response times (Davis, Burns, Bril & Lukkien 2007) |
 //!
 //! Steady-state operation allocates nothing: queues, the event buffer and the source heap
