@@ -45,7 +45,6 @@
 //! analysis: Refuted, revisited and revised*, Real-Time Systems 35(3), 2007, section 2).
 //! FD: the same bound over header + data (L = 22 + 8n or 41 + 8n), plus the fixed-length
 //! CRC field, as Linux's `can_frame_bits(is_fd, …, bitstuffing = true, intermission = true)`.
-
 //!
 //! | file | job |
 //! |---|---|
