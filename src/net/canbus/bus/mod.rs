@@ -20,6 +20,7 @@
 //! Davis et al.'s analysis): the winner is picked at SOF and replaced if a frame queued
 //! within the bit beats it. Its `Start` event (whose time is the SOF instant) is emitted once
 //! that bit is over, with the next event the bus processes after it, so it can follow events
+//! of that one bit.
 //!
 //! | file | job |
 //! |---|---|
