@@ -1,0 +1,420 @@
+//! Sections 4–7, on real SocketCAN (vcan0, vcan1): controller latency, gateway
+//! forwarding latency beside `cangw`, delay accuracy beside `tc netem`, throughput.
+//!
+//! Every latency is measured between kernel RX timestamps (CLOCK_REALTIME): a
+//! monitor socket on vcan0 sees the frame the sender wrote, a receiver socket on
+//! vcan1 sees the forwarded copy; the test frames are valid SENSOR frames of loop 0
+//! whose value is a unique counter, so copies are matched exactly.
+
+use std::collections::HashMap;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::{Machine, Options, Row, Section, Summary};
+use crate::can::{
+    BusOptions, CanBus, IdMap, Message, RxEvent, SampleKind, SensorFrame, WireFrame,
+    ids::DEFAULT_BASE, stamp_us,
+};
+use crate::rt::{MonoTime, sleep_until};
+
+mod controller;
+mod gateway;
+mod throughput;
+
+pub use controller::{controller, link_controller_anchor};
+pub use gateway::{DELAYS_MS, UNIFORM_MS, delay_accuracy, gateway_latency};
+pub use throughput::{RATES, throughput};
+
+pub const A: &str = "vcan0";
+pub const B: &str = "vcan1";
+
+// ---------- plumbing ----------
+
+fn sh(args: &[&str]) -> Result<String, String> {
+    let out = Command::new(args[0])
+        .args(&args[1..])
+        .output()
+        .map_err(|e| format!("{}: {e}", args[0]))?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+    } else {
+        Err(format!(
+            "`{}` failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+/// `cangw -A -s vcan0 -d vcan1 -e` for as long as it lives.
+struct Cangw;
+impl Cangw {
+    fn add() -> Result<Cangw, String> {
+        let _ = sh(&["cangw", "-F"]);
+        sh(&["cangw", "-A", "-s", A, "-d", B, "-e"])?;
+        Ok(Cangw)
+    }
+}
+impl Drop for Cangw {
+    fn drop(&mut self) {
+        let _ = sh(&["cangw", "-F"]);
+    }
+}
+
+/// A root netem qdisc on `dev` for as long as it lives.
+struct Netem(&'static str);
+impl Netem {
+    fn add(dev: &'static str, spec: &[&str]) -> Result<Netem, String> {
+        let _ = sh(&["tc", "qdisc", "del", "dev", dev, "root"]);
+        let mut a = vec!["tc", "qdisc", "add", "dev", dev, "root", "netem"];
+        a.extend_from_slice(spec);
+        sh(&a)?;
+        Ok(Netem(dev))
+    }
+}
+impl Drop for Netem {
+    fn drop(&mut self) {
+        let _ = sh(&["tc", "qdisc", "del", "dev", self.0, "root"]);
+    }
+}
+
+/// vcan's echo mode (netem only acts on vcan with echo=1).
+pub fn vcan_echo() -> bool {
+    std::fs::read_to_string("/sys/module/vcan/parameters/echo")
+        .map(|s| matches!(s.trim(), "Y" | "1"))
+        .unwrap_or(false)
+        || std::env::var("DSMC_VCAN_ECHO").is_ok_and(|v| v == "1")
+}
+
+fn rx_socket(ifname: &str) -> Result<CanBus, String> {
+    let bus = CanBus::open(
+        ifname,
+        BusOptions {
+            error_frames: false,
+            ..BusOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    // big receive buffer: the measurement must not be where frames are lost
+    let sz: libc::c_int = 8 << 20;
+    // SAFETY: valid fd and pointer to an int of the size passed.
+    unsafe {
+        use std::os::fd::AsRawFd;
+        let p = &sz as *const libc::c_int as *const libc::c_void;
+        let n = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
+        if libc::setsockopt(
+            bus.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUFFORCE,
+            p,
+            n,
+        ) != 0
+        {
+            libc::setsockopt(bus.as_raw_fd(), libc::SOL_SOCKET, libc::SO_RCVBUF, p, n);
+        }
+    }
+    Ok(bus)
+}
+
+/// Receives test frames on one interface: counter → kernel RX time (ns).
+struct Collector {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Vec<(u32, i64)>>,
+}
+
+fn test_counter(f: &WireFrame, map: &IdMap) -> Option<u32> {
+    match Message::decode_frame(f, map) {
+        Ok(Message::Sensor(s)) if s.index == 0 && s.count == 1 => Some(s.value as u32),
+        _ => None,
+    }
+}
+
+impl Collector {
+    fn start(ifname: &str) -> Result<Collector, String> {
+        let bus = rx_socket(ifname)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let st = stop.clone();
+        let handle = std::thread::spawn(move || {
+            let map = IdMap::new(DEFAULT_BASE).expect("default base is valid");
+            let mut v = Vec::with_capacity(1 << 16);
+            while !st.load(Ordering::Relaxed) {
+                match bus.recv(Some(Duration::from_millis(20))) {
+                    Ok(Some(RxEvent::Frame(r))) => {
+                        if let Some(c) = test_counter(&r.frame, &map) {
+                            v.push((c, r.t_rx_ns));
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(_) => std::thread::sleep(Duration::from_millis(1)),
+                }
+            }
+            // drain
+            while let Ok(Some(ev)) = bus.try_recv() {
+                if let RxEvent::Frame(r) = ev
+                    && let Some(c) = test_counter(&r.frame, &map)
+                {
+                    v.push((c, r.t_rx_ns));
+                }
+            }
+            v
+        });
+        Ok(Collector { stop, handle })
+    }
+    fn finish(self) -> Vec<(u32, i64)> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().unwrap_or_default()
+    }
+}
+
+/// Outcome of sending test frames through a forwarder.
+#[derive(Debug, Default)]
+struct Trial {
+    sent: usize,
+    tx_failed: usize,
+    /// kernel RX on vcan0 → kernel RX on vcan1, µs, per frame received on both
+    latency_us: Vec<f64>,
+    received_b: usize,
+    wall: f64,
+}
+
+/// Send `count` test frames on vcan0, `per_ms` per millisecond (or one every
+/// `gap` when `per_ms` = 0), and collect both sides.
+fn trial(count: usize, gap: Duration, burst: usize, settle: Duration) -> Result<Trial, String> {
+    let map = IdMap::new(DEFAULT_BASE).map_err(|e| e.to_string())?;
+    let ca = Collector::start(A)?;
+    let cb = Collector::start(B)?;
+    let tx = CanBus::open(
+        A,
+        BusOptions {
+            error_frames: false,
+            tx_attempts: 200,
+            ..BusOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    std::thread::sleep(Duration::from_millis(50));
+    let mut t = Trial::default();
+    let t0 = Instant::now();
+    let start = MonoTime::now();
+    let burst = burst.max(1);
+    for i in 0..count {
+        if i % burst == 0 {
+            let _ = sleep_until(start.plus(gap * (i / burst) as u32));
+        }
+        let f = SensorFrame {
+            seq: i as u8,
+            index: 0,
+            count: 1,
+            kind: SampleKind::State,
+            t_us: stamp_us(crate::can::now_realtime_ns()),
+            value: i as f32,
+        };
+        let w = f.encode(&map).map_err(|e| e.to_string())?;
+        match tx.send(&w) {
+            Ok(_) => t.sent += 1,
+            Err(_) => t.tx_failed += 1,
+        }
+    }
+    t.wall = t0.elapsed().as_secs_f64();
+    std::thread::sleep(settle);
+    let a = ca.finish();
+    let b = cb.finish();
+    t.received_b = b.len();
+    let at: HashMap<u32, i64> = a.into_iter().collect();
+    for (c, tb) in b {
+        if let Some(ta) = at.get(&c) {
+            t.latency_us.push((tb - ta) as f64 / 1e3);
+        }
+    }
+    Ok(t)
+}
+
+/// `dsmc gateway` as a child process, if this build has it.
+struct Gateway(Child);
+impl Gateway {
+    /// Stop it and return its final a->b counter line (rx, fwd, drops, late, ...).
+    fn finish(mut self) -> String {
+        // SAFETY: plain kill(2) of our own child.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut err = String::new();
+        use std::io::Read;
+        if let Some(mut o) = self.0.stdout.take() {
+            let _ = o.read_to_string(&mut err);
+        }
+        if let Some(mut e) = self.0.stderr.take() {
+            let _ = e.read_to_string(&mut err);
+        }
+        err.lines()
+            .find(|l| l.trim_start().starts_with("a->b vcan"))
+            .map(|l| format!("gateway: {}", l.trim()))
+            .unwrap_or_default()
+    }
+}
+impl Drop for Gateway {
+    fn drop(&mut self) {
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return;
+        }
+        // SAFETY: plain kill(2) of our own child.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Arguments of `dsmc gateway` for a constant delay (s), or `None` when this
+/// build has no gateway subcommand.
+pub fn gateway_available(opts: &Options) -> Result<(), String> {
+    let out = Command::new(opts.dsmc_exe())
+        .args(["gateway", "--help"])
+        .output()
+        .map_err(|e| e.to_string())?;
+    if !out.status.success() {
+        return Err("this build has no `dsmc gateway`".into());
+    }
+    if !String::from_utf8_lossy(&out.stdout).contains("--delay-ab") {
+        return Err(
+            "`dsmc gateway` in this build has no --delay-ab (the `gateway` branch is not merged)"
+                .into(),
+        );
+    }
+    Ok(())
+}
+
+fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
+    let mut cmd = Command::new(opts.dsmc_exe());
+    cmd.arg("gateway")
+        .args(gateway_args())
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = cmd
+        .spawn()
+        .map_err(|e| format!("spawning dsmc gateway: {e}"))?;
+    std::thread::sleep(Duration::from_millis(400));
+    if let Ok(Some(st)) = child.try_wait() {
+        let mut err = String::new();
+        if let Some(mut e) = child.stderr.take() {
+            use std::io::Read;
+            let _ = e.read_to_string(&mut err);
+        }
+        return Err(format!(
+            "dsmc gateway exited at start ({st}): {}",
+            err.trim()
+        ));
+    }
+    Ok(Gateway(child))
+}
+
+/// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
+/// only the test frames cross (as with cangw).
+fn gateway_args() -> Vec<String> {
+    [
+        "--a",
+        A,
+        "--b",
+        B,
+        "--reports",
+        "none",
+        "--status-period",
+        "0",
+        "--summary-every",
+        "3600s",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// Delay-model arguments of `dsmc gateway` (A→B direction).
+fn gateway_delay_args(spec: &GwDelay) -> Vec<String> {
+    match spec {
+        GwDelay::Zero => vec!["--delay-ab".into(), "0".into()],
+        GwDelay::Constant(s) => vec!["--delay-ab".into(), format!("{}ms", s * 1e3)],
+        GwDelay::Uniform(lo, hi) => vec![
+            "--delay-ab".into(),
+            format!("uniform:{}ms:{}ms", lo * 1e3, hi * 1e3),
+        ],
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum GwDelay {
+    Zero,
+    Constant(f64),
+    Uniform(f64, f64),
+}
+
+fn rss_kb(pid: u32) -> Option<(u64, u64)> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let get = |k: &str| {
+        s.lines()
+            .find(|l| l.starts_with(k))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+    };
+    Some((get("VmRSS:")?, get("VmHWM:")?))
+}
+
+/// In-process stand-in forwarder on the library path (CanBus::recv → CanBus::send),
+/// used until `dsmc gateway` is merged and as a floor for its cost.
+struct StandIn {
+    stop: Arc<AtomicBool>,
+    h: Option<JoinHandle<()>>,
+}
+impl StandIn {
+    fn start() -> Result<StandIn, String> {
+        let rx = CanBus::open(
+            A,
+            BusOptions {
+                error_frames: false,
+                ..BusOptions::default()
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        let tx = CanBus::open(
+            B,
+            BusOptions {
+                error_frames: false,
+                ..BusOptions::default()
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let st = stop.clone();
+        let h = std::thread::spawn(move || {
+            while !st.load(Ordering::Relaxed) {
+                if let Ok(Some(RxEvent::Frame(r))) = rx.recv(Some(Duration::from_millis(20))) {
+                    let _ = tx.send(&r.frame);
+                }
+            }
+        });
+        Ok(StandIn { stop, h: Some(h) })
+    }
+}
+impl Drop for StandIn {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.h.take() {
+            let _ = h.join();
+        }
+    }
+}

@@ -1,0 +1,189 @@
+//! Section 7: throughput of the gateway over a sweep of frame rates.
+
+use super::*;
+// ---------- section 7: throughput ----------
+
+/// Rates tried (frames/s).
+pub const RATES: [u32; 6] = [1_000, 2_000, 5_000, 10_000, 20_000, 40_000];
+
+struct RateResult {
+    rate: u32,
+    achieved: f64,
+    sent: usize,
+    received: usize,
+    tx_failed: usize,
+}
+
+fn sweep(opts: &Options, settle: Duration, mut mem: impl FnMut()) -> Vec<RateResult> {
+    let secs = if opts.quick { 0.25 } else { 1.0 };
+    let mut out = Vec::new();
+    for rate in RATES {
+        let count = (f64::from(rate) * secs) as usize;
+        // one burst per ms
+        let burst = (rate / 1000).max(1) as usize;
+        match trial(count, Duration::from_millis(1), burst, settle) {
+            Ok(t) => {
+                let lossless = t.received_b == t.sent && t.tx_failed == 0;
+                out.push(RateResult {
+                    rate,
+                    achieved: t.sent as f64 / t.wall.max(1e-9),
+                    sent: t.sent,
+                    received: t.received_b,
+                    tx_failed: t.tx_failed,
+                });
+                mem();
+                if !lossless {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    out
+}
+
+fn sweep_rows(
+    sec: &mut Section,
+    name: &str,
+    res: &[RateResult],
+    anchor: Option<(&str, f64)>,
+) -> f64 {
+    let best = res
+        .iter()
+        .filter(|r| r.received == r.sent && r.tx_failed == 0)
+        .map(|r| r.achieved.min(f64::from(r.rate)))
+        .fold(0.0, f64::max);
+    let detail: Vec<String> = res
+        .iter()
+        .map(|r| {
+            format!(
+                "{}/s: {}/{} ({:.0}/s sent{})",
+                r.rate,
+                r.received,
+                r.sent,
+                r.achieved,
+                if r.tx_failed > 0 {
+                    format!(", {} TX failed", r.tx_failed)
+                } else {
+                    String::new()
+                }
+            )
+        })
+        .collect();
+    let mut row = Row::value(name, "frames/s", best)
+        .note(format!("highest lossless step; {}", detail.join("; ")));
+    if let Some((a, v)) = anchor {
+        row = row.against(a, Some(v), "value");
+    }
+    sec.rows.push(row);
+    best
+}
+
+pub fn throughput(opts: &Options, machine: &Machine) -> Section {
+    let mut sec = Section::new("throughput", crate::bench::title_of("throughput"), machine);
+    sec.notes.push(format!(
+        "Rates {:?} frames/s, sent in one burst per ms, {} s each, stopped at the first step with loss; \
+         \"lossless\" = every frame written on {A} arrived on {B}. The sender itself is the ceiling (row 'no \
+             forwarder').",
+        RATES,
+        if opts.quick { 0.25 } else { 1.0 }
+    ));
+    // ceiling: sender → receiver on the same interface (vcan0 → vcan0 via a "gateway" that is vcan's own loopback)
+    let ceiling = {
+        // measure with cangw; a separate ceiling would need a receiver on vcan0 only
+        match Cangw::add() {
+            Ok(g) => {
+                let r = sweep(opts, Duration::from_millis(200), || {});
+                drop(g);
+                sweep_rows(
+                    &mut sec,
+                    "cangw -A -s vcan0 -d vcan1 -e, no delay",
+                    &r,
+                    None,
+                )
+            }
+            Err(e) => {
+                sec.notes.push(format!("cangw: {e}"));
+                0.0
+            }
+        }
+    };
+    match gateway_available(opts) {
+        Ok(()) => {
+            for (name, gd) in [
+                ("dsmc gateway, no delay", GwDelay::Zero),
+                (
+                    "dsmc gateway, constant 12.8 ms delay",
+                    GwDelay::Constant(0.0128),
+                ),
+            ] {
+                match spawn_gateway(opts, &gateway_delay_args(&gd)) {
+                    Ok(g) => {
+                        let pid = g.0.id();
+                        let before = rss_kb(pid);
+                        let mut peak = before.map(|x| x.1).unwrap_or(0);
+                        let r = sweep(opts, Duration::from_millis(400), || {
+                            if let Some((_, hwm)) = rss_kb(pid) {
+                                peak = peak.max(hwm);
+                            }
+                        });
+                        let counters = g.finish();
+                        let best = sweep_rows(
+                            &mut sec,
+                            name,
+                            &r,
+                            if ceiling > 0.0 {
+                                Some(("cangw (same run)", ceiling))
+                            } else {
+                                None
+                            },
+                        );
+                        if let Some(last) = sec.rows.last_mut()
+                            && !counters.is_empty()
+                        {
+                            last.note = Some(format!(
+                                "{}; {counters}",
+                                last.note.clone().unwrap_or_default()
+                            ));
+                        }
+                        if let Some((rss0, _)) = before {
+                            let in_flight = match gd {
+                                GwDelay::Constant(d) => best * d,
+                                _ => 0.0,
+                            };
+                            sec.rows.push(Row::value(format!("{name}: peak RSS \
+                                (VmHWM)"), "KiB", peak as f64).note(format!(
+                                "RSS at start {rss0} KiB; frames in flight at {best:.0}/s = rate × delay = \
+                                    {in_flight:.0}"
+                            )));
+                        }
+                    }
+                    Err(e) => sec
+                        .rows
+                        .push(Row::value(name, "frames/s", f64::NAN).note(e)),
+                }
+            }
+        }
+        Err(e) => sec
+            .notes
+            .push(format!("dsmc gateway rows not measured: {e}")),
+    }
+    match StandIn::start() {
+        Ok(s) => {
+            let r = sweep(opts, Duration::from_millis(200), || {});
+            drop(s);
+            sweep_rows(
+                &mut sec,
+                "stand-in: in-process CanBus::recv → send thread, no delay",
+                &r,
+                if ceiling > 0.0 {
+                    Some(("cangw (same run)", ceiling))
+                } else {
+                    None
+                },
+            );
+        }
+        Err(e) => sec.notes.push(format!("stand-in: {e}")),
+    }
+    sec
+}
