@@ -3,7 +3,8 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::timeseries::{Legend, Panel, Series, draw_panel};
+use super::panel_draw::draw_panel;
+use super::timeseries::{Legend, Panel, Series};
 use super::{
     DEFAULT_SIZE, FONT, PALETTE, PlotError, check_range, draw_err, figure_io, finite_range,
     fmt_tick, pad_range,

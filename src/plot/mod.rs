@@ -23,8 +23,10 @@ use plotters::prelude::*;
 use plotters::style::FontStyle;
 use thiserror::Error;
 
+mod clip;
 mod dist;
 mod heatmap;
+mod panel_draw;
 mod timeseries;
 
 pub use dist::{HistSeries, Histogram, Scatter};
