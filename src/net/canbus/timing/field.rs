@@ -1,8 +1,8 @@
 //! Where a bit of a frame is: its field, counting stuff bits (for error reports).
 
-use crate::net::canbus::frame::Frame;
 use super::stuffing::stuff_step;
 use super::{FrameBits, crc15, header};
+use crate::net::canbus::frame::Frame;
 
 /// The field a bit of a frame belongs to (a stuff bit belongs to the field of the bit before).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

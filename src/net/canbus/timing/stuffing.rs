@@ -1,8 +1,8 @@
 //! Dynamic bit stuffing and CRC-15 by table (ISO 11898-1:2015, 10.5 and 10.4.2.6), for the
 //! exact frame lengths of [`super::exact_bits`].
 
-use crate::net::canbus::frame::Frame;
 use super::header;
+use crate::net::canbus::frame::Frame;
 
 /// Stuffing state: bit 2 = level of the current run, bits 0..1 = run length − 1 (1..=4).
 /// Returns (new state, stuff bit inserted) after one bit.
