@@ -2,22 +2,18 @@
 
 use std::time::{Duration, SystemTime};
 
-fn read(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec; these clocks always exist on Linux, so the call
-    // cannot fail (EINVAL/EFAULT are impossible here).
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    debug_assert_eq!(rc, 0);
-    (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
+use nix::time::{ClockId, clock_gettime};
+
+fn read(clock: ClockId) -> u64 {
+    // These clocks always exist on Linux, so the call cannot fail (EINVAL is impossible).
+    let ts = clock_gettime(clock).expect("clock_gettime on a clock Linux always has");
+    (ts.tv_sec() as u64) * 1_000_000_000 + ts.tv_nsec() as u64
 }
 
 /// CPU time consumed by the calling thread, ns (CLOCK_THREAD_CPUTIME_ID): what a
 /// single-core benchmark costs, whatever else the machine runs.
 pub fn thread_cpu_ns() -> u64 {
-    read(libc::CLOCK_THREAD_CPUTIME_ID)
+    read(ClockId::CLOCK_THREAD_CPUTIME_ID)
 }
 
 /// An instant on CLOCK_MONOTONIC, in ns since the clock's (boot-time) origin.
@@ -31,7 +27,7 @@ pub struct RealTime(pub u64);
 impl MonoTime {
     /// Current CLOCK_MONOTONIC time.
     pub fn now() -> Self {
-        MonoTime(read(libc::CLOCK_MONOTONIC))
+        MonoTime(read(ClockId::CLOCK_MONOTONIC))
     }
     pub const fn from_nanos(ns: u64) -> Self {
         MonoTime(ns)
@@ -59,7 +55,7 @@ impl MonoTime {
 impl RealTime {
     /// Current CLOCK_REALTIME time.
     pub fn now() -> Self {
-        RealTime(read(libc::CLOCK_REALTIME))
+        RealTime(read(ClockId::CLOCK_REALTIME))
     }
     pub const fn from_nanos(ns: u64) -> Self {
         RealTime(ns)
@@ -110,9 +106,9 @@ impl ClockOffset {
     pub fn measure_best_of(n: usize) -> Self {
         let mut best: Option<ClockOffset> = None;
         for _ in 0..n.max(1) {
-            let m1 = read(libc::CLOCK_MONOTONIC);
-            let r = read(libc::CLOCK_REALTIME);
-            let m2 = read(libc::CLOCK_MONOTONIC);
+            let m1 = read(ClockId::CLOCK_MONOTONIC);
+            let r = read(ClockId::CLOCK_REALTIME);
+            let m2 = read(ClockId::CLOCK_MONOTONIC);
             let half = (m2 - m1) / 2;
             let mid = m1 + half;
             let c = ClockOffset {

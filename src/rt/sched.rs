@@ -2,6 +2,9 @@
 
 use super::RtError;
 use nix::errno::Errno;
+use nix::sched::{CpuSet, sched_setaffinity};
+use nix::sys::mman::{MlockAllFlags, mlockall};
+use nix::unistd::Pid;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -53,7 +56,8 @@ pub struct RtReport {
 }
 
 fn fifo_range() -> (i32, i32) {
-    // SAFETY: plain syscalls without pointers.
+    // nix wraps neither call.
+    // SAFETY: plain syscalls taking an integer policy, no pointers or memory.
     unsafe {
         (
             libc::sched_get_priority_min(libc::SCHED_FIFO),
@@ -68,8 +72,11 @@ fn cpu_count() -> usize {
         .unwrap_or(1)
         .max(
             // configured CPUs may exceed the allowed set; accept any configured one
-            // SAFETY: sysconf has no pointers.
-            usize::try_from(unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) }).unwrap_or(1),
+            nix::unistd::sysconf(nix::unistd::SysconfVar::_NPROCESSORS_CONF)
+                .ok()
+                .flatten()
+                .and_then(|n| usize::try_from(n).ok())
+                .unwrap_or(1),
         )
 }
 
@@ -85,7 +92,7 @@ impl RtRequest {
         }
         if let Some(cpu) = self.cpu {
             let n = cpu_count();
-            if cpu >= n || cpu >= libc::CPU_SETSIZE as usize {
+            if cpu >= n || cpu >= CpuSet::count() {
                 return Err(RtError::InvalidCpu { cpu, available: n });
             }
         }
@@ -99,12 +106,8 @@ impl RtRequest {
         self.validate()?;
         let mut rep = RtReport::default();
         if self.lock_memory {
-            // SAFETY: no pointers.
-            let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-            if rc == 0 {
-                rep.applied.push(RtStep::LockMemory);
-            } else {
-                let e = Errno::last();
+            let locked = mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE);
+            if let Err(e) = locked {
                 rep.warnings.push(RtWarning {
                     step: RtStep::LockMemory,
                     errno: e,
@@ -115,19 +118,17 @@ impl RtRequest {
                              unit"
                     ),
                 });
+            } else {
+                rep.applied.push(RtStep::LockMemory);
             }
         }
         if let Some(cpu) = self.cpu {
-            // SAFETY: cpu_set_t is plain data; CPU_SET index validated < CPU_SETSIZE.
-            let rc = unsafe {
-                let mut set: libc::cpu_set_t = std::mem::zeroed();
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-            };
-            if rc == 0 {
-                rep.applied.push(RtStep::Affinity);
-            } else {
-                let e = Errno::last();
+            let mut set = CpuSet::new();
+            // validate() checked cpu < CpuSet::count()
+            let pinned = set
+                .set(cpu)
+                .and_then(|()| sched_setaffinity(Pid::from_raw(0), &set));
+            if let Err(e) = pinned {
                 rep.warnings.push(RtWarning {
                     step: RtStep::Affinity,
                     errno: e,
@@ -137,11 +138,15 @@ impl RtRequest {
                          the cgroup cpuset, or CPUAffinity= in the systemd unit)"
                     ),
                 });
+            } else {
+                rep.applied.push(RtStep::Affinity);
             }
         }
         if let Some(p) = self.priority {
             let param = libc::sched_param { sched_priority: p };
-            // SAFETY: valid pointer to sched_param; pid 0 = the calling thread.
+            // nix has no sched_setscheduler.
+            // SAFETY: `param` is a valid, initialised sched_param that outlives the call;
+            // pid 0 is the calling thread.
             let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
             if rc == 0 {
                 rep.applied.push(RtStep::Priority);

@@ -2,30 +2,27 @@
 
 use super::{MonoTime, RtError};
 use nix::errno::Errno;
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_nanosleep};
 use std::time::Duration;
 
 /// Sleep until the CLOCK_MONOTONIC instant `t` (returns at once if it has passed), with
 /// `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`; restarted on EINTR, so a signal
 /// never shortens the sleep and restarting cannot accumulate error.
 pub fn sleep_until(t: MonoTime) -> Result<(), RtError> {
-    let ts = libc::timespec {
-        tv_sec: (t.0 / 1_000_000_000) as libc::time_t,
-        tv_nsec: (t.0 % 1_000_000_000) as libc::c_long,
-    };
+    let ts = TimeSpec::new(
+        (t.0 / 1_000_000_000) as libc::time_t,
+        (t.0 % 1_000_000_000) as libc::c_long,
+    );
     loop {
-        // SAFETY: valid timespec pointer; the remainder pointer may be null with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        match rc {
-            0 => return Ok(()),
-            libc::EINTR => continue,
-            e => return Err(RtError::Sleep(Errno::from_raw(e))),
+        match clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &ts,
+        ) {
+            Ok(_) => return Ok(()),
+            Err(Errno::EINTR) => continue,
+            Err(e) => return Err(RtError::Sleep(e)),
         }
     }
 }
