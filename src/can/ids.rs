@@ -4,7 +4,7 @@
 //! 0x20). Offsets are ordered by priority (lower ID wins arbitration):
 //! SYNC, commands, sensor samples, then delay reports, then status.
 
-use super::frame::WireError;
+use super::wire_error::WireError;
 use socketcan::{ExtendedId, Id, StandardId};
 
 /// Number of identifiers one loop owns.

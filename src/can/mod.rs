@@ -1,7 +1,9 @@
 //! CAN wire format (frames described by `dbc/dsmc.dbc`), SocketCAN sockets with kernel
 //! timestamps, and the candump-compatible log.
 //!
-//! * [`frame`]: byte layouts and the strict codec ([`Message`], [`WireError`]).
+//! * [`frame`]: frame types ([`Message`], [`WireFrame`]) and µs timestamps.
+//! * [`codec`]: their byte layouts, the strict encoder and decoder.
+//! * [`wire_error`]: why a frame or an ID map is rejected ([`WireError`]).
 //! * [`ids`]: the identifier map of a loop ([`IdMap`]), priorities.
 //! * [`seq`]: sequence-counter classification ([`SeqTracker`]) and multi-packet
 //!   reassembly ([`SampleAssembler`], thesis ch.7).
@@ -18,6 +20,7 @@
 //! The protocol is documented in docs/protocol.md.
 
 pub mod auth;
+pub mod codec;
 pub mod dump;
 pub mod errframe;
 pub mod error;
@@ -28,12 +31,13 @@ pub mod seq;
 pub mod socket;
 pub mod stamp;
 pub mod txq;
+pub mod wire_error;
 
 pub use error::{CanError, ErrorLevel};
 pub use frame::{
     CommandFrame, DelayReport, Direction, MAX_SAMPLE_LAG, Message, NodeState, SampleKind,
-    SensorFdFrame, SensorFrame, Status, SyncFrame, WireError, WireFrame, fault, stamp_delay_ns,
-    stamp_us, unwrap_stamp_ns,
+    SensorFdFrame, SensorFrame, Status, SyncFrame, WireFrame, fault, stamp_delay_ns, stamp_us,
+    unwrap_stamp_ns,
 };
 pub use health::{BusHealth, Health, HealthChange};
 pub use ids::{FrameKind, IdMap, MAX_INPUTS, MAX_STATES, NodeKind};
@@ -46,3 +50,4 @@ pub use socket::{
 };
 pub use stamp::{StampClock, TsCaps, TxStamp, TxStampKind};
 pub use txq::{LatestSlot, LatestTx};
+pub use wire_error::WireError;
