@@ -33,8 +33,9 @@
 //!
 //! Constant-time comparison: [`hmac::Mac::verify_truncated_left`].
 
-use super::frame::{CommandFrame, Message, WireError, WireFrame};
+use super::frame::{CommandFrame, Message, WireFrame};
 use super::ids::{FrameKind, IdMap, MAX_INPUTS, split_id};
+use super::wire_error::WireError;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::path::{Path, PathBuf};
