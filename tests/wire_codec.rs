@@ -889,11 +889,11 @@ fn missing_interface_or_kernel_gives_actionable_no_can_error() {
         msg.contains("scripts/vm-run") || msg.contains("scripts/vcan-up"),
         "{msg}"
     );
-    let any = e.into_anyhow();
-    assert!(matches!(
-        any.downcast_ref::<dsmc_can::cli::CliError>(),
-        Some(dsmc_can::cli::CliError::NoCan(_))
-    ));
+    let any = e.into_anyhow().context("opening the plant's bus");
+    assert_eq!(
+        dsmc_can::cli::exit_code_of(&any),
+        dsmc_can::cli::exit::NO_CAN
+    );
 }
 
 // ---------------- DBC parity with python cantools ----------------

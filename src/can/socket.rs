@@ -41,7 +41,8 @@ pub fn now_realtime_ns() -> i64 {
 }
 
 /// Why a CAN socket operation failed. The first five variants mean "no usable
-/// CAN here" ([`is_no_can`](Self::is_no_can)); the CLI maps them to exit code 3.
+/// CAN here" ([`is_no_can`](Self::is_no_can)). The messages of `NoKernelSupport`
+/// and `Permission` include the OS error, so it is not also their `source`.
 #[derive(Debug, thiserror::Error)]
 pub enum SocketError {
     #[error(
@@ -49,7 +50,7 @@ pub enum SocketError {
          run the command inside the VM runner, `scripts/vm-run <command>`, \
          or on a kernel with CAN (modules can, can-raw, vcan)"
     )]
-    NoKernelSupport(#[source] io::Error),
+    NoKernelSupport(io::Error),
     #[error(
         "CAN interface `{ifname}` does not exist; create the virtual buses with \
          `sudo scripts/vcan-up` (or run through `scripts/vm-run`)"
@@ -64,8 +65,8 @@ pub enum SocketError {
          `sudo ip link set {ifname} mtu 72` (vcan) or configure the adapter for FD"
     )]
     NoFd { ifname: String, mtu: u32 },
-    #[error("permission denied on CAN interface `{ifname}`: {source}")]
-    Permission { ifname: String, source: io::Error },
+    #[error("permission denied on CAN interface `{ifname}`: {error}")]
+    Permission { ifname: String, error: io::Error },
     #[error(
         "transmit queue of `{ifname}` stayed full (ENOBUFS) for {attempts} attempts; frame dropped"
     )]
@@ -101,17 +102,15 @@ impl SocketError {
         )
     }
 
-    /// For the CLI: "no CAN" errors become `CliError::NoCan` (exit 3),
-    /// permission errors `CliError::Permission` (exit 4), others stay as they are.
+    /// Permission denied on the interface or the socket.
+    pub fn is_permission(&self) -> bool {
+        matches!(self, Self::Permission { .. })
+    }
+
+    /// The error for an `anyhow` chain, where the CLI finds it to pick the exit
+    /// code ([`is_no_can`](Self::is_no_can), [`is_permission`](Self::is_permission)).
     pub fn into_anyhow(self) -> anyhow::Error {
-        use crate::cli::CliError;
-        if self.is_no_can() {
-            anyhow::Error::new(CliError::NoCan(self.to_string()))
-        } else if matches!(self, Self::Permission { .. }) {
-            anyhow::Error::new(CliError::Permission(self.to_string()))
-        } else {
-            anyhow::Error::new(self)
-        }
+        anyhow::Error::new(self)
     }
 }
 
@@ -121,7 +120,7 @@ fn map_io(op: &'static str, ifname: &str, e: io::Error) -> SocketError {
         Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT) => SocketError::NoKernelSupport(e),
         Some(libc::ENODEV) | Some(libc::ENXIO) => SocketError::NoInterface { ifname },
         Some(libc::ENETDOWN) => SocketError::InterfaceDown { ifname },
-        Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission { ifname, source: e },
+        Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission { ifname, error: e },
         _ => SocketError::Io {
             op,
             ifname,
@@ -145,7 +144,7 @@ pub fn probe_can_support() -> Result<(), SocketError> {
         return Err(match e.raw_os_error() {
             Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission {
                 ifname: String::new(),
-                source: e,
+                error: e,
             },
             _ => SocketError::NoKernelSupport(e),
         });

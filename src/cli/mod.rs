@@ -84,7 +84,9 @@ pub fn locate_config_error(err: anyhow::Error, path: &std::path::Path) -> anyhow
     CliError::Config(ce.clone().locate(&src, Some(path)).to_string()).into()
 }
 
-fn exit_code_of(err: &anyhow::Error) -> u8 {
+/// The exit code for an error: the first [`CliError`] or no-CAN/permission
+/// [`SocketError`](crate::can::SocketError) in its chain, else [`exit::FAILURE`].
+pub fn exit_code_of(err: &anyhow::Error) -> u8 {
     for cause in err.chain() {
         if let Some(e) = cause.downcast_ref::<CliError>() {
             return match e {
@@ -92,6 +94,14 @@ fn exit_code_of(err: &anyhow::Error) -> u8 {
                 CliError::NoCan(_) => exit::NO_CAN,
                 CliError::Permission(_) => exit::PERMISSION,
             };
+        }
+        if let Some(e) = cause.downcast_ref::<crate::can::SocketError>() {
+            if e.is_no_can() {
+                return exit::NO_CAN;
+            }
+            if e.is_permission() {
+                return exit::PERMISSION;
+            }
         }
     }
     exit::FAILURE

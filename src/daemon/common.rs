@@ -739,7 +739,11 @@ mod tests {
                 B,
             )
             .unwrap_err();
-        assert!(e.downcast_ref::<crate::cli::CliError>().is_some(), "{e}");
+        assert!(
+            e.downcast_ref::<SocketError>()
+                .is_some_and(SocketError::is_no_can),
+            "{e}"
+        );
         assert!(!w.is_down());
         assert_eq!(w.outages, 0);
     }

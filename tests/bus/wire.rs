@@ -691,10 +691,10 @@ fn wire_missing_or_down_interface_gives_the_documented_error() {
     );
     assert!(e.is_no_can());
     assert!(e.to_string().contains("scripts/vcan-up"), "{e}");
-    assert!(matches!(
-        e.into_anyhow().downcast_ref::<dsmc_can::cli::CliError>(),
-        Some(dsmc_can::cli::CliError::NoCan(_))
-    ));
+    assert_eq!(
+        dsmc_can::cli::exit_code_of(&e.into_anyhow()),
+        dsmc_can::cli::exit::NO_CAN
+    );
     // Not a CAN interface.
     let e = dsmc_can::can::open("lo").unwrap_err();
     assert!(matches!(e, SocketError::NotCan { .. }), "{e:?}");
