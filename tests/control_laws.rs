@@ -858,7 +858,7 @@ fn config_validation() {
     let e = gao_spec(20.0, 2.0).build(&ctx).unwrap_err();
     assert_eq!(
         e.to_string(),
-        "config: q = 20 is out of range: must be in (0, 1/h) = (0, 10) so that 0 < 1 - q h < 1"
+        "config: q = 20 is out of range: must be in (0, 1/h) = (0, 10) so that 0 < 1 - q*h < 1"
     );
     assert_eq!(config_key(gao_spec(5.0, -1.0).build(&ctx)), "epsilon");
     assert_eq!(config_key(bart_spec(0.0, 0.0).build(&ctx)), "psi");

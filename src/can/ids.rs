@@ -12,7 +12,7 @@ pub const BLOCK: u32 = 0x20;
 /// Default base: loop 0 uses 0x100..=0x11F (this is the base in dbc/dsmc.dbc).
 pub const DEFAULT_BASE: u32 = 0x100;
 /// Most state components one sample can carry (classic packets or one FD frame).
-pub const MAX_STATES: usize = 8;
+pub use crate::control::limits::MAX_STATES;
 /// Most command packets (inputs) per command.
 pub const MAX_INPUTS: usize = 4;
 

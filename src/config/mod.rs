@@ -155,22 +155,7 @@ impl LoopConfig {
         &self,
         ctx: &crate::control::law::LawContext,
     ) -> Result<Box<dyn crate::control::law::Law>, ConfigError> {
-        use crate::control::law::LawError;
-        self.law.build(ctx).map_err(|e| match e {
-            LawError::Config {
-                key,
-                value,
-                allowed,
-            } => {
-                let full = if key == "h" {
-                    "timing.h".to_string()
-                } else {
-                    format!("law.{key}")
-                };
-                ConfigError::range(full, value, allowed)
-            }
-            other => ConfigError::invalid("law", other.to_string()),
-        })
+        self.law.build(ctx).map_err(law_error)
     }
 
     /// State dimension n of the plant (from the preset or `plant.a`).
@@ -365,127 +350,18 @@ impl LoopConfig {
     }
 
     fn validate_law(&self, h: f64, n: usize) -> Result<(), ConfigError> {
-        let pos = |k: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(ConfigError::range(format!("law.{k}"), v, "> 0"))
-            }
-        };
-        let common = |u_max: Option<f64>, d_mean: f64, order: usize| -> Result<(), ConfigError> {
-            if let Some(u) = u_max {
-                pos("u_max", u)?;
-            }
-            if !d_mean.is_finite() {
-                return Err(ConfigError::range("law.d_mean", d_mean, "finite"));
-            }
-            if !(1..=4).contains(&order) {
-                return Err(ConfigError::range("law.thiran_order", order, "1 ..= 4"));
-            }
-            Ok(())
-        };
-        match &self.law {
-            LawSpec::Conventional {
-                q,
-                epsilon,
-                u_max,
-                d_mean,
-                thiran_order,
-                ..
-            }
-            | LawSpec::Gao {
-                q,
-                epsilon,
-                u_max,
-                d_mean,
-                thiran_order,
-                ..
-            } => {
-                pos("q", *q)?;
-                let a = 1.0 - q * h;
-                if !(a > 0.0 && a < 1.0) {
-                    return Err(ConfigError::range(
-                        "law.q",
-                        q,
-                        format!("0 < 1 - q*h < 1, i.e. 0 < q < 1/h = {}", 1.0 / h),
-                    ));
-                }
-                pos("epsilon", *epsilon)?;
-                common(*u_max, *d_mean, *thiran_order)?;
-            }
-            LawSpec::Bartoszewicz {
-                psi,
-                u_max,
-                d_mean,
-                thiran_order,
-                ..
-            } => {
-                pos("psi", *psi)?;
-                common(*u_max, *d_mean, *thiran_order)?;
-            }
-            LawSpec::RandomDelay {
-                psi,
-                alpha_bar,
-                u_max,
-                d_mean,
-            } => {
-                pos("psi", *psi)?;
-                if !crate::control::band::alpha_bar_ok(*alpha_bar) {
-                    return Err(ConfigError::range(
-                        "law.alpha_bar",
-                        alpha_bar,
-                        crate::control::band::ALPHA_BAR_RANGE,
-                    ));
-                }
-                common(*u_max, *d_mean, 1)?;
-            }
-            LawSpec::MultiPacket {
-                psi,
-                packets,
-                u_max,
-                d_mean,
-                thiran_order,
-                ..
-            } => {
-                pos("psi", *psi)?;
-                if packets.is_empty() || packets.contains(&0) || packets.iter().sum::<usize>() != n
-                {
-                    return Err(ConfigError::range(
-                        "law.packets",
-                        format!("{packets:?}"),
-                        format!("positive packet sizes summing to n = {n}"),
-                    ));
-                }
-                if packets.len() != self.network.packets {
-                    return Err(ConfigError::invalid(
-                        "network.packets",
-                        format!(
-                            "= {} but law.packets has {} packets; they must agree",
-                            self.network.packets,
-                            packets.len()
-                        ),
-                    ));
-                }
-                common(*u_max, *d_mean, *thiran_order)?;
-            }
-            LawSpec::Multirate {
-                psi,
-                lambda,
-                u_max,
-                d_mean,
-                thiran_order,
-                ..
-            } => {
-                pos("psi", *psi)?;
-                if !(1..=16).contains(lambda) || *lambda < n {
-                    return Err(ConfigError::range(
-                        "law.lambda",
-                        lambda,
-                        format!("n = {n} ..= 16 (at least the observability index)"),
-                    ));
-                }
-                common(*u_max, *d_mean, *thiran_order)?;
-            }
+        self.law.check(h, n).map_err(law_error)?;
+        if let LawSpec::MultiPacket { packets, .. } = &self.law
+            && packets.len() != self.network.packets
+        {
+            return Err(ConfigError::invalid(
+                "network.packets",
+                format!(
+                    "= {} but law.packets has {} packets; they must agree",
+                    self.network.packets,
+                    packets.len()
+                ),
+            ));
         }
         if self.network.packets > 1 && !matches!(self.law, LawSpec::MultiPacket { .. }) {
             return Err(ConfigError::invalid(
@@ -493,15 +369,7 @@ impl LoopConfig {
                 "> 1 needs law.kind = \"multi-packet\" (only that law handles per-packet loss)",
             ));
         }
-        if let ActuatorSpec::Thesis632 { beta_bar } = &self.actuator
-            && !(beta_bar.is_finite() && (0.0..1.0).contains(beta_bar))
-        {
-            return Err(ConfigError::range(
-                "actuator.beta_bar",
-                beta_bar,
-                "in [0, 1)",
-            ));
-        }
+        self.actuator.check().map_err(law_error)?;
         Ok(())
     }
 
@@ -635,6 +503,29 @@ impl LoopConfig {
 
 /// A sine's frequency (Hz): finite, ≥ 0, and ω = 2π·freq finite too (1e308 Hz
 /// is finite, its ω is not: a NaN sine, and an SVD that never returned).
+/// A law's range error as a config error with the full dotted key (`law.psi`;
+/// `timing.h` for the period; keys of other tables, `actuator.beta_bar`, as they are).
+fn law_error(e: crate::control::law::LawError) -> ConfigError {
+    use crate::control::law::LawError;
+    match e {
+        LawError::Config {
+            key,
+            value,
+            allowed,
+        } => {
+            let full = if key == "h" {
+                "timing.h".to_string()
+            } else if key.contains('.') {
+                key
+            } else {
+                format!("law.{key}")
+            };
+            ConfigError::range(full, value, allowed)
+        }
+        other => ConfigError::invalid("law", other.to_string()),
+    }
+}
+
 fn check_freq(key: &str, freq: f64) -> Result<(), ConfigError> {
     if !(freq.is_finite() && freq >= 0.0) {
         return Err(ConfigError::range(key, freq, ">= 0 (Hz)"));

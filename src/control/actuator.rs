@@ -22,6 +22,8 @@
 //!   actual loss indicator.
 //! - In (6.32) u_c(k−1) is computed with the *current* γ' (as printed).
 
+use crate::control::error::LawError;
+
 /// What the actuator applies and the compensation parameter it used.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct ActuatorOutput {
@@ -241,24 +243,28 @@ pub enum ActuatorSpec {
 
 impl ActuatorSpec {
     /// Build for control period `h` (s).
-    pub fn build(
-        &self,
-        h: f64,
-    ) -> Result<Box<dyn ActuatorCompensator>, crate::control::law::LawError> {
-        use crate::control::law::LawError;
+    pub fn build(&self, h: f64) -> Result<Box<dyn ActuatorCompensator>, LawError> {
         if !(h.is_finite() && h > 0.0) {
             return Err(LawError::config("h", h, "finite and > 0 (seconds)"));
         }
+        self.check()?;
         Ok(match *self {
             ActuatorSpec::None => Box::new(NoCompensation::new()),
             ActuatorSpec::Thesis333 { scaled } => Box::new(Thiran333::new(h, scaled)),
             ActuatorSpec::Thesis720 { scaled } => Box::new(MultiPacket720::new(h, scaled)),
-            ActuatorSpec::Thesis632 { beta_bar } => {
-                if !(beta_bar.is_finite() && (0.0..1.0).contains(&beta_bar)) {
-                    return Err(LawError::config("actuator.beta_bar", beta_bar, "in [0, 1)"));
-                }
-                Box::new(RandomLoss632::new(h, beta_bar))
-            }
+            ActuatorSpec::Thesis632 { beta_bar } => Box::new(RandomLoss632::new(h, beta_bar)),
         })
+    }
+
+    /// Check the parameters' ranges (the one home of them; the config uses it too).
+    pub fn check(&self) -> Result<(), LawError> {
+        match *self {
+            ActuatorSpec::Thesis632 { beta_bar }
+                if !(beta_bar.is_finite() && (0.0..1.0).contains(&beta_bar)) =>
+            {
+                Err(LawError::config("actuator.beta_bar", beta_bar, "in [0, 1)"))
+            }
+            _ => Ok(()),
+        }
     }
 }

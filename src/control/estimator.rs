@@ -20,11 +20,11 @@
 #![allow(clippy::needless_range_loop)] // index loops read like the equations
 use nalgebra::{DMatrix, DVector, RowDVector};
 
-use crate::control::law::LawError;
-use crate::control::predictor::{MAX_N, zoh_fixed};
+use crate::control::error::LawError;
+use crate::control::limits::MAX_STATES;
+use crate::control::predictor::zoh_fixed;
 
-/// Largest Λ accepted.
-pub const MAX_LAMBDA: usize = 16;
+pub use crate::control::limits::MAX_LAMBDA;
 
 /// The estimator x̂(k) = H_y y_k + H_u u(k−1) (5.6).
 #[derive(Debug, Clone)]
@@ -52,9 +52,9 @@ impl MultirateEstimator {
         lambda: usize,
     ) -> Result<Self, LawError> {
         let n = a.nrows();
-        if n == 0 || n > MAX_N || a.ncols() != n || b.len() != n || c.len() != n {
+        if n == 0 || n > MAX_STATES || a.ncols() != n || b.len() != n || c.len() != n {
             return Err(LawError::Design(format!(
-                "multirate: A must be n×n with n in 1..={MAX_N}, B n×1, C 1×n (got A {}×{}, B {}, C {})",
+                "multirate: A must be n×n with n in 1..={MAX_STATES}, B n×1, C 1×n (got A {}×{}, B {}, C {})",
                 a.nrows(),
                 a.ncols(),
                 b.len(),
@@ -65,13 +65,13 @@ impl MultirateEstimator {
             return Err(LawError::config(
                 "lambda",
                 lambda as f64,
-                "an integer in 1..=16",
+                &format!("an integer in 1..={MAX_LAMBDA}"),
             ));
         }
         let af: Vec<f64> = (0..n * n).map(|i| a[(i / n, i % n)]).collect();
         let bf: Vec<f64> = b.iter().copied().collect();
-        let mut phi = [0.0; MAX_N * MAX_N];
-        let mut gam = [0.0; MAX_N];
+        let mut phi = [0.0; MAX_STATES * MAX_STATES];
+        let mut gam = [0.0; MAX_STATES];
         zoh_fixed(&af, &bf, n, h, &mut phi, &mut gam);
         let f_chk = DMatrix::from_row_slice(n, n, &phi[..n * n]);
         let g_chk = DVector::from_row_slice(&gam[..n]);
@@ -158,7 +158,7 @@ impl MultirateEstimator {
     /// Open-loop step x̂ ← F x̂ + G u, used when the output stack is lost.
     pub fn predict(&self, x: &mut [f64], u_prev: f64) {
         let n = self.n;
-        let mut t = [0.0; MAX_N];
+        let mut t = [0.0; MAX_STATES];
         for (r, tr) in t.iter_mut().enumerate().take(n) {
             let mut acc = self.g[r] * u_prev;
             for c in 0..n {

@@ -4,8 +4,10 @@
 pub mod actuator;
 pub mod band;
 pub mod discretize;
+pub mod error;
 pub mod estimator;
 pub mod law;
+pub mod limits;
 pub mod lqr;
 pub mod model;
 pub mod predictor;

@@ -13,8 +13,7 @@ use nalgebra::{DMatrix, DVector, RowDVector};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
-/// Largest state dimension accepted (keeps the propagator's stack arrays small).
-pub const MAX_STATES: usize = 8;
+pub use crate::control::limits::MAX_STATES;
 
 /// Why a model could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -20,18 +20,17 @@
 use crate::control::discretize::{DiscretizeError, Propagator};
 use crate::control::model::StateSpace;
 
-/// Largest state dimension supported by the fixed-size buffers.
-pub const MAX_N: usize = 8;
-const M: usize = MAX_N + 1;
-/// Inputs remembered (delays up to HIST − 1 periods can be bridged).
-const HIST: usize = 16;
+use crate::control::limits::{MAX_DELAY_PERIODS, MAX_STATES};
+const M: usize = MAX_STATES + 1;
+/// Inputs remembered: one per period of the longest delay a law accepts.
+const HIST: usize = MAX_DELAY_PERIODS as usize;
 
 /// ZOH over `dt` of ẋ = A x + B u with A (n×n, row-major in `a`) and B (`b`):
 /// writes Φ = e^{A dt} (row-major n×n into `phi`) and Γ = ∫_0^dt e^{A s} B ds
 /// into `gam`, from the exponential of [[A, B], [0, 0]] dt.
 /// Panics if the slices are shorter than n·n / n (programming error).
 pub fn zoh_fixed(a: &[f64], b: &[f64], n: usize, dt: f64, phi: &mut [f64], gam: &mut [f64]) {
-    debug_assert!(n <= MAX_N && a.len() >= n * n && b.len() >= n);
+    debug_assert!(n <= MAX_STATES && a.len() >= n * n && b.len() >= n);
     let m = n + 1;
     let mut e = [0.0; M * M];
     for i in 0..n {
@@ -113,11 +112,11 @@ impl Predictor {
         b: &[f64],
         n: usize,
         h: f64,
-    ) -> Result<Self, crate::control::law::LawError> {
-        use crate::control::law::LawError;
-        if n == 0 || n > MAX_N || a.len() != n * n || b.len() != n {
+    ) -> Result<Self, crate::control::error::LawError> {
+        use crate::control::error::LawError;
+        if n == 0 || n > MAX_STATES || a.len() != n * n || b.len() != n {
             return Err(LawError::Design(format!(
-                "predictor: need 1 <= n <= {MAX_N}, A n×n, B n×1"
+                "predictor: need 1 <= n <= {MAX_STATES}, A n×n, B n×1"
             )));
         }
         if !(h.is_finite() && h > 0.0) {

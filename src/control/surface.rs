@@ -36,8 +36,7 @@
 
 use crate::control::thiran::thiran_into;
 
-/// Largest Thiran order accepted.
-pub const MAX_THIRAN_ORDER: usize = 4;
+pub use crate::control::limits::MAX_THIRAN_ORDER;
 
 /// Which surface.
 #[derive(Debug, Clone, Copy, PartialEq)]
