@@ -12,9 +12,10 @@ use serde::Deserialize;
 
 use super::cia402::{Mode, obj};
 use super::cob;
-use super::pdo::{MapEntry, PdoMap};
+use super::pdo::{MapEntry, PDOS, PdoMap};
 use crate::config::{LoopConfig, Reference};
 use crate::control::law::LawSpec;
+use crate::control::limits::{MAX_DELAY_PERIODS, max_delay};
 use crate::control::lqr::{GainMethod, q_diag, sliding_gain};
 use crate::control::model::{PlantSpec, StateSpace};
 
@@ -558,10 +559,10 @@ impl CanopenFile {
             if !l.u_ff.is_finite() {
                 return Err(err("loop.u_ff", "must be finite"));
             }
-            if !(l.tau_ca.is_finite() && l.tau_ca >= 0.0 && l.tau_ca < 16.0 * l.h) {
+            if !(l.tau_ca.is_finite() && l.tau_ca >= 0.0 && l.tau_ca < max_delay(l.h)) {
                 return Err(err(
                     "loop.tau_ca",
-                    format!("{} must be >= 0 and < 16 h", l.tau_ca),
+                    format!("{} must be >= 0 and < {MAX_DELAY_PERIODS} h", l.tau_ca),
                 ));
             }
             self.sliding_gain(&plant)?;
@@ -574,10 +575,10 @@ impl CanopenFile {
         let mut out: Vec<PdoConfig> = Vec::new();
         for (i, p) in list.iter().enumerate() {
             let k = format!("canopen.{key}[{i}]");
-            if !(1..=4).contains(&p.num) {
+            if !(1..=PDOS).contains(&p.num) {
                 return Err(err(
                     format!("{k}.num"),
-                    format!("{} is out of range: 1..=4", p.num),
+                    format!("{} is out of range: 1..={PDOS}", p.num),
                 ));
             }
             if out.iter().any(|o| o.num == p.num) {

@@ -15,7 +15,7 @@
 use super::CoFrame;
 use super::cia402::{self, Goal, State, Statusword, decode_statusword, obj};
 use super::config::{CanopenFile, ConfigError, ModeName, PdoConfig, StateSource};
-use super::pdo::{MapEntry, le_value};
+use super::pdo::{MapEntry, PDOS, le_value};
 use crate::can::StampClock;
 use crate::control::law::{Law, LawOutput, Observation};
 
@@ -541,7 +541,7 @@ pub fn configuration_writes(cfg: &CanopenFile) -> Result<Vec<ConfigWrite>, Confi
         (cfg.tpdos()?, 0x1800, 0x1A00, true),
     ] {
         let kind = if tpdo { "TPDO" } else { "RPDO" };
-        for n in 1..=4u8 {
+        for n in 1..=PDOS {
             let comm = comm_base + u16::from(n) - 1;
             let map = map_base + u16::from(n) - 1;
             let rtr = if tpdo { COB_NO_RTR } else { 0 };

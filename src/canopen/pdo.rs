@@ -207,6 +207,9 @@ pub fn le_value(bytes: &[u8], signed: bool) -> i64 {
 
 /// COB-ID entry (sub 1 of 0x1400/0x1800): bit 31 set = PDO not valid,
 /// bit 30 = no RTR, bit 29 = 29-bit id (not supported here).
+/// PDOs per direction of a node in the predefined connection set (numbers 1..=4).
+pub const PDOS: u8 = 4;
+
 pub const COB_INVALID: u32 = 1 << 31;
 pub const COB_NO_RTR: u32 = 1 << 30;
 pub const COB_EXTENDED: u32 = 1 << 29;

@@ -563,7 +563,7 @@ fn plant_error(e: &crate::control::model::ModelError) -> ConfigError {
         M::StateCount(n) => ConfigError::range(
             "plant.a",
             format!("{n} states"),
-            format!("1 ..= {}", crate::control::model::MAX_STATES),
+            format!("1 ..= {}", crate::control::limits::MAX_STATES),
         ),
         other => ConfigError::invalid("plant", other.to_string()),
     }
@@ -620,7 +620,7 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
         other => ConfigError::invalid(prefix, other.to_string()),
     })?;
     let key = |k: &str| format!("{prefix}.delay.{k}");
-    let max_delay = crate::control::law::MAX_DELAY_PERIODS * h;
+    let max_delay = crate::control::limits::max_delay(h);
     let too_long = |k: &str, v: f64| {
         if v >= max_delay {
             Err(ConfigError::range(
@@ -628,7 +628,7 @@ pub fn validate_link(prefix: &str, l: &LinkSpec, h: f64, lost: bool) -> Result<(
                 v,
                 format!(
                     "< {} h = {max_delay} seconds (the laws' limit)",
-                    crate::control::law::MAX_DELAY_PERIODS
+                    crate::control::limits::MAX_DELAY_PERIODS
                 ),
             ))
         } else {
