@@ -149,6 +149,7 @@ impl Drop for Key {
     fn drop(&mut self) {
         for b in self.0.iter_mut() {
             // Volatile so the wipe is not optimised away.
+            // SAFETY: `b` is a unique reference to a live, aligned u8 of the key.
             unsafe { std::ptr::write_volatile(b, 0) };
         }
     }

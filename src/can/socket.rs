@@ -20,24 +20,25 @@ use super::frame::WireFrame;
 use super::stamp::{
     FrameKey, StampBookStats, StampClock, TsCaps, TxStamp, TxStampBook, TxStampKind, WriteOutcome,
 };
+use nix::errno::Errno;
+use nix::poll::{PollFd, PollFlags, ppoll};
+use nix::sys::time::TimeSpec;
 use socketcan::{
     CanAddr, CanAnyFrame, CanFdSocket, CanSocket, EmbeddedFrame, Frame, Socket, SocketOptions,
 };
 use std::io;
-use std::os::fd::{AsRawFd, RawFd};
+use std::os::fd::{AsFd, AsRawFd, BorrowedFd, RawFd};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
 
 /// CLOCK_REALTIME now, ns since the epoch (same domain as kernel RX stamps).
 pub fn now_realtime_ns() -> i64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec; CLOCK_REALTIME always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
-    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+    use nix::time::{ClockId, clock_gettime};
+    // CLOCK_REALTIME always exists: clock_gettime(2) cannot fail for it
+    let ts = clock_gettime(ClockId::CLOCK_REALTIME)
+        .unwrap_or_else(|_| nix::sys::time::TimeSpec::new(0, 0));
+    ts.tv_sec() * 1_000_000_000 + ts.tv_nsec()
 }
 
 /// Why a CAN socket operation failed. The first five variants mean "no usable
@@ -131,27 +132,26 @@ fn map_io(op: &'static str, ifname: &str, e: io::Error) -> SocketError {
 
 /// Check that this kernel has SocketCAN (AF_CAN raw sockets).
 pub fn probe_can_support() -> Result<(), SocketError> {
-    // SAFETY: plain socket(2) call; the fd is closed right away.
-    let fd = unsafe {
-        libc::socket(
-            libc::AF_CAN,
-            libc::SOCK_RAW | libc::SOCK_CLOEXEC,
-            libc::CAN_RAW,
-        )
-    };
-    if fd < 0 {
-        let e = io::Error::last_os_error();
-        return Err(match e.raw_os_error() {
-            Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission {
-                ifname: String::new(),
-                error: e,
-            },
-            _ => SocketError::NoKernelSupport(e),
-        });
+    use nix::sys::socket::{AddressFamily, SockFlag, SockProtocol, SockType, socket};
+    match socket(
+        AddressFamily::Can,
+        SockType::Raw,
+        SockFlag::SOCK_CLOEXEC,
+        SockProtocol::CanRaw,
+    ) {
+        // the OwnedFd closes the probe socket
+        Ok(_fd) => Ok(()),
+        Err(errno) => {
+            let e = io::Error::from(errno);
+            Err(match e.raw_os_error() {
+                Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission {
+                    ifname: String::new(),
+                    error: e,
+                },
+                _ => SocketError::NoKernelSupport(e),
+            })
+        }
     }
-    // SAFETY: fd was just returned by socket(2).
-    unsafe { libc::close(fd) };
-    Ok(())
 }
 
 fn sysfs_u32(ifname: &str, attr: &str) -> Option<u32> {
@@ -443,7 +443,9 @@ fn ts_info(fd: RawFd, ifname: &str) -> Option<TsCaps> {
     {
         *d = s as libc::c_char;
     }
-    // SAFETY: SIOCETHTOOL reads the ifreq and writes `info` (both live, sized as the kernel expects).
+    // nix has no ETHTOOL wrapper (its ioctl macros generate unsafe fns too).
+    // SAFETY: SIOCETHTOOL reads the ifreq and writes `info`; both live on this
+    // stack frame for the whole call and have the kernel's layout (repr(C)).
     let r = unsafe { libc::ioctl(fd, libc::SIOCETHTOOL as _, &mut req) };
     (r == 0).then_some(TsCaps {
         so_timestamping: info.so_timestamping,
@@ -584,13 +586,19 @@ fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMsg>> {
         iov_base: m.bytes.as_mut_ptr().cast(),
         iov_len: m.bytes.len(),
     };
-    // SAFETY: zeroed msghdr is valid; every pointer set below outlives the call.
+    // libc's recvmsg, not nix's: nix's cmsg iterator has no SCM_CAN_RAW_ERRQUEUE
+    // and allocates per message; this path runs once per received frame.
+    // SAFETY: msghdr is plain data (pointers and integers) for which all-zero
+    // is a valid value (null buffers, zero lengths); its private padding on
+    // some targets is why it is not built as a literal.
     let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
     msg.msg_iov = &mut iov;
     msg.msg_iovlen = 1;
     msg.msg_control = cbuf.0.as_mut_ptr().cast();
     msg.msg_controllen = cbuf.0.len() as _;
-    // SAFETY: fd is a socket; msg points to live buffers of the given sizes.
+    // SAFETY: msg's iovec and control buffer point to `m.bytes` and `cbuf`,
+    // which live until after the call, with their true lengths; the kernel
+    // writes at most those many bytes. An invalid fd is an error, not UB.
     let n = unsafe { libc::recvmsg(fd, &mut msg, flags | libc::MSG_DONTWAIT) };
     if n < 0 {
         let e = io::Error::last_os_error();
@@ -601,8 +609,10 @@ fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMsg>> {
     }
     m.n = n as usize;
     m.flags = msg.msg_flags;
-    // SAFETY: the CMSG_* macros walk the control buffer the kernel filled,
-    // bounded by msg_controllen; each payload is read unaligned at its size.
+    // SAFETY: CMSG_FIRSTHDR/CMSG_NXTHDR walk only the part of `cbuf` the
+    // kernel filled (msg_controllen) and return null at its end; each header
+    // is checked for enough payload (`have`) before its payload is read, and
+    // the reads are unaligned copies of plain-data types of exactly that size.
     unsafe {
         let mut c = libc::CMSG_FIRSTHDR(&msg);
         while !c.is_null() {
@@ -727,7 +737,9 @@ impl CanBus {
     pub fn kernel_drops(&self) -> Option<u64> {
         let mut v = [0u32; 9];
         let mut len = std::mem::size_of_val(&v) as libc::socklen_t;
-        // SAFETY: getsockopt writes at most `len` bytes into `v`.
+        // nix has no SO_MEMINFO option type.
+        // SAFETY: getsockopt writes at most `len` bytes (the size of `v`) into
+        // `v`, a live local array, and updates `len`, a live local.
         let r = unsafe {
             libc::getsockopt(
                 self.as_raw_fd(),
@@ -826,31 +838,25 @@ impl CanBus {
         let deadline = timeout.map(|d| Instant::now() + d);
         loop {
             let left = deadline.map(|d| d.saturating_duration_since(Instant::now()));
-            let mut pfd = libc::pollfd {
-                fd: self.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            let ts = left.map(|d| libc::timespec {
-                tv_sec: d.as_secs().min(i64::MAX as u64) as libc::time_t,
-                tv_nsec: libc::c_long::from(d.subsec_nanos() as i32),
+            let mut pfd = [PollFd::new(self.as_fd(), PollFlags::POLLIN)];
+            let ts = left.map(|d| {
+                TimeSpec::new(
+                    d.as_secs().min(i64::MAX as u64) as libc::time_t,
+                    libc::c_long::from(d.subsec_nanos() as i32),
+                )
             });
-            let tsp = ts
-                .as_ref()
-                .map_or(std::ptr::null(), |t| t as *const libc::timespec);
-            // SAFETY: one valid pollfd; tsp is null or points to a live timespec.
-            let n = unsafe { libc::ppoll(&mut pfd, 1, tsp, std::ptr::null()) };
-            if n < 0 {
-                let e = io::Error::last_os_error();
-                if e.raw_os_error() == Some(libc::EINTR) {
-                    return Ok(false);
-                }
-                return Err(map_io("polling", &self.ifname, e));
-            }
+            let n = match ppoll(&mut pfd, ts, None) {
+                Ok(n) => n,
+                Err(Errno::EINTR) => return Ok(false),
+                Err(e) => return Err(map_io("polling", &self.ifname, e.into())),
+            };
             if n == 0 {
                 return Ok(false);
             }
-            if pfd.revents & libc::POLLIN != 0 {
+            if pfd[0]
+                .revents()
+                .is_some_and(|r| r.contains(PollFlags::POLLIN))
+            {
                 return Ok(true);
             }
             // POLLERR: TX stamps in the error queue, or a socket error (ENETDOWN)
@@ -959,15 +965,14 @@ impl CanBus {
         // with TX stamps the key count must follow the kernel's: one writer at a time
         let mut book = self.opts.tx_stamps.then(|| self.tx_state());
         let t_tx_ns = now_realtime_ns();
-        // SAFETY: writes n initialised bytes from a live buffer to our socket.
-        let r = unsafe { libc::write(self.as_raw_fd(), bytes.as_ptr().cast(), n) };
-        let err = (r != n as isize).then(|| {
-            if r < 0 {
-                io::Error::last_os_error()
-            } else {
-                io::Error::new(io::ErrorKind::WriteZero, "short write of a CAN frame")
-            }
-        });
+        let err = match nix::unistd::write(self.as_fd(), &bytes[..n]) {
+            Ok(w) if w == n => None,
+            Ok(_) => Some(io::Error::new(
+                io::ErrorKind::WriteZero,
+                "short write of a CAN frame",
+            )),
+            Err(errno) => Some(io::Error::from(errno)),
+        };
         let full = err.as_ref().is_some_and(|e| {
             e.raw_os_error() == Some(libc::ENOBUFS) || e.kind() == io::ErrorKind::WouldBlock
         });
@@ -1044,6 +1049,15 @@ impl CanBus {
             ifname: self.ifname.clone(),
             attempts,
         })
+    }
+}
+
+impl AsFd for CanBus {
+    fn as_fd(&self) -> BorrowedFd<'_> {
+        match &self.sock {
+            Sock::Classic(s) => s.as_fd(),
+            Sock::Fd(s) => s.as_fd(),
+        }
     }
 }
 
