@@ -9,6 +9,9 @@
 //!   reassembly ([`SampleAssembler`], thesis ch.7).
 //! * [`socket`]: [`CanBus`], kernel RX/TX timestamps in CLOCK_REALTIME ns (and
 //!   hardware stamps where the adapter has them), kernel RX drop counts.
+//! * [`event`]: what a socket returns ([`RxEvent`], [`TxInfo`], [`BusStats`]).
+//! * [`kernel`]: CAN_RAW's byte layouts and `recvmsg(2)` with stamps; probes.
+//! * [`socket_error`]: why a socket operation failed ([`SocketError`]).
 //! * [`error`]: error frames decoded into typed causes ([`CanError`]).
 //! * [`errframe`]: bus-model events as Linux CAN error frames (`linux/can/error.h`).
 //! * [`health`]: the node's bus health state machine ([`BusHealth`]).
@@ -24,11 +27,14 @@ pub mod codec;
 pub mod dump;
 pub mod errframe;
 pub mod error;
+pub mod event;
 pub mod frame;
 pub mod health;
 pub mod ids;
+pub mod kernel;
 pub mod seq;
 pub mod socket;
+pub mod socket_error;
 pub mod stamp;
 pub mod txq;
 pub mod wire_error;
