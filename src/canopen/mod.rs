@@ -12,6 +12,8 @@
 //! | [`pdo`]     | PDO mapping entries, pack/unpack, communication parameters             |
 //! | [`cia402`]  | controlword commands, statusword, the drive state machine, master driver |
 //! | [`drive`]   | the emulated CiA 402 drive (OD + state machine + DC motor physics)     |
+//! | [`factory`] | the drive's factory object dictionary, as tables                      |
+//! | [`eds`]     | the drive's EDS (CiA 306) written from that dictionary                |
 //! | [`master`]  | the master's cyclic logic: TPDOs → SI state → law → controlword + RPDO |
 //! | [`config`]  | the `[canopen]` TOML section (node id, mode, scaling, PDOs, heartbeat) |
 //!
@@ -20,6 +22,8 @@
 pub mod cia402;
 pub mod config;
 pub mod drive;
+pub mod eds;
+pub mod factory;
 pub mod master;
 pub mod nmt;
 pub mod od;
