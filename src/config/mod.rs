@@ -14,6 +14,7 @@
 
 pub mod daemon;
 mod error;
+pub mod limits;
 pub mod sections;
 mod source;
 pub mod specs;
