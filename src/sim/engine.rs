@@ -55,7 +55,7 @@ use crate::net::{Link, STREAM_CA, STREAM_SC};
 /// Ring sizes (power of two); a row must complete within RING periods.
 const RING: usize = 512;
 /// Largest Λ of the multirate law handled.
-pub const MAX_LAMBDA: usize = 16;
+pub use crate::control::limits::MAX_LAMBDA;
 
 /// Everything derived from a config that does not change during a run:
 /// plant, discretisation, sliding gain, reference steady state.
