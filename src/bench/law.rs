@@ -152,7 +152,7 @@ pub fn law_specs(n: usize) -> Vec<(String, LawSpec, f64)> {
         },
         0.4,
     ));
-    let lambda = (2 * n).min(crate::control::estimator::MAX_LAMBDA);
+    let lambda = (2 * n).min(crate::control::limits::MAX_LAMBDA);
     v.push((
         format!("multirate (Λ={lambda}) / thesis-thiran"),
         LawSpec::Multirate {

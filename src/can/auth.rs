@@ -33,8 +33,9 @@
 //!
 //! Constant-time comparison: [`hmac::Mac::verify_truncated_left`].
 
-use super::frame::{CommandFrame, Message, WireError, WireFrame};
+use super::frame::{CommandFrame, Message, WireFrame};
 use super::ids::{FrameKind, IdMap, MAX_INPUTS, split_id};
+use super::wire_error::WireError;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::path::{Path, PathBuf};
@@ -148,6 +149,7 @@ impl Drop for Key {
     fn drop(&mut self) {
         for b in self.0.iter_mut() {
             // Volatile so the wipe is not optimised away.
+            // SAFETY: `b` is a unique reference to a live, aligned u8 of the key.
             unsafe { std::ptr::write_volatile(b, 0) };
         }
     }

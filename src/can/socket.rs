@@ -16,157 +16,32 @@
 //! drained while waiting for frames, so it never fills the receive buffer.
 
 use super::error::CanError;
+pub use super::event::{BusStats, ErrorReport, Received, RxEvent, TxInfo};
 use super::frame::WireFrame;
-use super::stamp::{
-    FrameKey, StampBookStats, StampClock, TsCaps, TxStamp, TxStampBook, TxStampKind, WriteOutcome,
+pub use super::kernel::{RawFrame, is_up, parse_raw_frame, probe_can_support};
+use super::kernel::{
+    SCM_TSTAMP_SCHED, SCM_TSTAMP_SND, frame_bytes, frame_key_of_bytes, recv_msg, sysfs_u32, ts_info,
 };
-use socketcan::{
-    CanAddr, CanAnyFrame, CanFdSocket, CanSocket, EmbeddedFrame, Frame, Socket, SocketOptions,
-};
+pub use super::socket_error::SocketError;
+use super::socket_error::map_io;
+use super::stamp::{StampClock, TsCaps, TxStamp, TxStampBook, TxStampKind, WriteOutcome};
+use nix::errno::Errno;
+use nix::poll::{PollFd, PollFlags, ppoll};
+use nix::sys::time::TimeSpec;
+use socketcan::{CanAddr, CanAnyFrame, CanFdSocket, CanSocket, Socket, SocketOptions};
 use std::io;
-use std::os::fd::{AsRawFd, RawFd};
+use std::os::fd::{AsFd, AsRawFd, BorrowedFd, RawFd};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
 
 /// CLOCK_REALTIME now, ns since the epoch (same domain as kernel RX stamps).
 pub fn now_realtime_ns() -> i64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec; CLOCK_REALTIME always exists.
-    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
-    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
-}
-
-/// Why a CAN socket operation failed. The first five variants mean "no usable
-/// CAN here" ([`is_no_can`](Self::is_no_can)); the CLI maps them to exit code 3.
-#[derive(Debug, thiserror::Error)]
-pub enum SocketError {
-    #[error(
-        "this kernel has no SocketCAN support (socket(AF_CAN) failed: {0}); \
-         run the command inside the VM runner, `scripts/vm-run <command>`, \
-         or on a kernel with CAN (modules can, can-raw, vcan)"
-    )]
-    NoKernelSupport(#[source] io::Error),
-    #[error(
-        "CAN interface `{ifname}` does not exist; create the virtual buses with \
-         `sudo scripts/vcan-up` (or run through `scripts/vm-run`)"
-    )]
-    NoInterface { ifname: String },
-    #[error("`{ifname}` is not a CAN interface (link type {link_type}, CAN is 280)")]
-    NotCan { ifname: String, link_type: u32 },
-    #[error("CAN interface `{ifname}` is down; bring it up with `sudo ip link set up {ifname}`")]
-    InterfaceDown { ifname: String },
-    #[error(
-        "CAN interface `{ifname}` has MTU {mtu} and cannot carry CAN FD frames; \
-         `sudo ip link set {ifname} mtu 72` (vcan) or configure the adapter for FD"
-    )]
-    NoFd { ifname: String, mtu: u32 },
-    #[error("permission denied on CAN interface `{ifname}`: {source}")]
-    Permission { ifname: String, source: io::Error },
-    #[error(
-        "transmit queue of `{ifname}` stayed full (ENOBUFS) for {attempts} attempts; frame dropped"
-    )]
-    TxQueueFull { ifname: String, attempts: u32 },
-    #[error("cannot send on `{ifname}`: {reason}")]
-    BadFrame {
-        ifname: String,
-        reason: &'static str,
-    },
-    #[error("{op} on CAN interface `{ifname}`: {source}")]
-    Io {
-        op: &'static str,
-        ifname: String,
-        source: io::Error,
-    },
-}
-
-impl SocketError {
-    /// The interface exists but is down (`ip link set … down`): a temporary state.
-    pub fn is_interface_down(&self) -> bool {
-        matches!(self, Self::InterfaceDown { .. })
-    }
-
-    /// CAN is not available at all here (kernel, interface, link state, FD).
-    pub fn is_no_can(&self) -> bool {
-        matches!(
-            self,
-            Self::NoKernelSupport(_)
-                | Self::NoInterface { .. }
-                | Self::NotCan { .. }
-                | Self::InterfaceDown { .. }
-                | Self::NoFd { .. }
-        )
-    }
-
-    /// For the CLI: "no CAN" errors become `CliError::NoCan` (exit 3),
-    /// permission errors `CliError::Permission` (exit 4), others stay as they are.
-    pub fn into_anyhow(self) -> anyhow::Error {
-        use crate::cli::CliError;
-        if self.is_no_can() {
-            anyhow::Error::new(CliError::NoCan(self.to_string()))
-        } else if matches!(self, Self::Permission { .. }) {
-            anyhow::Error::new(CliError::Permission(self.to_string()))
-        } else {
-            anyhow::Error::new(self)
-        }
-    }
-}
-
-fn map_io(op: &'static str, ifname: &str, e: io::Error) -> SocketError {
-    let ifname = ifname.to_string();
-    match e.raw_os_error() {
-        Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT) => SocketError::NoKernelSupport(e),
-        Some(libc::ENODEV) | Some(libc::ENXIO) => SocketError::NoInterface { ifname },
-        Some(libc::ENETDOWN) => SocketError::InterfaceDown { ifname },
-        Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission { ifname, source: e },
-        _ => SocketError::Io {
-            op,
-            ifname,
-            source: e,
-        },
-    }
-}
-
-/// Check that this kernel has SocketCAN (AF_CAN raw sockets).
-pub fn probe_can_support() -> Result<(), SocketError> {
-    // SAFETY: plain socket(2) call; the fd is closed right away.
-    let fd = unsafe {
-        libc::socket(
-            libc::AF_CAN,
-            libc::SOCK_RAW | libc::SOCK_CLOEXEC,
-            libc::CAN_RAW,
-        )
-    };
-    if fd < 0 {
-        let e = io::Error::last_os_error();
-        return Err(match e.raw_os_error() {
-            Some(libc::EPERM) | Some(libc::EACCES) => SocketError::Permission {
-                ifname: String::new(),
-                source: e,
-            },
-            _ => SocketError::NoKernelSupport(e),
-        });
-    }
-    // SAFETY: fd was just returned by socket(2).
-    unsafe { libc::close(fd) };
-    Ok(())
-}
-
-fn sysfs_u32(ifname: &str, attr: &str) -> Option<u32> {
-    let s = std::fs::read_to_string(format!("/sys/class/net/{ifname}/{attr}")).ok()?;
-    let s = s.trim();
-    match s.strip_prefix("0x") {
-        Some(h) => u32::from_str_radix(h, 16).ok(),
-        None => s.parse().ok(),
-    }
-}
-
-/// Whether interface `ifname` is administratively up (`None`: unknown/missing).
-pub fn is_up(ifname: &str) -> Option<bool> {
-    sysfs_u32(ifname, "flags").map(|f| f & libc::IFF_UP as u32 != 0)
+    use nix::time::{ClockId, clock_gettime};
+    // CLOCK_REALTIME always exists: clock_gettime(2) cannot fail for it
+    let ts = clock_gettime(ClockId::CLOCK_REALTIME)
+        .unwrap_or_else(|_| nix::sys::time::TimeSpec::new(0, 0));
+    ts.tv_sec() * 1_000_000_000 + ts.tv_nsec()
 }
 
 /// How to open a [`CanBus`].
@@ -212,101 +87,6 @@ impl Default for BusOptions {
             tx_stamps: false,
         }
     }
-}
-
-/// A received data frame with its kernel RX timestamp.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Received {
-    pub frame: WireFrame,
-    /// Kernel software RX timestamp, CLOCK_REALTIME ns (user-space time when
-    /// the kernel gave none: then `clock` is [`StampClock::User`]).
-    pub t_rx_ns: i64,
-    /// The clock of `t_rx_ns`: [`StampClock::Kernel`] or [`StampClock::User`].
-    pub clock: StampClock,
-    /// Hardware RX stamp, in the adapter's clock, when the adapter gives one.
-    pub hw_ns: Option<i64>,
-    /// Our own frame received back (`recv_own`, MSG_CONFIRM). On an adapter
-    /// with hardware stamps, its `hw_ns` is the frame's hardware TX time.
-    pub own: bool,
-}
-
-impl Received {
-    /// A frame with a kernel software stamp and nothing else (for tests and replays).
-    pub fn new(frame: WireFrame, t_rx_ns: i64) -> Self {
-        Received {
-            frame,
-            t_rx_ns,
-            clock: StampClock::Kernel,
-            hw_ns: None,
-            own: false,
-        }
-    }
-}
-
-/// A received CAN error frame: the raw class and data (for the candump log)
-/// and the decoded causes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ErrorReport {
-    /// Error class bits (CAN_ERR_* of linux/can/error.h).
-    pub class: u32,
-    pub data: [u8; 8],
-    pub t_rx_ns: i64,
-    pub error: CanError,
-}
-
-impl ErrorReport {
-    pub fn new(class: u32, data: [u8; 8], t_rx_ns: i64) -> Self {
-        ErrorReport {
-            class,
-            data,
-            t_rx_ns,
-            error: CanError::decode(class, &data),
-        }
-    }
-}
-
-/// What a read returned.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum RxEvent {
-    Frame(Received),
-    Error(ErrorReport),
-}
-
-/// Result of a successful send.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct TxInfo {
-    /// CLOCK_REALTIME ns taken just before the write(2) that succeeded.
-    pub t_tx_ns: i64,
-    /// ENOBUFS/EAGAIN retries this frame needed.
-    pub retries: u32,
-    /// The id its kernel TX stamps will carry ([`TxStamp::id`]); `None`
-    /// unless the socket has [`BusOptions::tx_stamps`].
-    pub stamp_id: Option<u32>,
-}
-
-/// Counters of one socket.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct BusStats {
-    pub rx_frames: u64,
-    pub rx_error_frames: u64,
-    /// Frames whose kernel timestamp was missing (user-space time used instead).
-    pub rx_no_timestamp: u64,
-    /// Frames that came with a hardware RX stamp.
-    pub rx_hw_stamps: u64,
-    /// Frames the kernel dropped for this socket because its receive queue was
-    /// full (SO_RXQ_OVFL / SO_MEMINFO: the count `candump -d` shows).
-    pub rx_kernel_drops: u64,
-    /// Reads that were not a CAN or CAN FD frame (skipped).
-    pub rx_malformed: u64,
-    pub tx_frames: u64,
-    /// Write attempts that hit a full queue (ENOBUFS/EAGAIN).
-    pub tx_enobufs: u64,
-    /// Frames given up after `tx_attempts`.
-    pub tx_dropped: u64,
-    /// TX stamps read from the error queue, and how they matched.
-    pub tx_stamps: StampBookStats,
-    /// TX stamps thrown away because nobody polled (buffer of 4096 full).
-    pub tx_stamps_lost: u64,
 }
 
 #[derive(Default)]
@@ -404,236 +184,6 @@ pub fn open(ifname: &str) -> Result<CanBus, SocketError> {
     CanBus::open(ifname, BusOptions::default())
 }
 
-/// ETHTOOL_GET_TS_INFO on `fd`'s interface: what `ethtool -T` prints.
-fn ts_info(fd: RawFd, ifname: &str) -> Option<TsCaps> {
-    #[repr(C)]
-    struct EthtoolTsInfo {
-        cmd: u32,
-        so_timestamping: u32,
-        phc_index: i32,
-        tx_types: u32,
-        tx_reserved: [u32; 3],
-        rx_filters: u32,
-        rx_reserved: [u32; 3],
-    }
-    #[repr(C)]
-    struct Ifreq {
-        name: [libc::c_char; libc::IFNAMSIZ],
-        data: *mut libc::c_void,
-        _pad: [u8; 16],
-    }
-    const ETHTOOL_GET_TS_INFO: u32 = 0x41;
-    let mut info = EthtoolTsInfo {
-        cmd: ETHTOOL_GET_TS_INFO,
-        so_timestamping: 0,
-        phc_index: -1,
-        tx_types: 0,
-        tx_reserved: [0; 3],
-        rx_filters: 0,
-        rx_reserved: [0; 3],
-    };
-    let mut req = Ifreq {
-        name: [0; libc::IFNAMSIZ],
-        data: (&mut info as *mut EthtoolTsInfo).cast(),
-        _pad: [0; 16],
-    };
-    for (d, s) in req
-        .name
-        .iter_mut()
-        .zip(ifname.bytes().take(libc::IFNAMSIZ - 1))
-    {
-        *d = s as libc::c_char;
-    }
-    // SAFETY: SIOCETHTOOL reads the ifreq and writes `info` (both live, sized as the kernel expects).
-    let r = unsafe { libc::ioctl(fd, libc::SIOCETHTOOL as _, &mut req) };
-    (r == 0).then_some(TsCaps {
-        so_timestamping: info.so_timestamping,
-        phc_index: info.phc_index,
-    })
-}
-
-/// What the kernel put in one CAN_RAW read (pure: host-tested).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum RawFrame {
-    Data(WireFrame),
-    /// An error frame: class bits (without CAN_ERR_FLAG), data, bytes the frame carried.
-    Error {
-        class: u32,
-        data: [u8; 8],
-        len: u8,
-    },
-}
-
-/// Parse the bytes of a `struct can_frame` (16 bytes) or `struct canfd_frame`
-/// (72 bytes) as the kernel writes them (native endian); `None` for any other size.
-pub fn parse_raw_frame(b: &[u8]) -> Option<RawFrame> {
-    let fd = match b.len() {
-        16 => false,
-        72 => true,
-        _ => return None,
-    };
-    let word = u32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
-    let max = if fd { 64 } else { 8 };
-    let len = b[4].min(max);
-    let payload = &b[8..8 + usize::from(len)];
-    if word & libc::CAN_ERR_FLAG != 0 {
-        let mut data = [0u8; 8];
-        let n = usize::from(len.min(8));
-        data[..n].copy_from_slice(&payload[..n]);
-        return Some(RawFrame::Error {
-            class: word & libc::CAN_ERR_MASK,
-            data,
-            len,
-        });
-    }
-    let id = if word & libc::CAN_EFF_FLAG != 0 {
-        socketcan::Id::Extended(socketcan::ExtendedId::new(word & libc::CAN_EFF_MASK)?)
-    } else {
-        socketcan::Id::Standard(socketcan::StandardId::new(
-            (word & libc::CAN_SFF_MASK) as u16,
-        )?)
-    };
-    if !fd && word & libc::CAN_RTR_FLAG != 0 {
-        let mut w = WireFrame::new(id, false, &[]);
-        w.rtr = true;
-        w.len = len;
-        return Some(RawFrame::Data(w));
-    }
-    let mut w = WireFrame::new(id, fd, payload);
-    if fd {
-        w.fd_flags = b[5];
-    }
-    Some(RawFrame::Data(w))
-}
-
-/// The frame key (ID word + payload) of raw frame bytes, as [`FrameKey::of`] builds it.
-fn frame_key_of_bytes(b: &[u8]) -> Option<FrameKey> {
-    if b.len() != 16 && b.len() != 72 {
-        return None;
-    }
-    let word = u32::from_ne_bytes([b[0], b[1], b[2], b[3]]);
-    if b.len() == 16 && word & libc::CAN_RTR_FLAG != 0 {
-        return Some(FrameKey::new(word, &[]));
-    }
-    let max = if b.len() == 72 { 64 } else { 8 };
-    let len = usize::from(b[4].min(max));
-    Some(FrameKey::new(word, &b[8..8 + len]))
-}
-
-/// Kernel bytes and key of a socketcan frame.
-fn frame_bytes(f: &CanAnyFrame) -> ([u8; 72], usize, FrameKey) {
-    let mut b = [0u8; 72];
-    let (word, data, len, flags, fd): (u32, &[u8], usize, u8, bool) = match f {
-        CanAnyFrame::Normal(x) => (x.id_word(), x.data(), x.data().len(), 0, false),
-        CanAnyFrame::Remote(x) => (x.id_word(), &[], x.dlc(), 0, false),
-        CanAnyFrame::Error(x) => (x.id_word(), x.data(), x.data().len(), 0, false),
-        CanAnyFrame::Fd(x) => (
-            x.id_word(),
-            x.data(),
-            x.data().len(),
-            x.flags().bits(),
-            true,
-        ),
-    };
-    b[..4].copy_from_slice(&word.to_ne_bytes());
-    b[4] = len as u8;
-    b[5] = flags;
-    b[8..8 + data.len()].copy_from_slice(data);
-    let n = if fd { 72 } else { 16 };
-    let key = FrameKey::new(word, data);
-    (b, n, key)
-}
-
-#[repr(C, align(8))]
-struct CmsgBuf([u8; 256]);
-
-/// One message read from the socket or its error queue.
-struct RawMsg {
-    bytes: [u8; 72],
-    n: usize,
-    flags: libc::c_int,
-    sw_ns: Option<i64>,
-    hw_ns: Option<i64>,
-    drops: Option<u32>,
-    /// (ee_info = SCM_TSTAMP_*, ee_data = OPT_ID key) of a timestamping error-queue message.
-    tstamp: Option<(u32, u32)>,
-}
-
-fn timespec_ns(t: &libc::timespec) -> Option<i64> {
-    let ns = t.tv_sec * 1_000_000_000 + t.tv_nsec;
-    (ns != 0).then_some(ns)
-}
-
-/// SOL_CAN_RAW (SOL_CAN_BASE + CAN_RAW) and SCM_CAN_RAW_ERRQUEUE of linux/can/raw.h.
-const SOL_CAN_RAW: libc::c_int = 101;
-const SCM_CAN_RAW_ERRQUEUE: libc::c_int = 1;
-const SCM_TSTAMP_SND: u32 = 0;
-const SCM_TSTAMP_SCHED: u32 = 1;
-
-fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMsg>> {
-    let mut m = RawMsg {
-        bytes: [0; 72],
-        n: 0,
-        flags: 0,
-        sw_ns: None,
-        hw_ns: None,
-        drops: None,
-        tstamp: None,
-    };
-    let mut cbuf = CmsgBuf([0; 256]);
-    let mut iov = libc::iovec {
-        iov_base: m.bytes.as_mut_ptr().cast(),
-        iov_len: m.bytes.len(),
-    };
-    // SAFETY: zeroed msghdr is valid; every pointer set below outlives the call.
-    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
-    msg.msg_iov = &mut iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = cbuf.0.as_mut_ptr().cast();
-    msg.msg_controllen = cbuf.0.len() as _;
-    // SAFETY: fd is a socket; msg points to live buffers of the given sizes.
-    let n = unsafe { libc::recvmsg(fd, &mut msg, flags | libc::MSG_DONTWAIT) };
-    if n < 0 {
-        let e = io::Error::last_os_error();
-        if e.kind() == io::ErrorKind::WouldBlock {
-            return Ok(None);
-        }
-        return Err(e);
-    }
-    m.n = n as usize;
-    m.flags = msg.msg_flags;
-    // SAFETY: the CMSG_* macros walk the control buffer the kernel filled,
-    // bounded by msg_controllen; each payload is read unaligned at its size.
-    unsafe {
-        let mut c = libc::CMSG_FIRSTHDR(&msg);
-        while !c.is_null() {
-            let (lvl, ty) = ((*c).cmsg_level, (*c).cmsg_type);
-            let data = libc::CMSG_DATA(c);
-            let len = (*c).cmsg_len as usize;
-            let have = len.saturating_sub(libc::CMSG_LEN(0) as usize);
-            if lvl == libc::SOL_SOCKET && ty == libc::SCM_TIMESTAMPING && have >= 48 {
-                let ts: [libc::timespec; 3] = std::ptr::read_unaligned(data.cast());
-                m.sw_ns = timespec_ns(&ts[0]);
-                m.hw_ns = timespec_ns(&ts[2]);
-            } else if lvl == libc::SOL_SOCKET && ty == libc::SCM_TIMESTAMPNS && have >= 16 {
-                let ts: libc::timespec = std::ptr::read_unaligned(data.cast());
-                m.sw_ns = m.sw_ns.or(timespec_ns(&ts));
-            } else if lvl == libc::SOL_SOCKET && ty == libc::SO_RXQ_OVFL && have >= 4 {
-                m.drops = Some(std::ptr::read_unaligned(data.cast::<u32>()));
-            } else if lvl == SOL_CAN_RAW && ty == SCM_CAN_RAW_ERRQUEUE && have >= 16 {
-                let ee: libc::sock_extended_err = std::ptr::read_unaligned(data.cast());
-                if ee.ee_errno == libc::ENOMSG as u32
-                    && ee.ee_origin == libc::SO_EE_ORIGIN_TIMESTAMPING
-                {
-                    m.tstamp = Some((ee.ee_info, ee.ee_data));
-                }
-            }
-            c = libc::CMSG_NXTHDR(&msg, c);
-        }
-    }
-    Ok(Some(m))
-}
-
 impl CanBus {
     pub fn open(ifname: &str, opts: BusOptions) -> Result<Self, SocketError> {
         probe_can_support()?;
@@ -728,7 +278,9 @@ impl CanBus {
     pub fn kernel_drops(&self) -> Option<u64> {
         let mut v = [0u32; 9];
         let mut len = std::mem::size_of_val(&v) as libc::socklen_t;
-        // SAFETY: getsockopt writes at most `len` bytes into `v`.
+        // nix has no SO_MEMINFO option type.
+        // SAFETY: getsockopt writes at most `len` bytes (the size of `v`) into
+        // `v`, a live local array, and updates `len`, a live local.
         let r = unsafe {
             libc::getsockopt(
                 self.as_raw_fd(),
@@ -827,31 +379,25 @@ impl CanBus {
         let deadline = timeout.map(|d| Instant::now() + d);
         loop {
             let left = deadline.map(|d| d.saturating_duration_since(Instant::now()));
-            let mut pfd = libc::pollfd {
-                fd: self.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            let ts = left.map(|d| libc::timespec {
-                tv_sec: d.as_secs().min(i64::MAX as u64) as libc::time_t,
-                tv_nsec: libc::c_long::from(d.subsec_nanos() as i32),
+            let mut pfd = [PollFd::new(self.as_fd(), PollFlags::POLLIN)];
+            let ts = left.map(|d| {
+                TimeSpec::new(
+                    d.as_secs().min(i64::MAX as u64) as libc::time_t,
+                    libc::c_long::from(d.subsec_nanos() as i32),
+                )
             });
-            let tsp = ts
-                .as_ref()
-                .map_or(std::ptr::null(), |t| t as *const libc::timespec);
-            // SAFETY: one valid pollfd; tsp is null or points to a live timespec.
-            let n = unsafe { libc::ppoll(&mut pfd, 1, tsp, std::ptr::null()) };
-            if n < 0 {
-                let e = io::Error::last_os_error();
-                if e.raw_os_error() == Some(libc::EINTR) {
-                    return Ok(false);
-                }
-                return Err(map_io("polling", &self.ifname, e));
-            }
+            let n = match ppoll(&mut pfd, ts, None) {
+                Ok(n) => n,
+                Err(Errno::EINTR) => return Ok(false),
+                Err(e) => return Err(map_io("polling", &self.ifname, e.into())),
+            };
             if n == 0 {
                 return Ok(false);
             }
-            if pfd.revents & libc::POLLIN != 0 {
+            if pfd[0]
+                .revents()
+                .is_some_and(|r| r.contains(PollFlags::POLLIN))
+            {
                 return Ok(true);
             }
             // POLLERR: TX stamps in the error queue, or a socket error (ENETDOWN)
@@ -960,15 +506,14 @@ impl CanBus {
         // with TX stamps the key count must follow the kernel's: one writer at a time
         let mut book = self.opts.tx_stamps.then(|| self.tx_state());
         let t_tx_ns = now_realtime_ns();
-        // SAFETY: writes n initialised bytes from a live buffer to our socket.
-        let r = unsafe { libc::write(self.as_raw_fd(), bytes.as_ptr().cast(), n) };
-        let err = (r != n as isize).then(|| {
-            if r < 0 {
-                io::Error::last_os_error()
-            } else {
-                io::Error::new(io::ErrorKind::WriteZero, "short write of a CAN frame")
-            }
-        });
+        let err = match nix::unistd::write(self.as_fd(), &bytes[..n]) {
+            Ok(w) if w == n => None,
+            Ok(_) => Some(io::Error::new(
+                io::ErrorKind::WriteZero,
+                "short write of a CAN frame",
+            )),
+            Err(errno) => Some(io::Error::from(errno)),
+        };
         let full = err.as_ref().is_some_and(|e| {
             e.raw_os_error() == Some(libc::ENOBUFS) || e.kind() == io::ErrorKind::WouldBlock
         });
@@ -1045,6 +590,15 @@ impl CanBus {
             ifname: self.ifname.clone(),
             attempts,
         })
+    }
+}
+
+impl AsFd for CanBus {
+    fn as_fd(&self) -> BorrowedFd<'_> {
+        match &self.sock {
+            Sock::Classic(s) => s.as_fd(),
+            Sock::Fd(s) => s.as_fd(),
+        }
     }
 }
 

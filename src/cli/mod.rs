@@ -95,7 +95,10 @@ fn daemon_exit_code(e: &crate::daemon::error::DaemonError) -> u8 {
     }
 }
 
-fn exit_code_of(err: &anyhow::Error) -> u8 {
+/// The exit code for an error: the first [`CliError`],
+/// [`DaemonError`](crate::daemon::error::DaemonError) or no-CAN/permission
+/// [`SocketError`](crate::can::SocketError) in its chain, else [`exit::FAILURE`].
+pub fn exit_code_of(err: &anyhow::Error) -> u8 {
     for cause in err.chain() {
         if let Some(e) = cause.downcast_ref::<CliError>() {
             return match e {
@@ -106,6 +109,14 @@ fn exit_code_of(err: &anyhow::Error) -> u8 {
         }
         if let Some(e) = cause.downcast_ref::<crate::daemon::error::DaemonError>() {
             return daemon_exit_code(e);
+        }
+        if let Some(e) = cause.downcast_ref::<crate::can::SocketError>() {
+            if e.is_no_can() {
+                return exit::NO_CAN;
+            }
+            if e.is_permission() {
+                return exit::PERMISSION;
+            }
         }
     }
     exit::FAILURE
@@ -166,7 +177,7 @@ mod tests {
         assert_eq!(code(missing.into()), super::exit::NO_CAN);
         let denied = SocketError::Permission {
             ifname: "vcan0".into(),
-            source: std::io::Error::from_raw_os_error(libc::EACCES),
+            error: std::io::Error::from_raw_os_error(libc::EACCES),
         };
         assert_eq!(code(denied.into()), super::exit::PERMISSION);
         let rt = crate::rt::RtError::InvalidPriority {

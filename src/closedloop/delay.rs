@@ -1,9 +1,9 @@
 //! The check of a measured delay (closed-loop floor), one rule for the
 //! controller's τsc and the plant's τca: a delay that is not finite or not
-//! below [`MAX_DELAY_PERIODS`]·h (what the laws accept) is not used, a
+//! below [`MAX_DELAY_PERIODS`](crate::control::limits::MAX_DELAY_PERIODS)·h (what the laws accept) is not used, a
 //! negative one (clock offset, stamp truncation) counts as 0.
 
-use crate::control::law::MAX_DELAY_PERIODS;
+use crate::control::limits::max_delay;
 
 /// What a raw delay measurement is worth.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,7 +18,7 @@ pub enum MeasuredDelay {
 
 /// Classify the measured delay `raw` (seconds) for period `h`.
 pub fn check_measured_delay(raw: f64, h: f64) -> MeasuredDelay {
-    if !raw.is_finite() || raw >= MAX_DELAY_PERIODS * h {
+    if !raw.is_finite() || raw >= max_delay(h) {
         MeasuredDelay::Implausible
     } else if raw < 0.0 {
         MeasuredDelay::Negative

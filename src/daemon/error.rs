@@ -65,7 +65,7 @@ mod tests {
         assert!(e.to_string().contains("`vcan9` does not exist"), "{e}");
         let e = DaemonError::from(SocketError::Permission {
             ifname: "vcan0".into(),
-            source: std::io::Error::from_raw_os_error(libc::EPERM),
+            error: std::io::Error::from_raw_os_error(libc::EPERM),
         });
         assert!(matches!(e, DaemonError::SocketPermission(_)), "{e:?}");
         let e = DaemonError::from(SocketError::TxQueueFull {

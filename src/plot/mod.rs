@@ -26,14 +26,16 @@ use thiserror::Error;
 mod clip;
 mod dist;
 mod heatmap;
+mod panel;
 mod panel_draw;
 mod timeseries;
 
 pub use dist::{HistSeries, Histogram, Scatter};
 pub use heatmap::{Heatmap, NO_DATA_FILL, viridis};
+pub use panel::{Band, Legend, Markers, Panel, Series, Style};
 /// Colour type of series, bands and markers (re-exported from plotters).
 pub use plotters::style::RGBColor;
-pub use timeseries::{Band, Legend, Markers, Panel, Series, Style, TimeSeriesFigure};
+pub use timeseries::TimeSeriesFigure;
 
 /// Default figure size in pixels (width, height).
 pub const DEFAULT_SIZE: (u32, u32) = (1200, 900);

@@ -4,7 +4,7 @@
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::timeseries::{Legend, Panel, Style};
+use super::panel::{Legend, Panel, Style};
 use super::{FONT, PlotError, draw_err, fmt_tick};
 
 #[allow(clippy::too_many_arguments)]

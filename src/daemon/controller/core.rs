@@ -34,7 +34,7 @@ impl ControllerCore {
         let tau_ca = ca
             .delay
             .mean()
-            .filter(|m| m.is_finite() && *m >= 0.0 && *m < 16.0 * h)
+            .filter(|m| m.is_finite() && *m >= 0.0 && *m < crate::control::limits::max_delay(h))
             .unwrap_or(0.0);
         let ctl = &cfg.controller;
         let w = ctl.seq_window;
@@ -254,7 +254,9 @@ impl ControllerCore {
                 self.report_sc_valid |= 1 << i;
                 self.report_latest = Some(d);
             }
-            FrameKind::Command(_) if d < 16.0 * self.h => self.tau_ca = d,
+            FrameKind::Command(_) if d < crate::control::limits::max_delay(self.h) => {
+                self.tau_ca = d
+            }
             _ => {}
         }
     }

@@ -62,7 +62,7 @@ pub use result::{RunStats, SimResult, simulate};
 /// Ring sizes (power of two); a row must complete within RING periods.
 const RING: usize = 512;
 /// Largest Λ of the multirate law handled.
-pub const MAX_LAMBDA: usize = 16;
+pub use crate::control::limits::MAX_LAMBDA;
 
 /// One closed loop, ready to run.
 pub struct Simulation {

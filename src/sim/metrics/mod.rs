@@ -40,10 +40,12 @@ use thiserror::Error;
 
 mod options;
 mod run;
+mod signals;
 mod verdict;
 
 pub use options::{BandScale, MetricsOptions, SteadyState};
-pub use run::{FineSignals, InterSample, Metrics, Signals, StepSettling, Verdict};
+pub use run::{InterSample, Metrics, StepSettling, Verdict};
+pub use signals::{FineSignals, Signals};
 
 /// Why a metric could not be computed.
 #[derive(Debug, Clone, PartialEq, Error)]

@@ -1,6 +1,6 @@
 //! The stability verdict: the rule's text and the clause checks (b)–(d).
 
-use super::run::{Signals, maxabs, tail_windows};
+use super::signals::{Signals, maxabs, tail_windows};
 use super::*;
 
 /// The stability rule's text with its numbers.
