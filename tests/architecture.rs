@@ -490,3 +490,15 @@ fn the_import_reader_sees_what_it_should() {
         "write `crate::a::…` imports one path each: {grouped:?}"
     );
 }
+
+#[test]
+fn docs_architecture_md_names_the_same_floors() {
+    let doc = include_str!("../docs/architecture.md");
+    let missing: Vec<String> = FLOORS
+        .iter()
+        .enumerate()
+        .flat_map(|(f, mods)| mods.iter().map(move |m| format!("| {f} | `{m}` |")))
+        .filter(|row| !doc.contains(row.as_str()))
+        .collect();
+    assert!(missing.is_empty(), "docs/architecture.md lacks the rows {missing:?}");
+}
