@@ -500,5 +500,8 @@ fn docs_architecture_md_names_the_same_floors() {
         .flat_map(|(f, mods)| mods.iter().map(move |m| format!("| {f} | `{m}` |")))
         .filter(|row| !doc.contains(row.as_str()))
         .collect();
-    assert!(missing.is_empty(), "docs/architecture.md lacks the rows {missing:?}");
+    assert!(
+        missing.is_empty(),
+        "docs/architecture.md lacks the rows {missing:?}"
+    );
 }

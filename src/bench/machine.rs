@@ -61,8 +61,7 @@ impl Machine {
                 "CPU reports the hypervisor flag: this host is itself a virtual machine".to_string()
             });
         }
-        // SAFETY: getuid has no failure mode.
-        if unsafe { libc::getuid() } == 0 {
+        if nix::unistd::getuid().is_root() {
             notes.push("running as root".into());
         }
         if let Ok(v) = std::env::var("DSMC_VCAN_ECHO") {

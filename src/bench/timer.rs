@@ -51,8 +51,8 @@ fn run_timer(h: Duration, total: Duration, rt: bool) -> Result<(Vec<f64>, u64, S
             missed += tick.missed_periods;
         }
         if rt {
-            // SAFETY: plain syscall; undo mlockall so later sections run as without --rt.
-            unsafe { libc::munlockall() };
+            // undo mlockall so later sections run as without --rt
+            let _ = nix::sys::mman::munlockall();
         }
         Ok((late, missed, rt_state))
     })

@@ -20,7 +20,7 @@ use crate::can::{
 use crate::rt::{AbsTimer, MonoTime};
 use std::collections::{HashMap, VecDeque};
 use std::io;
-use std::os::fd::{AsFd, AsRawFd};
+use std::os::fd::AsFd;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -114,9 +114,7 @@ impl Bus for SocketBus {
     fn wait_or_alarm(&self, alarm: &mut AbsTimer, cap: Duration) -> io::Result<Option<u64>> {
         use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
         let ms = u16::try_from(cap.as_millis()).unwrap_or(u16::MAX);
-        // SAFETY: the socket's fd stays open while `self` is borrowed, which
-        // outlives `fds` (CanBus gives only `AsRawFd`).
-        let sock = unsafe { std::os::fd::BorrowedFd::borrow_raw(self.0.as_raw_fd()) };
+        let sock = self.0.as_fd();
         let mut fds = [
             PollFd::new(sock, PollFlags::POLLIN),
             PollFd::new(alarm.as_fd(), PollFlags::POLLIN),

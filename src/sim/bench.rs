@@ -50,19 +50,9 @@ pub struct Throughput {
     pub periods_per_cpu_second: f64,
 }
 
-/// CPU time of the calling thread (s); NaN if the clock is unavailable.
+/// CPU time of the calling thread (s).
 fn thread_cpu_seconds() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc == 0 {
-        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-    } else {
-        f64::NAN
-    }
+    crate::rt::thread_cpu_ns() as f64 * 1e-9
 }
 
 /// Simulate `periods` periods of [`BENCH_CONFIG`] on the calling thread and

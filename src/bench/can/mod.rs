@@ -99,21 +99,12 @@ fn rx_socket(ifname: &str) -> Result<CanBus, String> {
     )
     .map_err(|e| e.to_string())?;
     // big receive buffer: the measurement must not be where frames are lost
-    let sz: libc::c_int = 8 << 20;
-    // SAFETY: valid fd and pointer to an int of the size passed.
-    unsafe {
-        use std::os::fd::AsRawFd;
-        let p = &sz as *const libc::c_int as *const libc::c_void;
-        let n = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
-        if libc::setsockopt(
-            bus.as_raw_fd(),
-            libc::SOL_SOCKET,
-            libc::SO_RCVBUFFORCE,
-            p,
-            n,
-        ) != 0
-        {
-            libc::setsockopt(bus.as_raw_fd(), libc::SOL_SOCKET, libc::SO_RCVBUF, p, n);
+    // (SO_RCVBUFFORCE needs CAP_NET_ADMIN; else the limit of SO_RCVBUF)
+    {
+        use nix::sys::socket::{setsockopt, sockopt};
+        let sz: usize = 8 << 20;
+        if setsockopt(&bus, sockopt::RcvBufForce, &sz).is_err() {
+            let _ = setsockopt(&bus, sockopt::RcvBuf, &sz);
         }
     }
     Ok(bus)
@@ -233,12 +224,20 @@ fn trial(count: usize, gap: Duration, burst: usize, settle: Duration) -> Result<
 }
 
 /// `dsmc gateway` as a child process, if this build has it.
+/// SIGTERM to a child we spawned (it may have exited already).
+fn terminate(child: &Child) {
+    use nix::sys::signal::{Signal, kill};
+    let _ = kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        Signal::SIGTERM,
+    );
+}
+
 struct Gateway(Child);
 impl Gateway {
     /// Stop it and return its final a->b counter line (rx, fwd, drops, late, ...).
     fn finish(mut self) -> String {
-        // SAFETY: plain kill(2) of our own child.
-        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        terminate(&self.0);
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(3) {
             if let Ok(Some(_)) = self.0.try_wait() {
@@ -265,8 +264,7 @@ impl Drop for Gateway {
         if let Ok(Some(_)) = self.0.try_wait() {
             return;
         }
-        // SAFETY: plain kill(2) of our own child.
-        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        terminate(&self.0);
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(3) {
             if let Ok(Some(_)) = self.0.try_wait() {
