@@ -190,7 +190,7 @@ pub struct Step {
 pub struct CtlStats {
     /// Sensor packets of the right shape classified; each ends in exactly one
     /// of `packets_used`, `_duplicate`, `_out_of_order`, `_stale` (which
-    /// includes `_future`), `_unconfirmed`, `_late`, `_implausible`.
+    /// includes `_future`), `_unconfirmed`, `_late`, `_implausible`, `_bus_off`.
     pub packets: u64,
     /// Packets that went into a sample.
     pub packets_used: u64,
@@ -229,6 +229,14 @@ pub struct CtlStats {
     pub failsafe_implausible: u64,
     /// Commands clipped to ±`limits.u_max` before sending.
     pub commands_clipped: u64,
+    /// Fail-safe entries because the bus went off (also in `failsafe_entries`
+    /// when the controller was not fail-safe already).
+    pub failsafe_bus_off: u64,
+    /// Packets received while the bus is off or not yet confirmed after a
+    /// restart: never acted on.
+    pub packets_bus_off: u64,
+    /// Commands computed while the bus was off: never queued, never sent.
+    pub commands_withheld: u64,
 }
 
 /// The controller's per-period logic.
@@ -263,6 +271,9 @@ pub struct ControllerCore {
     /// Fail-safe: (seq, stamp ns) of the newest fresh sample and how many
     /// consecutive in-order samples end with it.
     recover: Option<(u8, i64, u32)>,
+    /// The bus is off or not yet confirmed after a restart
+    /// ([`crate::can::health::BusHealth::fail_safe`]): fail-safe, packets ignored.
+    bus_hold: bool,
     /// Largest accepted lead of a stamp over its RX time.
     future_tol_ns: i64,
     /// Core warnings [future stamp, held in fail-safe, implausible], rate

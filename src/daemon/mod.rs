@@ -8,6 +8,7 @@
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 //! * [`link`]: an interface going down and up, logged and reported ([`link::LinkWatch`]).
 //! * [`heartbeat`]: the STATUS frame every node sends.
+//! * [`health`]: error frames into the bus state (error-passive, bus-off, restart), logged.
 //! * [`reject`]: rejected frames counted by kind.
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
 //!   sample index ↔ time, limits, physics envelope), pure.
@@ -18,6 +19,7 @@ pub mod common;
 pub mod controller;
 pub mod error;
 pub mod gateway;
+pub mod health;
 pub mod heartbeat;
 pub mod link;
 pub mod plant;

@@ -125,6 +125,14 @@ pub struct PlantStats {
     pub syncs: u64,
     pub syncs_repeated: u64,
     pub syncs_implausible: u64,
+    /// Safe entries because the bus went off (also in `safe_entries` when the
+    /// actuator was not safe already).
+    pub safe_bus_off: u64,
+    /// Commands received while the bus is off or not yet confirmed after a
+    /// restart: never applied.
+    pub commands_bus_off: u64,
+    /// Samples not sent because the bus was off.
+    pub samples_withheld: u64,
 }
 
 /// Result of handing a command to [`PlantCore::on_command`].
@@ -176,6 +184,9 @@ pub struct PlantCore {
     run: ErrorRun,
     /// Safe: consecutive in-order commands towards resuming.
     confirm: InOrderRun,
+    /// The bus is off or not yet confirmed after a restart
+    /// ([`crate::can::health::BusHealth::fail_safe`]): safe input, commands ignored.
+    bus_hold: bool,
     /// The newest sample taken (commands must refer to it or a few before).
     newest_sample: Option<u64>,
     /// SYNC mode: the period count from SYNC counters and RX times.
@@ -232,6 +243,7 @@ impl PlantCore {
             max_sample_lag: pd.sample_lag(),
             run: ErrorRun::new(pd.implausible_failsafe),
             confirm: InOrderRun::default(),
+            bus_hold: false,
             newest_sample: None,
             sync: SyncClock::new(pd.max_delta(), h_ns),
             stats: PlantStats::default(),
@@ -405,6 +417,10 @@ impl PlantCore {
         t: f64,
         stamp_delay: f64,
     ) -> anyhow::Result<CommandOutcome> {
+        if self.bus_hold {
+            self.stats.commands_bus_off += 1;
+            return Ok(CommandOutcome::Held);
+        }
         let safe = self.mode == ActuatorMode::Safe;
         if !safe {
             match self.cmd_seq.classify(cmd.seq) {
@@ -500,6 +516,38 @@ impl PlantCore {
         self.confirm.reset();
         self.mode = ActuatorMode::Safe;
         self.stats.safe_entries += 1;
+    }
+
+    /// The bus went off at plant time `t`: the safe input from then on (if
+    /// not safe already), and every command is ignored until [`bus_back`](Self::bus_back).
+    pub fn bus_off(&mut self, t: f64) -> anyhow::Result<()> {
+        if self.bus_hold {
+            return Ok(());
+        }
+        self.bus_hold = true;
+        self.stats.safe_bus_off += 1;
+        if self.mode != ActuatorMode::Safe {
+            self.advance_to(t.max(self.t))?;
+            self.enter_safe();
+        }
+        Ok(())
+    }
+
+    /// The bus is trusted again (restart confirmed): two consecutive in-order
+    /// commands resume, as after any safe state.
+    pub fn bus_back(&mut self) {
+        self.bus_hold = false;
+        self.confirm.reset();
+    }
+
+    /// Whether the bus holds the actuator in its safe state.
+    pub fn bus_held(&self) -> bool {
+        self.bus_hold
+    }
+
+    /// A sample not sent because the bus is off.
+    pub fn count_sample_withheld(&mut self) {
+        self.stats.samples_withheld += 1;
     }
 
     /// Hold / safe transitions at time `t` (call at least once a period).

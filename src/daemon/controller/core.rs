@@ -78,6 +78,7 @@ impl ControllerCore {
             missing: 0,
             mode: CtlMode::Init,
             recover: None,
+            bus_hold: false,
             future_tol_ns,
             warn: std::array::from_fn(|_| RateLimit::new(Duration::from_secs(1))),
             limits,
@@ -122,6 +123,36 @@ impl ControllerCore {
     /// `[limits]` of commands and states.
     pub fn limits(&self) -> &Bounds {
         &self.limits
+    }
+
+    /// The bus went off: fail-safe (if not already), and every packet is
+    /// ignored until [`bus_back`](Self::bus_back).
+    pub fn bus_off(&mut self) {
+        if self.bus_hold {
+            return;
+        }
+        self.bus_hold = true;
+        self.stats.failsafe_bus_off += 1;
+        if self.mode != CtlMode::FailSafe {
+            self.enter_failsafe();
+        }
+    }
+
+    /// The bus is trusted again (restart confirmed): packets count again and
+    /// the fail-safe ends after [`RECOVER_SAMPLES`] consecutive in-order samples.
+    pub fn bus_back(&mut self) {
+        self.bus_hold = false;
+        self.recover = None;
+    }
+
+    /// Whether the bus holds the controller in fail-safe.
+    pub fn bus_held(&self) -> bool {
+        self.bus_hold
+    }
+
+    /// A command the shell did not send because the bus is off.
+    pub fn count_withheld(&mut self) {
+        self.stats.commands_withheld += 1;
     }
 
     /// One command went out (the shell counts what it sends).

@@ -59,6 +59,10 @@ impl ControllerCore {
         rejects: &mut RejectCounts,
     ) -> Option<u64> {
         self.stats.packets += 1;
+        if self.bus_hold {
+            self.stats.packets_bus_off += 1;
+            return None;
+        }
         let stamp_ns = can::unwrap_stamp_ns(t_us, rx_ns);
         if stamp_ns - rx_ns > self.future_tol_ns {
             // Stamped after its reception: not a sample of our clock, e.g. an old

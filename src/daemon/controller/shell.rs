@@ -1,6 +1,7 @@
 //! The controller's I/O shell: socket, timer, CSV log, STATUS frames.
 
 use super::*;
+use crate::daemon::health::HealthWatch;
 use crate::daemon::heartbeat::Heartbeat;
 use crate::daemon::link::LinkWatch;
 
@@ -124,7 +125,6 @@ type Csv = StepLog<LineWriter<std::fs::File>>;
 pub struct Controller<'a, B: Bus> {
     bus: &'a B,
     map: IdMap,
-    iface: String,
     ctl: crate::config::daemon::Controller,
     core: ControllerCore,
     log: BusLog,
@@ -140,6 +140,8 @@ pub struct Controller<'a, B: Bus> {
     summary: RateLimit,
     hb: Heartbeat,
     link: LinkWatch,
+    /// Error frames → bus state: bus-off holds the core in fail-safe.
+    health: HealthWatch,
     cmd_seq: u8,
     /// Frames received, and those other than sensor packets used (reports,
     /// SYNC, other nodes' STATUS): with the packet and reject counters they
@@ -240,7 +242,6 @@ impl<'a, B: Bus> Controller<'a, B> {
         Ok(Controller {
             bus,
             map,
-            iface,
             ctl: ctl.clone(),
             log,
             auth,
@@ -252,6 +253,7 @@ impl<'a, B: Bus> Controller<'a, B> {
             summary,
             hb: Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat),
             link: LinkWatch::new("controller"),
+            health: HealthWatch::new("controller", &cfg.can.interface),
             cmd_seq: 0,
             frames_rx: 0,
             frames_other: 0,
@@ -338,20 +340,20 @@ impl<'a, B: Bus> Controller<'a, B> {
         self.log.rx(&ev);
         let rx = match ev {
             RxEvent::Frame(rx) => rx,
-            RxEvent::Error(_) => {
+            RxEvent::Error(e) => {
                 self.rejects.error_frames += 1;
-                if let Some(s) = self.warn.ready(Instant::now()) {
-                    tracing::warn!(
-                        "controller: CAN error frame on {}; {s} suppressed",
-                        self.iface
-                    );
-                }
+                let ch = self.health.on_error(&e);
+                self.on_health(ch);
                 return Ok(());
             }
         };
         self.flush_deadlines(rx.t_rx_ns)?;
         match Message::decode_frame(&rx.frame, &self.map) {
             Ok(msg) => {
+                if matches!(msg, Message::Sensor(_) | Message::SensorFd(_)) {
+                    let ch = self.health.on_good(rx.t_rx_ns);
+                    self.on_health(ch);
+                }
                 if matches!(msg, Message::DelayReport(_))
                     || matches!(msg, Message::Sync(_) if !self.ctl.sync_producer)
                     || matches!(msg, Message::Status(s) if s.node != NodeKind::Controller)
@@ -376,11 +378,30 @@ impl<'a, B: Bus> Controller<'a, B> {
         Ok(())
     }
 
+    /// Act on a bus state change: bus-off holds the core in fail-safe, the
+    /// confirmed restart releases it (the two-sample rule then resumes the loop).
+    fn on_health(&mut self, change: Option<crate::can::health::HealthChange>) {
+        use crate::can::health::Health;
+        let Some(c) = change else { return };
+        match c.to {
+            Health::BusOff => self.core.bus_off(),
+            Health::Active | Health::Warning | Health::Passive if self.core.bus_held() => {
+                self.core.bus_back()
+            }
+            _ => {}
+        }
+    }
+
     /// The command of step `st` (only logged when `transmit` is false: a
     /// newer step superseded it).
     fn send_cmd(&mut self, st: &Step, transmit: bool) -> anyhow::Result<()> {
         if !transmit {
             self.superseded += 1;
+            return self.write_csv(st, f64::NAN);
+        }
+        if !self.health.tx_allowed() {
+            // Bus-off: a command computed now must never go out after the restart.
+            self.core.count_withheld();
             return self.write_csv(st, f64::NAN);
         }
         let t_ns = can::now_realtime_ns();
@@ -562,6 +583,7 @@ impl<'a, B: Bus> Controller<'a, B> {
         if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
             faults |= fault::SEQ_ANOMALY;
         }
+        faults |= self.health.status_faults();
         self.hb.send(
             self.bus,
             &self.map,
@@ -613,7 +635,8 @@ impl<'a, B: Bus> Controller<'a, B> {
                 stale {} of which future-stamped {}, implausible {}, lost {}); fail-safe entries {} (by \
                 implausible packets {}), recoveries {} (packets held in fail-safe awaiting a confirming sample \
                 {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
-                missed deadlines whose command was superseded {}; interface outages {}",
+                missed deadlines whose command was superseded {}; interface outages {}; {}; fail-safe \
+                entries by bus-off {}, packets ignored while the bus was off {}, commands withheld {}",
             s.commands,
             self.core.limits().u_max(),
             s.commands_clipped,
@@ -640,7 +663,11 @@ impl<'a, B: Bus> Controller<'a, B> {
             self.rejects.summary(),
             self.tx_failed,
             self.superseded,
-            self.link.outages
+            self.link.outages,
+            self.health.summary(),
+            s.failsafe_bus_off,
+            s.packets_bus_off,
+            s.commands_withheld
         );
         result.map(|_| s)
     }

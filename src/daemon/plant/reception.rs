@@ -38,7 +38,11 @@ impl<B: Bus> Plant<'_, B> {
             _ => Message::decode_frame(&rx.frame, &self.map),
         };
         match msg {
-            Ok(Message::Command(c)) => self.on_command(&c, rx, floor, ceil)?,
+            Ok(Message::Command(c)) => {
+                let ch = self.health.on_good(rx.t_rx_ns);
+                self.on_health(ch, rx.t_rx_ns)?;
+                self.on_command(&c, rx, floor, ceil)?
+            }
             Ok(Message::DelayReport(r)) => {
                 self.frames_other += 1;
                 if matches!(r.frame, FrameKind::Command(_))

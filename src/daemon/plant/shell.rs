@@ -2,6 +2,7 @@
 //! frames), CAN I/O, STATUS frames, the trace file.
 
 use super::*;
+use crate::daemon::health::HealthWatch;
 use crate::daemon::heartbeat::Heartbeat;
 use crate::daemon::link::LinkWatch;
 use std::collections::VecDeque;
@@ -57,6 +58,8 @@ pub struct Plant<'a, B: Bus> {
     summary: RateLimit,
     hb: Heartbeat,
     link: LinkWatch,
+    /// Error frames → bus state: bus-off holds the actuator in its safe state.
+    pub(super) health: HealthWatch,
     timer: PeriodicTimer,
     /// CLOCK_REALTIME ns of sample 0: plant time 0.
     pub(super) t0_real: i64,
@@ -165,6 +168,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             summary,
             hb,
             link,
+            health: HealthWatch::new("plant", &cfg.can.interface),
             timer,
             t0_real,
             end: opts.duration.map(|d| start.plus(d)),
@@ -226,7 +230,10 @@ impl<'a, B: Bus> Plant<'a, B> {
             self.check_timeout(t_k)?;
             let (done, x) = self.core.sample(sample_k, t_k)?;
             let late = MonoTime::now().saturating_since(self.timer.deadline(self.k));
-            if self.on_sync || late < Duration::from_nanos(self.h_ns as u64) {
+            if !self.health.tx_allowed() {
+                // Bus-off: a sample taken now must not go out after the restart.
+                self.core.count_sample_withheld();
+            } else if self.on_sync || late < Duration::from_nanos(self.h_ns as u64) {
                 let (_, failed) = self.send_sample(sample_k as u8, can::stamp_us(t_k_ns), &x);
                 self.tx_failed += failed;
                 self.core
@@ -273,7 +280,7 @@ impl<'a, B: Bus> Plant<'a, B> {
                 Some(RxEvent::Frame(rx)) => {
                     got = self.handle(&rx, f64::NEG_INFINITY, f64::INFINITY)?;
                 }
-                Some(ev @ RxEvent::Error(_)) => self.on_error_frame(&ev),
+                Some(ev @ RxEvent::Error(_)) => self.on_error_frame(&ev)?,
                 None => {}
             }
         }
@@ -306,7 +313,7 @@ impl<'a, B: Bus> Plant<'a, B> {
                 Some(RxEvent::Frame(rx)) => {
                     self.handle(&rx, f64::NEG_INFINITY, t_k)?;
                 }
-                Some(ev @ RxEvent::Error(_)) => self.on_error_frame(&ev),
+                Some(ev @ RxEvent::Error(_)) => self.on_error_frame(&ev)?,
                 None => {}
             }
         }
@@ -325,7 +332,7 @@ impl<'a, B: Bus> Plant<'a, B> {
         {
             match ev {
                 RxEvent::Frame(rx) => incoming.push(rx),
-                RxEvent::Error(_) => self.on_error_frame(&ev),
+                RxEvent::Error(_) => self.on_error_frame(&ev)?,
             }
         }
         for rx in incoming {
@@ -371,9 +378,34 @@ impl<'a, B: Bus> Plant<'a, B> {
         Ok(())
     }
 
-    pub(super) fn on_error_frame(&mut self, ev: &RxEvent) {
+    pub(super) fn on_error_frame(&mut self, ev: &RxEvent) -> anyhow::Result<()> {
         self.rejects.error_frames += 1;
         self.log.rx(ev);
+        if let RxEvent::Error(e) = ev {
+            let ch = self.health.on_error(e);
+            self.on_health(ch, e.t_rx_ns)?;
+        }
+        Ok(())
+    }
+
+    /// Act on a bus state change at `t_ns`: bus-off holds the actuator in its
+    /// safe state, the confirmed restart releases it (then two consecutive
+    /// in-order commands resume, as after any safe state).
+    pub(super) fn on_health(
+        &mut self,
+        change: Option<crate::can::health::HealthChange>,
+        t_ns: i64,
+    ) -> anyhow::Result<()> {
+        use crate::can::health::Health;
+        let Some(c) = change else { return Ok(()) };
+        match c.to {
+            Health::BusOff => self.core.bus_off(self.to_plant(t_ns))?,
+            Health::Active | Health::Warning | Health::Passive if self.core.bus_held() => {
+                self.core.bus_back()
+            }
+            _ => {}
+        }
+        Ok(())
     }
 
     /// The sample's frames (one FD frame, or one classic frame per
@@ -466,6 +498,7 @@ impl<'a, B: Bus> Plant<'a, B> {
         if s.commands_duplicate + s.commands_out_of_order + s.commands_stale > 0 {
             faults |= fault::SEQ_ANOMALY;
         }
+        faults |= self.health.status_faults();
         self.hb.send(
             self.bus,
             &self.map,
@@ -518,7 +551,8 @@ impl<'a, B: Bus> Plant<'a, B> {
                 in-order command {}; safe entries by implausible commands {}); actuator outputs clipped at \
                 u_max = {}: {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds \
                 {}, safe {}, recoveries {}; SYNC taken {} repeated {} implausible {}; frames received {} (other \
-                {}); rejected frames {} ({}); tx failures {tx_failed}; interface outages {}",
+                {}); rejected frames {} ({}); tx failures {tx_failed}; interface outages {}; {}; safe \
+                entries by bus-off {}, commands ignored while the bus was off {}, samples withheld {}",
             s.samples,
             s.commands_applied,
             s.commands_late_sample,
@@ -546,7 +580,11 @@ impl<'a, B: Bus> Plant<'a, B> {
             self.frames_other,
             self.rejects.total(),
             self.rejects.summary(),
-            self.link.outages
+            self.link.outages,
+            self.health.summary(),
+            s.safe_bus_off,
+            s.commands_bus_off,
+            s.samples_withheld
         );
         result.map(|_| s)
     }
