@@ -197,3 +197,45 @@ fn error_passive_is_flagged_in_status_and_the_loop_keeps_running() {
         );
     }
 }
+
+#[test]
+fn full_transmit_queue_keeps_only_the_newest_command_and_the_loop_runs_on() {
+    let cfg = config();
+    let h_ns = (cfg.timing.h * 1e9) as i64;
+    let mut t = [0i64; 2];
+    let (net, p, c) = run_loop(1.6, |net| {
+        std::thread::sleep(Duration::from_millis(500));
+        t[0] = now_realtime_ns();
+        net.set_tx_full(IFACE, true);
+        std::thread::sleep(Duration::from_millis(300));
+        t[1] = now_realtime_ns();
+        net.set_tx_full(IFACE, false);
+    });
+    let [full, clear] = t;
+    // ~10 periods with a full queue: every attempt counted, each newer
+    // command replaced the waiting one
+    assert!(c.tx_queue_full >= 5, "{c:?}");
+    assert!(c.commands_replaced >= 5, "{c:?}");
+    assert_eq!(c.commands_discarded, 0, "{c:?}");
+    let ids = loop_ids(&cfg).unwrap();
+    let commands: Vec<(i64, u32)> = net
+        .sent(IFACE)
+        .iter()
+        .filter_map(|r| match Message::decode_frame(&r.frame, &ids) {
+            Ok(Message::Command(cmd)) => Some((r.t_rx_ns, cmd.t_us)),
+            _ => None,
+        })
+        .collect();
+    assert!(commands.iter().all(|(t, _)| !(full..clear).contains(t)));
+    // the first command out after the queue drained is a fresh one, not the
+    // one that found the queue full 300 ms earlier
+    let &(t_first, stamp) = commands.iter().find(|(t, _)| *t >= clear).unwrap();
+    let age = dsmc_can::can::stamp_delay_ns(stamp, t_first);
+    assert!(
+        (0..2 * h_ns).contains(&age),
+        "first command after the drain computed {age} ns before it went out"
+    );
+    let after = commands.iter().filter(|(t, _)| *t > clear).count();
+    assert!(after >= 15, "commands after the drain: {after}");
+    assert!(p.commands_applied >= 30, "{p:?}");
+}

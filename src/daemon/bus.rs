@@ -11,7 +11,7 @@
 //!   with `recv_own`),
 //!   through the socket's ID filters, stamped with CLOCK_REALTIME; an
 //!   interface set down fails sends and receives with `InterfaceDown`; error
-//!   frames can be injected.
+//!   frames can be injected; its transmit queue can be made full.
 
 use crate::can::{
     BusOptions, CanBus, ErrorReport, IdMap, Received, RxEvent, SocketError, TxInfo, WireFrame,
@@ -55,6 +55,9 @@ pub trait Bus: Send + Sync {
     fn ifname(&self) -> &str;
     /// Send one frame (bounded retry while the transmit queue is full).
     fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError>;
+    /// One attempt that never blocks or sleeps: `Ok(None)` when the transmit
+    /// queue is full (ENOBUFS/EAGAIN), the frame not sent.
+    fn try_send(&self, frame: &WireFrame) -> Result<Option<TxInfo>, SocketError>;
     /// Receive one frame or error frame, waiting at most `timeout` (`None`:
     /// forever, `Some(ZERO)`: non-blocking); `Ok(None)`: nothing in time.
     fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError>;
@@ -95,6 +98,9 @@ impl Bus for SocketBus {
     }
     fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
         self.0.send(frame)
+    }
+    fn try_send(&self, frame: &WireFrame) -> Result<Option<TxInfo>, SocketError> {
+        self.0.try_send(frame)
     }
     fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError> {
         self.0.recv(timeout)
@@ -265,6 +271,8 @@ struct NetState {
     sockets: Vec<Endpoint>,
     /// Frames sent per interface (what a `candump` would see).
     sent: HashMap<String, Vec<Received>>,
+    /// Interfaces whose transmit queue is full (every send: ENOBUFS).
+    tx_full: HashMap<String, bool>,
 }
 
 #[derive(Debug)]
@@ -339,6 +347,12 @@ impl MemNet {
     pub fn set_up(&self, ifname: &str, up: bool) {
         self.lock().up.insert(ifname.to_string(), up);
         self.0.changed.notify_all();
+    }
+
+    /// Make the transmit queue of `ifname` full (every send fails as with
+    /// ENOBUFS: `try_send` gives `Ok(None)`, `send` `TxQueueFull`) or not.
+    pub fn set_tx_full(&self, ifname: &str, full: bool) {
+        self.lock().tx_full.insert(ifname.to_string(), full);
     }
 
     /// An error frame every socket on `ifname` receives.
@@ -448,9 +462,20 @@ impl Bus for MemBus {
     }
 
     fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
+        self.try_send(frame)?
+            .ok_or_else(|| SocketError::TxQueueFull {
+                ifname: self.ifname.clone(),
+                attempts: 1,
+            })
+    }
+
+    fn try_send(&self, frame: &WireFrame) -> Result<Option<TxInfo>, SocketError> {
         let mut st = self.net.lock();
         if st.up.get(&self.ifname) != Some(&true) {
             return Err(self.down());
+        }
+        if st.tx_full.get(&self.ifname) == Some(&true) {
+            return Ok(None);
         }
         let t = now_realtime_ns();
         let rx = Received::new(*frame, t);
@@ -467,11 +492,11 @@ impl Bus for MemBus {
         st.sent.entry(self.ifname.clone()).or_default().push(rx);
         drop(st);
         self.net.0.changed.notify_all();
-        Ok(TxInfo {
+        Ok(Some(TxInfo {
             t_tx_ns: t,
             retries: 0,
             stamp_id: None,
-        })
+        }))
     }
 
     fn recv(&self, timeout: Option<Duration>) -> Result<Option<RxEvent>, SocketError> {

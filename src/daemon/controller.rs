@@ -237,6 +237,12 @@ pub struct CtlStats {
     pub packets_bus_off: u64,
     /// Commands computed while the bus was off: never queued, never sent.
     pub commands_withheld: u64,
+    /// Full transmit queue (ENOBUFS/EAGAIN): write attempts that found it
+    /// full, pending commands a newer one replaced, pending commands dropped
+    /// at a bus-off (never sent).
+    pub tx_queue_full: u64,
+    pub commands_replaced: u64,
+    pub commands_discarded: u64,
 }
 
 /// The controller's per-period logic.

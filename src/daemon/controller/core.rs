@@ -155,6 +155,14 @@ impl ControllerCore {
         self.stats.commands_withheld += 1;
     }
 
+    /// The shell's latest-wins command slot: attempts that found the transmit
+    /// queue full, commands replaced by a newer one, dropped at a bus-off.
+    pub fn set_tx_counts(&mut self, queue_full: u64, replaced: u64, discarded: u64) {
+        self.stats.tx_queue_full = queue_full;
+        self.stats.commands_replaced = replaced;
+        self.stats.commands_discarded = discarded;
+    }
+
     /// One command went out (the shell counts what it sends).
     pub fn count_command(&mut self) {
         self.stats.commands += 1;

@@ -1,9 +1,13 @@
 //! The controller's I/O shell: socket, timer, CSV log, STATUS frames.
 
 use super::*;
+use crate::can::LatestSlot;
 use crate::daemon::health::HealthWatch;
 use crate::daemon::heartbeat::Heartbeat;
 use crate::daemon::link::LinkWatch;
+
+/// How soon a command waiting for room in the transmit queue is tried again, ns.
+const TX_RETRY_NS: i64 = 1_000_000;
 
 /// Options of [`run`] beyond the config (command-line flags).
 #[derive(Debug, Clone, Default)]
@@ -142,6 +146,10 @@ pub struct Controller<'a, B: Bus> {
     link: LinkWatch,
     /// Error frames → bus state: bus-off holds the core in fail-safe.
     health: HealthWatch,
+    /// The command waiting while the transmit queue is full: the newest
+    /// replaces it, a bus-off drops it; the loop never blocks on a send.
+    tx: LatestSlot<can::WireFrame>,
+    tx_queue_full: u64,
     cmd_seq: u8,
     /// Frames received, and those other than sensor packets used (reports,
     /// SYNC, other nodes' STATUS): with the packet and reject counters they
@@ -254,6 +262,8 @@ impl<'a, B: Bus> Controller<'a, B> {
             hb: Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat),
             link: LinkWatch::new("controller"),
             health: HealthWatch::new("controller", &cfg.can.interface),
+            tx: LatestSlot::new(),
+            tx_queue_full: 0,
             cmd_seq: 0,
             frames_rx: 0,
             frames_other: 0,
@@ -291,6 +301,7 @@ impl<'a, B: Bus> Controller<'a, B> {
                 self.on_event(ev)?;
             }
             self.flush_deadlines(can::now_realtime_ns())?;
+            self.pump_tx()?;
             if self.ticking && MonoTime::now() >= self.timer.deadline(self.timer.next_k()) {
                 self.tick()?;
             }
@@ -308,6 +319,10 @@ impl<'a, B: Bus> Controller<'a, B> {
                         .deadline(self.timer.next_k())
                         .signed_since(MonoTime::now()),
                 );
+            }
+            if self.tx.is_pending() {
+                // a command waits for room in the transmit queue: try again soon
+                wait_ns = wait_ns.min(TX_RETRY_NS);
             }
             let wait = Duration::from_nanos(wait_ns.max(0) as u64);
             if let Some(ev) =
@@ -384,7 +399,11 @@ impl<'a, B: Bus> Controller<'a, B> {
         use crate::can::health::Health;
         let Some(c) = change else { return };
         match c.to {
-            Health::BusOff => self.core.bus_off(),
+            Health::BusOff => {
+                self.core.bus_off();
+                self.tx.discard();
+                self.sync_tx_counts();
+            }
             Health::Active | Health::Warning | Health::Passive if self.core.bus_held() => {
                 self.core.bus_back()
             }
@@ -414,25 +433,14 @@ impl<'a, B: Bus> Controller<'a, B> {
         };
         let mut compute_us = f64::NAN;
         match command_frame(&cmd, &self.map, self.auth.as_mut(), t_ns) {
-            Ok(f) => match self.bus.send(&f) {
-                Ok(info) => {
-                    self.log.tx(info.t_tx_ns, &f);
-                    if st.rx_ns > 0 {
-                        compute_us = (info.t_tx_ns - st.rx_ns) as f64 * 1e-3;
-                    }
+            Ok(f) => {
+                self.tx.offer(f);
+                if let Some(info) = self.pump_tx()?
+                    && st.rx_ns > 0
+                {
+                    compute_us = (info.t_tx_ns - st.rx_ns) as f64 * 1e-3;
                 }
-                Err(e) => {
-                    self.tx_failed += 1;
-                    if e.is_no_can() && !e.is_interface_down() {
-                        return Err(crate::daemon::error::socket_error(e));
-                    }
-                    if let Some(n) = self.send_warn.ready(Instant::now()) {
-                        tracing::warn!(
-                            "controller: command not sent: {e}; {n} similar warnings suppressed"
-                        );
-                    }
-                }
-            },
+            }
             Err(e) => {
                 if let Some(n) = self.send_warn.ready(Instant::now()) {
                     tracing::warn!(
@@ -446,6 +454,52 @@ impl<'a, B: Bus> Controller<'a, B> {
         self.write_csv(st, compute_us)?;
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         Ok(())
+    }
+
+    /// Try to send the pending command once, never blocking: its send info
+    /// when it went out; a full queue keeps it pending (a newer command
+    /// replaces it); any other error drops it (counted, warned).
+    fn pump_tx(&mut self) -> anyhow::Result<Option<can::TxInfo>> {
+        let Some(f) = self.tx.take() else {
+            return Ok(None);
+        };
+        let out = match self.bus.try_send(&f) {
+            Ok(Some(info)) => {
+                self.log.tx(info.t_tx_ns, &f);
+                Some(info)
+            }
+            Ok(None) => {
+                self.tx_queue_full += 1;
+                self.tx.restore(f);
+                if let Some(n) = self.send_warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: transmit queue of {} full: the command waits, a newer one replaces \
+                            it; {n} similar warnings suppressed",
+                        self.bus.ifname()
+                    );
+                }
+                None
+            }
+            Err(e) => {
+                self.tx_failed += 1;
+                if e.is_no_can() && !e.is_interface_down() {
+                    return Err(crate::daemon::error::socket_error(e));
+                }
+                if let Some(n) = self.send_warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: command not sent: {e}; {n} similar warnings suppressed"
+                    );
+                }
+                None
+            }
+        };
+        self.sync_tx_counts();
+        Ok(out)
+    }
+
+    fn sync_tx_counts(&mut self) {
+        self.core
+            .set_tx_counts(self.tx_queue_full, self.tx.replaced(), self.tx.discarded());
     }
 
     fn write_csv(&mut self, st: &Step, compute_us: f64) -> anyhow::Result<()> {
@@ -599,6 +653,14 @@ impl<'a, B: Bus> Controller<'a, B> {
     /// Clean stop: the safe command first, then the stopping status, the
     /// final summary; `result` is how the loop ended.
     fn finish(mut self, result: anyhow::Result<()>) -> anyhow::Result<CtlStats> {
+        // the safe command supersedes a command still waiting for the queue
+        if self.tx.take().is_some() {
+            self.core.set_tx_counts(
+                self.tx_queue_full,
+                self.tx.replaced() + 1,
+                self.tx.discarded(),
+            );
+        }
         let core = &self.core;
         let safe = core.safe_u();
         let t_ns = can::now_realtime_ns();
@@ -636,7 +698,8 @@ impl<'a, B: Bus> Controller<'a, B> {
                 implausible packets {}), recoveries {} (packets held in fail-safe awaiting a confirming sample \
                 {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
                 missed deadlines whose command was superseded {}; interface outages {}; {}; fail-safe \
-                entries by bus-off {}, packets ignored while the bus was off {}, commands withheld {}",
+                entries by bus-off {}, packets ignored while the bus was off {}, commands withheld {}; transmit \
+                queue full {} times, commands replaced by a newer one {}, dropped at bus-off {}",
             s.commands,
             self.core.limits().u_max(),
             s.commands_clipped,
@@ -667,7 +730,10 @@ impl<'a, B: Bus> Controller<'a, B> {
             self.health.summary(),
             s.failsafe_bus_off,
             s.packets_bus_off,
-            s.commands_withheld
+            s.commands_withheld,
+            s.tx_queue_full,
+            s.commands_replaced,
+            s.commands_discarded
         );
         result.map(|_| s)
     }
