@@ -80,7 +80,9 @@ fn run_loop(secs: f64, inject: impl FnOnce(&MemNet)) -> (MemNet, PlantStats, Ctl
 }
 
 /// (send time, kind) of every loop frame sent, and the STATUS frames by node.
-fn sent(net: &MemNet) -> (Vec<(i64, FrameKind)>, Vec<(i64, Status)>) {
+type Sent = (Vec<(i64, FrameKind)>, Vec<(i64, Status)>);
+
+fn sent(net: &MemNet) -> Sent {
     let ids = loop_ids(&config()).unwrap();
     let mut frames = vec![];
     let mut status = vec![];

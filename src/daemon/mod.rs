@@ -8,6 +8,7 @@
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
 //! * [`link`]: an interface going down and up, logged and reported ([`link::LinkWatch`]).
 //! * [`heartbeat`]: the STATUS frame every node sends.
+//! * [`clocks`]: which clock each delay came from, for the summaries.
 //! * [`health`]: error frames into the bus state (error-passive, bus-off, restart), logged.
 //! * [`reject`]: rejected frames counted by kind.
 //! * [`plausibility`]: end-to-end checks of well-formed frames (counter windows,
@@ -15,6 +16,7 @@
 
 pub mod bus;
 pub mod canopen;
+pub mod clocks;
 pub mod common;
 pub mod controller;
 pub mod error;

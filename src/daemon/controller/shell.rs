@@ -2,6 +2,7 @@
 
 use super::*;
 use crate::can::LatestSlot;
+use crate::daemon::clocks::RxClocks;
 use crate::daemon::health::HealthWatch;
 use crate::daemon::heartbeat::Heartbeat;
 use crate::daemon::link::LinkWatch;
@@ -150,6 +151,9 @@ pub struct Controller<'a, B: Bus> {
     /// replaces it, a bus-off drops it; the loop never blocks on a send.
     tx: LatestSlot<can::WireFrame>,
     tx_queue_full: u64,
+    /// RX frames by the clock of their RX time; steps by the source of τsc.
+    rx_clocks: RxClocks,
+    tau_sources: [u64; 5],
     cmd_seq: u8,
     /// Frames received, and those other than sensor packets used (reports,
     /// SYNC, other nodes' STATUS): with the packet and reject counters they
@@ -264,6 +268,8 @@ impl<'a, B: Bus> Controller<'a, B> {
             health: HealthWatch::new("controller", &cfg.can.interface),
             tx: LatestSlot::new(),
             tx_queue_full: 0,
+            rx_clocks: RxClocks::default(),
+            tau_sources: [0; 5],
             cmd_seq: 0,
             frames_rx: 0,
             frames_other: 0,
@@ -362,6 +368,7 @@ impl<'a, B: Bus> Controller<'a, B> {
                 return Ok(());
             }
         };
+        self.rx_clocks.note(rx.clock);
         self.flush_deadlines(rx.t_rx_ns)?;
         match Message::decode_frame(&rx.frame, &self.map) {
             Ok(msg) => {
@@ -414,6 +421,7 @@ impl<'a, B: Bus> Controller<'a, B> {
     /// The command of step `st` (only logged when `transmit` is false: a
     /// newer step superseded it).
     fn send_cmd(&mut self, st: &Step, transmit: bool) -> anyhow::Result<()> {
+        self.tau_sources[st.tau_source as usize] += 1;
         if !transmit {
             self.superseded += 1;
             return self.write_csv(st, f64::NAN);
@@ -699,7 +707,7 @@ impl<'a, B: Bus> Controller<'a, B> {
                 {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
                 missed deadlines whose command was superseded {}; interface outages {}; {}; fail-safe \
                 entries by bus-off {}, packets ignored while the bus was off {}, commands withheld {}; transmit \
-                queue full {} times, commands replaced by a newer one {}, dropped at bus-off {}",
+                queue full {} times, commands replaced by a newer one {}, dropped at bus-off {}; tau_sc per step from {}; {}",
             s.commands,
             self.core.limits().u_max(),
             s.commands_clipped,
@@ -733,9 +741,34 @@ impl<'a, B: Bus> Controller<'a, B> {
             s.commands_withheld,
             s.tx_queue_full,
             s.commands_replaced,
-            s.commands_discarded
+            s.commands_discarded,
+            tau_summary(&self.tau_sources),
+            self.rx_clocks.summary()
         );
         result.map(|_| s)
+    }
+}
+
+/// Steps by the source of their τsc, naming the clocks: e.g. `sender stamp →
+/// RX time 1200, held 3`.
+fn tau_summary(counts: &[u64; 5]) -> String {
+    const NAMES: [&str; 5] = [
+        "sender stamp -> RX time (the clock below)",
+        "gateway report of the sample",
+        "latest gateway report",
+        "RX time - SYNC RX time (SYNC-relative)",
+        "held (no measurement)",
+    ];
+    let parts: Vec<String> = NAMES
+        .iter()
+        .zip(counts)
+        .filter(|(_, n)| **n > 0)
+        .map(|(name, n)| format!("{name} {n}"))
+        .collect();
+    if parts.is_empty() {
+        "no step".into()
+    } else {
+        parts.join(", ")
     }
 }
 

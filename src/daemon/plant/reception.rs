@@ -17,6 +17,7 @@ impl<B: Bus> Plant<'_, B> {
     ) -> anyhow::Result<Option<(u64, i64)>> {
         self.log.rx(&RxEvent::Frame(*rx));
         self.frames_rx += 1;
+        self.rx_clocks.note(rx.clock);
         // With auth on, a COMMAND is verified (MAC, freshness) before it is decoded.
         let msg = match self.auth.as_mut() {
             Some(a) if matches!(self.map.kind_of(rx.frame.id), Some(FrameKind::Command(_))) => {

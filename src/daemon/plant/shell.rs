@@ -60,6 +60,8 @@ pub struct Plant<'a, B: Bus> {
     link: LinkWatch,
     /// Error frames → bus state: bus-off holds the actuator in its safe state.
     pub(super) health: HealthWatch,
+    /// Frames received by the clock of their RX time (the τca measurements').
+    pub(super) rx_clocks: crate::daemon::clocks::RxClocks,
     timer: PeriodicTimer,
     /// CLOCK_REALTIME ns of sample 0: plant time 0.
     pub(super) t0_real: i64,
@@ -169,6 +171,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             hb,
             link,
             health: HealthWatch::new("plant", &cfg.can.interface),
+            rx_clocks: Default::default(),
             timer,
             t0_real,
             end: opts.duration.map(|d| start.plus(d)),
@@ -552,7 +555,8 @@ impl<'a, B: Bus> Plant<'a, B> {
                 u_max = {}: {}; tau_ca from stamps {} / gateway reports {} (negative {}, implausible {}); holds \
                 {}, safe {}, recoveries {}; SYNC taken {} repeated {} implausible {}; frames received {} (other \
                 {}); rejected frames {} ({}); tx failures {tx_failed}; interface outages {}; {}; safe \
-                entries by bus-off {}, commands ignored while the bus was off {}, samples withheld {}",
+                entries by bus-off {}, commands ignored while the bus was off {}, samples withheld {}; tau_ca \
+                from command stamp -> {}",
             s.samples,
             s.commands_applied,
             s.commands_late_sample,
@@ -584,7 +588,8 @@ impl<'a, B: Bus> Plant<'a, B> {
             self.health.summary(),
             s.safe_bus_off,
             s.commands_bus_off,
-            s.samples_withheld
+            s.samples_withheld,
+            self.rx_clocks.summary()
         );
         result.map(|_| s)
     }
