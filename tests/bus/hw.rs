@@ -654,3 +654,101 @@ fn hw_can_up_on_vcan_sets_what_applies_and_refuses_what_is_not_can() {
     assert_eq!(code, 1);
     assert!(err.contains("not a CAN interface"), "{err}");
 }
+
+/// The plant and controller daemons on vcan; a python raw socket writes a
+/// bus-off error frame while the loop runs and a "restarted" one 0.6 s later.
+/// From a candump capture (STATUS decoded with our codec) and the daemons'
+/// stop summaries: both flag BUS_OFF, neither sends a sample or command
+/// between its bus-off STATUS and the restart, each went fail-safe once by
+/// the bus-off, and both are running again, unflagged, at the end.
+#[test]
+fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
+    use crate::harness::*;
+    let run = LoopRun::new(&bus_loop("bus test: bus-off and restart", &[]));
+    let dump = candump(run.iface(), &[]);
+    let ctl = run.daemon("controller", "controller", &[]);
+    let plant_csv = run.path("plant.csv");
+    let plant = run.daemon(
+        "plant",
+        "plant",
+        &[
+            "--trace",
+            plant_csv.to_str().expect("utf8"),
+            "--duration",
+            "4",
+        ],
+    );
+    wait_until(
+        "30 trace rows",
+        Duration::from_secs(60),
+        &[&ctl, &plant],
+        || csv_rows(&plant_csv).len() >= 30,
+    );
+    py_write(run.iface(), &[(error::class::BUSOFF, [0; 8])]);
+    std::thread::sleep(Duration::from_millis(600));
+    py_write(run.iface(), &[(error::class::RESTARTED, [0; 8])]);
+    let plant_err = plant.finish();
+    ctl.signal(libc::SIGTERM);
+    let ctl_err = ctl.finish();
+    std::thread::sleep(Duration::from_millis(100));
+    let (out, _) = dump.finish(Duration::from_millis(10));
+    let log = parse_log(&out.stdout);
+    let map = IdMap::default();
+    let decoded: Vec<(f64, Message)> = log
+        .iter()
+        .filter_map(|f| {
+            let id = Id::Standard(StandardId::new(f.id as u16)?);
+            let m = Message::decode_frame(&WireFrame::new(id, f.data.len() > 8, &f.data), &map);
+            m.ok().map(|m| (f.time, m))
+        })
+        .collect();
+    let diag = format!("--- plant ---\n{plant_err}\n--- controller ---\n{ctl_err}");
+    for (node, sends) in [
+        (NodeKind::Plant, "SENSOR"),
+        (NodeKind::Controller, "COMMAND"),
+    ] {
+        let flagged: Vec<f64> = decoded
+            .iter()
+            .filter_map(|(t, m)| match m {
+                Message::Status(s) if s.node == node && s.faults & fault::BUS_OFF != 0 => Some(*t),
+                _ => None,
+            })
+            .collect();
+        let (Some(&first), Some(&last)) = (flagged.first(), flagged.last()) else {
+            panic!("{node:?}: no STATUS with BUS_OFF\n{diag}");
+        };
+        let sent_meanwhile = decoded
+            .iter()
+            .filter(|(t, m)| (first..=last).contains(t) && m.kind().name().starts_with(sends))
+            .count();
+        assert_eq!(
+            sent_meanwhile, 0,
+            "{node:?} sent {sends} while bus-off\n{diag}"
+        );
+        let running_after = decoded.iter().any(|(t, m)| {
+            matches!(m, Message::Status(s) if s.node == node && *t > last
+                && s.state == NodeState::Running && s.faults & fault::BUS_OFF == 0)
+        });
+        assert!(
+            running_after,
+            "{node:?} running again after the restart\n{diag}"
+        );
+    }
+    assert_eq!(
+        crate::harness::number_after(
+            &ctl_err,
+            "controller: stopped",
+            "fail-safe entries by bus-off "
+        ),
+        Some(1),
+        "{diag}"
+    );
+    assert_eq!(
+        crate::harness::number_after(&plant_err, "plant: stopped", "safe entries by bus-off "),
+        Some(1),
+        "{diag}"
+    );
+    for l in [&ctl_err, &plant_err] {
+        assert!(l.contains("1 bus-off, 1 restart, 1 recovery"), "{diag}");
+    }
+}
