@@ -687,7 +687,15 @@ fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
     py_write(run.iface(), &[(error::class::BUSOFF, [0; 8])]);
     std::thread::sleep(Duration::from_millis(600));
     py_write(run.iface(), &[(error::class::RESTARTED, [0; 8])]);
-    let plant_err = plant.finish();
+    // python starts slowly under TCG: run on until the loop is back for 30 periods
+    let rows_at_restart = csv_rows(&plant_csv).len();
+    wait_until(
+        "30 trace rows after the restart",
+        Duration::from_secs(60),
+        &[&ctl, &plant],
+        || csv_rows(&plant_csv).len() >= rows_at_restart + 30,
+    );
+    let plant_err = plant.stop();
     ctl.signal(libc::SIGTERM);
     let ctl_err = ctl.finish();
     std::thread::sleep(Duration::from_millis(100));

@@ -564,7 +564,9 @@ impl<'a, B: Bus> Controller<'a, B> {
         match mode {
             CtlMode::FailSafe => {
                 if let Some(n) = self.mode_warn[0].ready(Instant::now()) {
-                    let why = if s.failsafe_implausible > self.fs_implausible_seen {
+                    let why = if self.core.bus_held() {
+                        "the bus is off".to_string()
+                    } else if s.failsafe_implausible > self.fs_implausible_seen {
                         format!(
                             "{} implausible sensor packets in a row",
                             ctl.implausible_failsafe
