@@ -675,7 +675,7 @@ fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
             "--trace",
             plant_csv.to_str().expect("utf8"),
             "--duration",
-            "4",
+            "60",
         ],
     );
     wait_until(
