@@ -1,8 +1,14 @@
 //! The controller's I/O shell: socket, timer, CSV log, STATUS frames.
 
 use super::*;
+use crate::can::LatestSlot;
+use crate::daemon::clocks::RxClocks;
+use crate::daemon::health::HealthWatch;
 use crate::daemon::heartbeat::Heartbeat;
 use crate::daemon::link::LinkWatch;
+
+/// How soon a command waiting for room in the transmit queue is tried again, ns.
+const TX_RETRY_NS: i64 = 1_000_000;
 
 /// Options of [`run`] beyond the config (command-line flags).
 #[derive(Debug, Clone, Default)]
@@ -124,7 +130,6 @@ type Csv = StepLog<LineWriter<std::fs::File>>;
 pub struct Controller<'a, B: Bus> {
     bus: &'a B,
     map: IdMap,
-    iface: String,
     ctl: crate::config::daemon::Controller,
     core: ControllerCore,
     log: BusLog,
@@ -140,6 +145,15 @@ pub struct Controller<'a, B: Bus> {
     summary: RateLimit,
     hb: Heartbeat,
     link: LinkWatch,
+    /// Error frames → bus state: bus-off holds the core in fail-safe.
+    health: HealthWatch,
+    /// The command waiting while the transmit queue is full: the newest
+    /// replaces it, a bus-off drops it; the loop never blocks on a send.
+    tx: LatestSlot<can::WireFrame>,
+    tx_queue_full: u64,
+    /// RX frames by the clock of their RX time; steps by the source of τsc.
+    rx_clocks: RxClocks,
+    tau_sources: [u64; 5],
     cmd_seq: u8,
     /// Frames received, and those other than sensor packets used (reports,
     /// SYNC, other nodes' STATUS): with the packet and reject counters they
@@ -240,7 +254,6 @@ impl<'a, B: Bus> Controller<'a, B> {
         Ok(Controller {
             bus,
             map,
-            iface,
             ctl: ctl.clone(),
             log,
             auth,
@@ -252,6 +265,11 @@ impl<'a, B: Bus> Controller<'a, B> {
             summary,
             hb: Heartbeat::new(NodeKind::Controller, cfg.can.heartbeat),
             link: LinkWatch::new("controller"),
+            health: HealthWatch::new("controller", &cfg.can.interface),
+            tx: LatestSlot::new(),
+            tx_queue_full: 0,
+            rx_clocks: RxClocks::default(),
+            tau_sources: [0; 5],
             cmd_seq: 0,
             frames_rx: 0,
             frames_other: 0,
@@ -289,6 +307,7 @@ impl<'a, B: Bus> Controller<'a, B> {
                 self.on_event(ev)?;
             }
             self.flush_deadlines(can::now_realtime_ns())?;
+            self.pump_tx()?;
             if self.ticking && MonoTime::now() >= self.timer.deadline(self.timer.next_k()) {
                 self.tick()?;
             }
@@ -306,6 +325,10 @@ impl<'a, B: Bus> Controller<'a, B> {
                         .deadline(self.timer.next_k())
                         .signed_since(MonoTime::now()),
                 );
+            }
+            if self.tx.is_pending() {
+                // a command waits for room in the transmit queue: try again soon
+                wait_ns = wait_ns.min(TX_RETRY_NS);
             }
             let wait = Duration::from_nanos(wait_ns.max(0) as u64);
             if let Some(ev) =
@@ -338,20 +361,21 @@ impl<'a, B: Bus> Controller<'a, B> {
         self.log.rx(&ev);
         let rx = match ev {
             RxEvent::Frame(rx) => rx,
-            RxEvent::Error(_) => {
+            RxEvent::Error(e) => {
                 self.rejects.error_frames += 1;
-                if let Some(s) = self.warn.ready(Instant::now()) {
-                    tracing::warn!(
-                        "controller: CAN error frame on {}; {s} suppressed",
-                        self.iface
-                    );
-                }
+                let ch = self.health.on_error(&e);
+                self.on_health(ch);
                 return Ok(());
             }
         };
+        self.rx_clocks.note(rx.clock);
         self.flush_deadlines(rx.t_rx_ns)?;
         match Message::decode_frame(&rx.frame, &self.map) {
             Ok(msg) => {
+                if matches!(msg, Message::Sensor(_) | Message::SensorFd(_)) {
+                    let ch = self.health.on_good(rx.t_rx_ns);
+                    self.on_health(ch);
+                }
                 if matches!(msg, Message::DelayReport(_))
                     || matches!(msg, Message::Sync(_) if !self.ctl.sync_producer)
                     || matches!(msg, Message::Status(s) if s.node != NodeKind::Controller)
@@ -376,11 +400,35 @@ impl<'a, B: Bus> Controller<'a, B> {
         Ok(())
     }
 
+    /// Act on a bus state change: bus-off holds the core in fail-safe, the
+    /// confirmed restart releases it (the two-sample rule then resumes the loop).
+    fn on_health(&mut self, change: Option<crate::can::health::HealthChange>) {
+        use crate::can::health::Health;
+        let Some(c) = change else { return };
+        match c.to {
+            Health::BusOff => {
+                self.core.bus_off();
+                self.tx.discard();
+                self.sync_tx_counts();
+            }
+            Health::Active | Health::Warning | Health::Passive if self.core.bus_held() => {
+                self.core.bus_back()
+            }
+            _ => {}
+        }
+    }
+
     /// The command of step `st` (only logged when `transmit` is false: a
     /// newer step superseded it).
     fn send_cmd(&mut self, st: &Step, transmit: bool) -> anyhow::Result<()> {
+        self.tau_sources[st.tau_source as usize] += 1;
         if !transmit {
             self.superseded += 1;
+            return self.write_csv(st, f64::NAN);
+        }
+        if !self.health.tx_allowed() {
+            // Bus-off: a command computed now must never go out after the restart.
+            self.core.count_withheld();
             return self.write_csv(st, f64::NAN);
         }
         let t_ns = can::now_realtime_ns();
@@ -393,25 +441,14 @@ impl<'a, B: Bus> Controller<'a, B> {
         };
         let mut compute_us = f64::NAN;
         match command_frame(&cmd, &self.map, self.auth.as_mut(), t_ns) {
-            Ok(f) => match self.bus.send(&f) {
-                Ok(info) => {
-                    self.log.tx(info.t_tx_ns, &f);
-                    if st.rx_ns > 0 {
-                        compute_us = (info.t_tx_ns - st.rx_ns) as f64 * 1e-3;
-                    }
+            Ok(f) => {
+                self.tx.offer(f);
+                if let Some(info) = self.pump_tx()?
+                    && st.rx_ns > 0
+                {
+                    compute_us = (info.t_tx_ns - st.rx_ns) as f64 * 1e-3;
                 }
-                Err(e) => {
-                    self.tx_failed += 1;
-                    if e.is_no_can() && !e.is_interface_down() {
-                        return Err(crate::daemon::error::socket_error(e));
-                    }
-                    if let Some(n) = self.send_warn.ready(Instant::now()) {
-                        tracing::warn!(
-                            "controller: command not sent: {e}; {n} similar warnings suppressed"
-                        );
-                    }
-                }
-            },
+            }
             Err(e) => {
                 if let Some(n) = self.send_warn.ready(Instant::now()) {
                     tracing::warn!(
@@ -425,6 +462,52 @@ impl<'a, B: Bus> Controller<'a, B> {
         self.write_csv(st, compute_us)?;
         self.cmd_seq = self.cmd_seq.wrapping_add(1);
         Ok(())
+    }
+
+    /// Try to send the pending command once, never blocking: its send info
+    /// when it went out; a full queue keeps it pending (a newer command
+    /// replaces it); any other error drops it (counted, warned).
+    fn pump_tx(&mut self) -> anyhow::Result<Option<can::TxInfo>> {
+        let Some(f) = self.tx.take() else {
+            return Ok(None);
+        };
+        let out = match self.bus.try_send(&f) {
+            Ok(Some(info)) => {
+                self.log.tx(info.t_tx_ns, &f);
+                Some(info)
+            }
+            Ok(None) => {
+                self.tx_queue_full += 1;
+                self.tx.restore(f);
+                if let Some(n) = self.send_warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: transmit queue of {} full: the command waits, a newer one replaces \
+                            it; {n} similar warnings suppressed",
+                        self.bus.ifname()
+                    );
+                }
+                None
+            }
+            Err(e) => {
+                self.tx_failed += 1;
+                if e.is_no_can() && !e.is_interface_down() {
+                    return Err(crate::daemon::error::socket_error(e));
+                }
+                if let Some(n) = self.send_warn.ready(Instant::now()) {
+                    tracing::warn!(
+                        "controller: command not sent: {e}; {n} similar warnings suppressed"
+                    );
+                }
+                None
+            }
+        };
+        self.sync_tx_counts();
+        Ok(out)
+    }
+
+    fn sync_tx_counts(&mut self) {
+        self.core
+            .set_tx_counts(self.tx_queue_full, self.tx.replaced(), self.tx.discarded());
     }
 
     fn write_csv(&mut self, st: &Step, compute_us: f64) -> anyhow::Result<()> {
@@ -481,7 +564,9 @@ impl<'a, B: Bus> Controller<'a, B> {
         match mode {
             CtlMode::FailSafe => {
                 if let Some(n) = self.mode_warn[0].ready(Instant::now()) {
-                    let why = if s.failsafe_implausible > self.fs_implausible_seen {
+                    let why = if self.core.bus_held() {
+                        "the bus is off".to_string()
+                    } else if s.failsafe_implausible > self.fs_implausible_seen {
                         format!(
                             "{} implausible sensor packets in a row",
                             ctl.implausible_failsafe
@@ -562,6 +647,7 @@ impl<'a, B: Bus> Controller<'a, B> {
         if s.packets_duplicate + s.packets_out_of_order + s.packets_stale > 0 {
             faults |= fault::SEQ_ANOMALY;
         }
+        faults |= self.health.status_faults();
         self.hb.send(
             self.bus,
             &self.map,
@@ -577,6 +663,14 @@ impl<'a, B: Bus> Controller<'a, B> {
     /// Clean stop: the safe command first, then the stopping status, the
     /// final summary; `result` is how the loop ended.
     fn finish(mut self, result: anyhow::Result<()>) -> anyhow::Result<CtlStats> {
+        // the safe command supersedes a command still waiting for the queue
+        if self.tx.take().is_some() {
+            self.core.set_tx_counts(
+                self.tx_queue_full,
+                self.tx.replaced() + 1,
+                self.tx.discarded(),
+            );
+        }
         let core = &self.core;
         let safe = core.safe_u();
         let t_ns = can::now_realtime_ns();
@@ -613,7 +707,9 @@ impl<'a, B: Bus> Controller<'a, B> {
                 stale {} of which future-stamped {}, implausible {}, lost {}); fail-safe entries {} (by \
                 implausible packets {}), recoveries {} (packets held in fail-safe awaiting a confirming sample \
                 {}); law errors {}; frames received {} (other {}); rejected frames {} ({}); tx failures {}; \
-                missed deadlines whose command was superseded {}; interface outages {}",
+                missed deadlines whose command was superseded {}; interface outages {}; {}; fail-safe \
+                entries by bus-off {}, packets ignored while the bus was off {}, commands withheld {}; transmit \
+                queue full {} times, commands replaced by a newer one {}, dropped at bus-off {}; tau_sc per step from {}; {}",
             s.commands,
             self.core.limits().u_max(),
             s.commands_clipped,
@@ -640,9 +736,41 @@ impl<'a, B: Bus> Controller<'a, B> {
             self.rejects.summary(),
             self.tx_failed,
             self.superseded,
-            self.link.outages
+            self.link.outages,
+            self.health.summary(),
+            s.failsafe_bus_off,
+            s.packets_bus_off,
+            s.commands_withheld,
+            s.tx_queue_full,
+            s.commands_replaced,
+            s.commands_discarded,
+            tau_summary(&self.tau_sources),
+            self.rx_clocks.summary()
         );
         result.map(|_| s)
+    }
+}
+
+/// Steps by the source of their τsc, naming the clocks: e.g. `sender stamp →
+/// RX time 1200, held 3`.
+fn tau_summary(counts: &[u64; 5]) -> String {
+    const NAMES: [&str; 5] = [
+        "sender stamp -> RX time (the clock below)",
+        "gateway report of the sample",
+        "latest gateway report",
+        "RX time - SYNC RX time (SYNC-relative)",
+        "held (no measurement)",
+    ];
+    let parts: Vec<String> = NAMES
+        .iter()
+        .zip(counts)
+        .filter(|(_, n)| **n > 0)
+        .map(|(name, n)| format!("{name} {n}"))
+        .collect();
+    if parts.is_empty() {
+        "no step".into()
+    } else {
+        parts.join(", ")
     }
 }
 

@@ -17,6 +17,7 @@ impl<B: Bus> Plant<'_, B> {
     ) -> anyhow::Result<Option<(u64, i64)>> {
         self.log.rx(&RxEvent::Frame(*rx));
         self.frames_rx += 1;
+        self.rx_clocks.note(rx.clock);
         // With auth on, a COMMAND is verified (MAC, freshness) before it is decoded.
         let msg = match self.auth.as_mut() {
             Some(a) if matches!(self.map.kind_of(rx.frame.id), Some(FrameKind::Command(_))) => {
@@ -38,7 +39,11 @@ impl<B: Bus> Plant<'_, B> {
             _ => Message::decode_frame(&rx.frame, &self.map),
         };
         match msg {
-            Ok(Message::Command(c)) => self.on_command(&c, rx, floor, ceil)?,
+            Ok(Message::Command(c)) => {
+                let ch = self.health.on_good(rx.t_rx_ns);
+                self.on_health(ch, rx.t_rx_ns)?;
+                self.on_command(&c, rx, floor, ceil)?
+            }
             Ok(Message::DelayReport(r)) => {
                 self.frames_other += 1;
                 if matches!(r.frame, FrameKind::Command(_))
