@@ -63,8 +63,10 @@ mod core;
 mod decide;
 mod reception;
 mod shell;
+mod steplog;
 
-pub use shell::{Controller, ControllerOptions, LOG_COLUMNS, StepLog, run};
+pub use shell::{Controller, ControllerOptions, run};
+pub use steplog::{LOG_COLUMNS, StepLog};
 
 /// Consecutive in-order fresh samples (counter + 1, stamp + h ± h/2 each)
 /// that end the fail-safe; the loop resumes on the last of them. One is not
