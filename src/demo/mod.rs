@@ -6,7 +6,7 @@
 //! trace with the offline simulation of the same config and writes plots.
 //!
 //! Floor: a runner above both [`crate::sim`] and [`crate::daemon`] (it runs
-//! the simulator and starts the daemons), below [`crate::cli`]; its
+//! the simulator and starts the daemons), below the command line (src/cli); its
 //! [`DemoError`] is turned into an exit code there.
 //!
 //! Layout of `--out DIR`:
