@@ -6,15 +6,15 @@
 //!
 //! | event | viewer | class | data |
 //! |---|---|---|---|
-//! | `Error`, cause bit | the transmitter | `CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | [2] `CAN_ERR_PROT_BIT \| CAN_ERR_PROT_TX`, [3] location |
-//! | `Error`, cause ACK | the transmitter | `CAN_ERR_ACK \| CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | [2] `CAN_ERR_PROT_TX`, [3] `CAN_ERR_PROT_LOC_ACK` |
-//! | `Error` | any other node on the bus | `CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | [2] `CAN_ERR_PROT_STUFF` (stuffed fields) or `CAN_ERR_PROT_FORM` (fixed-form fields): how a receiver sees the transmitter's error flag; [3] location |
-//! | `State` warning / passive | the node | `CAN_ERR_CRTL \| CAN_ERR_CNT` | [1] `TX_`/`RX_WARNING` or `TX_`/`RX_PASSIVE`, by which counter crossed |
-//! | `State` active (from warning/passive) | the node | `CAN_ERR_CRTL \| CAN_ERR_CNT` | [1] `CAN_ERR_CRTL_ACTIVE` |
+//! | `Error`, cause bit | the transmitter | `CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | data\[2\] `CAN_ERR_PROT_BIT \| CAN_ERR_PROT_TX`, data\[3\] location |
+//! | `Error`, cause ACK | the transmitter | `CAN_ERR_ACK \| CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | data\[2\] `CAN_ERR_PROT_TX`, data\[3\] `CAN_ERR_PROT_LOC_ACK` |
+//! | `Error` | any other node on the bus | `CAN_ERR_PROT \| CAN_ERR_BUSERROR \| CAN_ERR_CNT` | data\[2\] `CAN_ERR_PROT_STUFF` (stuffed fields) or `CAN_ERR_PROT_FORM` (fixed-form fields): how a receiver sees the transmitter's error flag; data\[3\] location |
+//! | `State` warning / passive | the node | `CAN_ERR_CRTL \| CAN_ERR_CNT` | data\[1\] `TX_`/`RX_WARNING` or `TX_`/`RX_PASSIVE`, by which counter crossed |
+//! | `State` active (from warning/passive) | the node | `CAN_ERR_CRTL \| CAN_ERR_CNT` | data\[1\] `CAN_ERR_CRTL_ACTIVE` |
 //! | `State` bus-off | the node | `CAN_ERR_BUSOFF \| CAN_ERR_CNT` | |
 //! | `State` active after bus-off | the node | `CAN_ERR_RESTARTED \| CAN_ERR_CNT` | |
 //!
-//! [6] and [7] carry the viewer's TEC and REC (saturated at 255). Other events give none.
+//! data\[6\] and data\[7\] carry the viewer's TEC and REC (saturated at 255). Other events give none.
 
 use crate::net::canbus::{Counters, ErrorCause, ErrorState, Event, EventKind, Field, NodeId};
 

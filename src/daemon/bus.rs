@@ -205,6 +205,19 @@ pub fn open_bus(iface: &str, role: &BusRole) -> Result<SocketBus, DaemonError> {
     Ok(SocketBus(CanBus::open(iface, role.options(iface))?))
 }
 
+/// Open a loop node's socket (plant or controller) on `can.interface`, with
+/// the loop's ID block and `can.fd`.
+pub fn open_loop_bus(cfg: &crate::config::LoopConfig) -> Result<SocketBus, DaemonError> {
+    let ids = loop_ids(cfg)?;
+    open_bus(
+        &cfg.can.interface,
+        &BusRole::Loop {
+            fd: cfg.can.fd,
+            ids,
+        },
+    )
+}
+
 /// The loop's ID block (`can.base_id`); a bad base is a config error.
 pub fn loop_ids(cfg: &crate::config::LoopConfig) -> Result<IdMap, DaemonError> {
     IdMap::new(cfg.can.base_id).map_err(|e| DaemonError::Config(format!("can.base_id: {e}")))

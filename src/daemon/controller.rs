@@ -54,7 +54,7 @@ use crate::control::law::{LawSpec, Observation};
 use crate::control::model::MAX_STATES;
 use crate::rt::{MonoTime, PeriodicTimer};
 
-use super::bus::{Bus, BusLog, BusRole, loop_ids, open_bus};
+use super::bus::{Bus, BusLog, loop_ids, open_loop_bus};
 use super::common::{RateLimit, StopFlag};
 use super::plausibility::{Bounds, Envelope, ErrorRun, Implausible, timing};
 use super::reject::RejectCounts;

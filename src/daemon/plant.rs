@@ -41,7 +41,7 @@ use crate::control::actuator::ActuatorCompensator;
 use crate::control::model::MAX_STATES;
 use crate::rt::{ClockOffset, MonoTime, PeriodicTimer, sleep_until};
 
-use super::bus::{Bus, BusLog, BusRole, loop_ids, open_bus};
+use super::bus::{Bus, BusLog, loop_ids, open_loop_bus};
 use super::common::{RateLimit, StopFlag};
 use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};

@@ -28,14 +28,7 @@ pub fn run(
     stop: &StopFlag,
 ) -> anyhow::Result<CtlStats> {
     let core = ControllerCore::new(cfg, base)?;
-    let map = loop_ids(cfg)?;
-    let bus = open_bus(
-        &cfg.can.interface,
-        &BusRole::Loop {
-            fd: cfg.can.fd,
-            ids: map,
-        },
-    )?;
+    let bus = open_loop_bus(cfg)?;
     Controller::new(&bus, core, cfg, base, opts)?.run(stop)
 }
 
@@ -92,7 +85,7 @@ pub struct Controller<'a, B: Bus> {
 }
 
 impl<'a, B: Bus> Controller<'a, B> {
-    /// The shell for `core` on `bus` (opened with the loop's [`BusRole::Loop`]):
+    /// The shell for `core` on `bus` (opened with the loop's [`BusRole::Loop`](crate::daemon::bus::BusRole::Loop)):
     /// opens the candump and CSV logs, loads the authenticator, logs the setup.
     pub fn new(
         bus: &'a B,

@@ -26,14 +26,7 @@ pub fn run(
     stop: &StopFlag,
 ) -> anyhow::Result<PlantStats> {
     let core = PlantCore::new(cfg, base)?;
-    let map = loop_ids(cfg)?;
-    let bus = open_bus(
-        &cfg.can.interface,
-        &BusRole::Loop {
-            fd: cfg.can.fd,
-            ids: map,
-        },
-    )?;
+    let bus = open_loop_bus(cfg)?;
     Plant::new(&bus, core, cfg, base, opts)?.run(stop)
 }
 
@@ -86,7 +79,7 @@ pub struct Plant<'a, B: Bus> {
 }
 
 impl<'a, B: Bus> Plant<'a, B> {
-    /// The shell for `core` on `bus` (opened with the loop's [`BusRole::Loop`]):
+    /// The shell for `core` on `bus` (opened with the loop's [`BusRole::Loop`](crate::daemon::bus::BusRole::Loop)):
     /// opens the candump log and the trace, loads the authenticator, logs the setup.
     pub fn new(
         bus: &'a B,
