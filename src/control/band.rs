@@ -19,7 +19,7 @@
 //! - **(4.4)/(6.27), Bartoszewicz.** ψ d2/(ψ − d2) is the fixed point of
 //!   |s| = |s|²/(ψ + |s|) + d2, i.e. the ultimate band of
 //!   s(k+1) = (1 − q[s(k)]) s(k) + (d(k) − d1) with |d − d1| ≤ d2 and
-//!   q[s] = ψ/(ψ + |s|). The thesis allows ψ ≥ d2; at ψ = d2 the band is
+//!   q\[s\] = ψ/(ψ + |s|). The thesis allows ψ ≥ d2; at ψ = d2 the band is
 //!   infinite, so we require ψ > d2 strictly.
 //! - **(6.23), random delay + loss.** The surface s = (1 − ᾱ)x'c(k) + ᾱ x'c(k−1)
 //!   is a filter of x'c = Cs x − ς Cs x(k−1) with root −ᾱ/(1 − ᾱ): holding s in

@@ -30,7 +30,7 @@ use crate::canopen::config::CanopenFile;
 /// `dsmc controller` (its master, which adds [`MasterArgs::nmt_stop`]).
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct DriveArgs {
-    /// CANopen config ([canopen] + [loop], see examples/canopen/drive.toml):
+    /// CANopen config (`[canopen]` + `[loop]`, see examples/canopen/drive.toml):
     /// `dsmc plant` runs as an emulated CiA 402 drive, `dsmc controller` as its master.
     #[arg(id = "canopen", long = "canopen", value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -38,7 +38,7 @@ pub struct DriveArgs {
     #[arg(id = "canopen-iface", long = "canopen-iface", value_name = "IFACE")]
     pub iface: Option<String>,
     /// Take plant, h, design, law, reference and x0 from this loop config (the
-    /// simulator's TOML) instead of the CANopen file's [loop].
+    /// simulator's TOML) instead of the CANopen file's `[loop]`.
     #[arg(id = "canopen-loop", long = "canopen-loop", value_name = "LOOP_TOML")]
     pub loop_config: Option<PathBuf>,
     /// Node id of the drive (default: canopen.node_id).

@@ -62,7 +62,7 @@ pub enum LossSpec {
         start: GeStart,
     },
     /// Thesis ch.7 multiple-packet model: the sample is split into `p.len()` frames sent in
-    /// order; frame i (cycling i = 0, 1, …, len−1) is lost iff r_i < p[i], r_i ~ U[0,1)
+    /// order; frame i (cycling i = 0, 1, …, len−1) is lost iff r_i < p\[i\], r_i ~ U[0,1)
     /// independent: one decision per packet.
     PerPacket { p: Vec<f64> },
     /// Deterministic pattern of `0` (delivered) and `1` (lost); `repeat` (default true)

@@ -216,7 +216,7 @@ pub enum Legend {
     Hidden,
 }
 
-/// One panel of a [`TimeSeriesFigure`].
+/// One panel of a [`TimeSeriesFigure`](super::TimeSeriesFigure).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Panel {
     pub title: String,

@@ -80,7 +80,7 @@ impl ModeName {
     }
 }
 
-/// What a state component x[i] is on the drive.
+/// What a state component x\[i\] is on the drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum StateSource {
@@ -521,7 +521,7 @@ impl CanopenFile {
     }
 }
 
-/// Plant with u = k_v (k_p (θ_ref − x[pos]) − x[vel]) (position loop on the velocity
+/// Plant with u = k_v (k_p (θ_ref − x\[pos\]) − x\[vel\]) (position loop on the velocity
 /// loop): A' = A − k_v B (e_velᵀ + k_p e_posᵀ), B' = k_v k_p B (input θ_ref).
 pub fn position_loop_model(
     plant: &StateSpace,
@@ -543,7 +543,7 @@ pub fn position_loop_model(
     }
 }
 
-/// Plant with u = k (ω_ref − x[vel]): A' = A − k B e_velᵀ, B' = k B (input ω_ref).
+/// Plant with u = k (ω_ref − x\[vel\]): A' = A − k B e_velᵀ, B' = k B (input ω_ref).
 pub fn velocity_loop_model(plant: &StateSpace, vel: usize, k: f64) -> StateSpace {
     let mut a = plant.a.clone();
     for i in 0..plant.n() {

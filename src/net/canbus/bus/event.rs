@@ -53,7 +53,7 @@ pub enum ErrorCause {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum EventKind {
     /// `node` won arbitration; its frame's SOF is at the event time. Only with
-    /// [`Bus::report_starts`].
+    /// [`Bus::report_starts`](super::Bus::report_starts).
     Start {
         node: NodeId,
         tag: u64,

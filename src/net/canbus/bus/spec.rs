@@ -81,7 +81,7 @@ impl BusSpec {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BusOffQueue {
-    /// Every queued frame is dropped ([`DropReason::BusOff`]), as Linux drops the frames in
+    /// Every queued frame is dropped ([`DropReason::BusOff`](super::event::DropReason::BusOff)), as Linux drops the frames in
     /// flight; frames submitted while bus-off are refused.
     #[default]
     Drop,
