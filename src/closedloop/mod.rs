@@ -10,9 +10,12 @@
 //! * [`tracking`]: [`TrackingLaw`], error state → law → feed-forward.
 //! * [`physics`]: [`PlantPhysics`], exact propagation of the plant between events.
 //! * [`delay`]: [`check_measured_delay`], the rule for a measured τsc / τca.
+//! * [`multirate`]: the output instants of the multirate law (ch.5) and the
+//!   stacks of output samples the controller daemon collects.
 
 pub mod delay;
 pub mod design;
+pub mod multirate;
 pub mod physics;
 pub mod signals;
 pub mod trace;

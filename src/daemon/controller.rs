@@ -61,6 +61,7 @@ use super::reject::RejectCounts;
 
 mod core;
 mod decide;
+mod multirate;
 mod reception;
 mod shell;
 mod steplog;
@@ -245,6 +246,9 @@ pub struct CtlStats {
     pub tx_queue_full: u64,
     pub commands_replaced: u64,
     pub commands_discarded: u64,
+    /// Multirate: outputs missing from the stacks of the periods stepped
+    /// without them (the law predicted instead of estimating).
+    pub outputs_missing: u64,
 }
 
 /// The controller's per-period logic.
@@ -308,6 +312,8 @@ pub struct ControllerCore {
     report_latest: Option<f64>,
     sync_times: [(u8, i64); 16],
     sync_valid: u16,
+    /// `law.kind = "multirate"`: the output stacks (multirate.rs).
+    multirate: Option<multirate::Multirate>,
     stats: CtlStats,
 }
 

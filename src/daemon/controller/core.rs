@@ -6,13 +6,7 @@ use super::*;
 impl ControllerCore {
     /// Build from a validated config (law, design, reference, `[controller]`).
     pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<ControllerCore> {
-        if let LawSpec::Multirate { .. } = cfg.law {
-            return Err(crate::daemon::error::DaemonError::Config(
-                "law.kind = \"multirate\" needs output samples between periods; the daemons carry full-state \
-                    samples only (use `dsmc sim`)".into(),
-            )
-            .into());
-        }
+        let multirate = multirate::Multirate::for_config(cfg)?;
         let design = Design::new(cfg)?;
         let n = design.plant.n();
         let h = cfg.timing.h;
@@ -95,6 +89,7 @@ impl ControllerCore {
             report_latest: None,
             sync_times: [(0, 0); 16],
             sync_valid: 0,
+            multirate,
             stats: CtlStats::default(),
         })
     }

@@ -48,7 +48,11 @@ impl ControllerCore {
     /// Decide period k from what arrived of its sample (None: nothing).
     pub(super) fn decide(&mut self, k: u64, s: Option<&Sample>, rx_ns: i64) -> Step {
         self.last_decided = Some(k);
-        let got_any = s.is_some_and(|s| s.have != 0);
+        let got_any = if self.multirate.is_some() {
+            self.output_got_any(k, s)
+        } else {
+            s.is_some_and(|s| s.have != 0)
+        };
         let mut step = Step {
             k,
             seq: (k as u8).wrapping_add(self.seq_offset),
@@ -86,6 +90,9 @@ impl ControllerCore {
                 self.mode = CtlMode::Running;
                 self.stats.recoveries += 1;
                 self.law.reset();
+                if let Some(m) = self.multirate.as_mut() {
+                    m.started = false;
+                }
             }
         }
         step.mode = self.mode;
@@ -95,7 +102,32 @@ impl ControllerCore {
         let mut x = [0.0; MAX_STATES];
         let mut lost = [true; MAX_STATES];
         let mut lost_packets = self.n as u32;
-        if let Some(s) = s.filter(|s| s.have != 0) {
+        let mut len = self.n;
+        if let Some(lambda) = self.lambda() {
+            // ch.5: the outputs of period k − 1 (multirate.rs)
+            len = lambda;
+            let (stack_lost, have) = self.output_observation(k, s, &mut x[..lambda]);
+            lost[0] = stack_lost;
+            lost_packets = lambda as u32 - have;
+            step.kind = match (stack_lost, have) {
+                (false, _) => StepKind::Sample,
+                (true, 0) => StepKind::Lost,
+                (true, _) => StepKind::Partial,
+            };
+            match step.kind {
+                StepKind::Sample => self.stats.samples_complete += 1,
+                StepKind::Partial => self.stats.samples_partial += 1,
+                // (a period without anything was counted lost above)
+                _ if got_any => self.stats.samples_lost += 1,
+                _ => {}
+            }
+            if let Some(s) = s {
+                let (tau, src) = self.measure_tau(s, rx_ns);
+                self.tau_sc = tau;
+                step.tau_sc = tau;
+                step.tau_source = src;
+            }
+        } else if let Some(s) = s.filter(|s| s.have != 0) {
             lost_packets = 0;
             for i in 0..self.n {
                 if s.have & (1 << i) != 0 {
@@ -130,7 +162,7 @@ impl ControllerCore {
         step.lost_packets = lost_packets;
         let obs = Observation {
             k,
-            x: &x[..self.n],
+            x: &x[..len],
             u_prev: None,
             tau_sc: self.tau_sc,
             tau_ca: self.tau_ca,

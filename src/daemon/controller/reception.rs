@@ -58,6 +58,23 @@ impl ControllerCore {
         values: &[(usize, f32)],
         rejects: &mut RejectCounts,
     ) -> Option<u64> {
+        self.classify_for(slot, seq, t_us, rx_ns, values, 0, rejects)
+    }
+
+    /// As [`classify`](Self::classify), for a packet of period k that serves
+    /// the decision of period k + `ahead` (multirate outputs: 1): late only
+    /// once that period is decided.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn classify_for(
+        &mut self,
+        slot: usize,
+        seq: u8,
+        t_us: u32,
+        rx_ns: i64,
+        values: &[(usize, f32)],
+        ahead: u64,
+        rejects: &mut RejectCounts,
+    ) -> Option<u64> {
         self.stats.packets += 1;
         if self.bus_hold {
             self.stats.packets_bus_off += 1;
@@ -113,7 +130,7 @@ impl ControllerCore {
             }
         }
         let (k, offset) = self.unwrap_k(seq, stamp_ns);
-        if self.last_decided.is_some_and(|l| k <= l) {
+        if self.last_decided.is_some_and(|l| k + ahead <= l) {
             // Its deadline passed: decided already (lost/partial), never twice.
             self.trackers[slot].observe(seq);
             self.stats.packets_late += 1;
@@ -194,6 +211,7 @@ impl ControllerCore {
         self.pending = None;
         self.ready = None;
         self.prev_x = None;
+        self.reset_outputs();
     }
 
     /// Fail-safe: whether this fresh packet belongs to the [`RECOVER_SAMPLES`]-th
@@ -234,6 +252,9 @@ impl ControllerCore {
         rx_ns: i64,
         rejects: &mut RejectCounts,
     ) -> [Option<Step>; 2] {
+        if self.multirate.is_some() && p.kind == SampleKind::Output {
+            return [self.on_output(p, rx_ns, rejects), None];
+        }
         if self.fd || usize::from(p.count) != self.n || p.kind != SampleKind::State {
             rejects.unexpected += 1;
             return [None, None];
