@@ -53,10 +53,10 @@ fn bad_config_exits_2_with_the_key_path() {
     assert!(err.contains("plant_daemon.delay_source"), "{err}");
     let (code, err) = dsmc(
         &["controller"],
-        &config("[law]\nkind = \"multirate\"\npsi = 1500.0\nlambda = 4"),
+        &config("[law]\nkind = \"multirate\"\npsi = 1500.0\nlambda = 9"),
     );
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("multirate"), "{err}");
+    assert!(err.contains("law.lambda"), "more output samples than SENSOR ids: {err}");
 }
 
 #[test]

@@ -16,6 +16,37 @@ use crate::control::model::MAX_STATES;
 /// and a loop has 8 sensor identifiers (docs/protocol.md).
 pub const MAX_LAMBDA_BUS: usize = MAX_STATES;
 
+/// Λ of a loop config's multirate law as the daemons run it (None: another
+/// law), or why the bus cannot carry it: Λ ≤ [`MAX_LAMBDA_BUS`], classic
+/// frames (can.fd = false), the plant's own timer (not SYNC).
+pub fn bus_lambda(cfg: &crate::config::LoopConfig) -> Result<Option<usize>, String> {
+    let crate::control::law::LawSpec::Multirate { lambda, .. } = cfg.law else {
+        return Ok(None);
+    };
+    if lambda > MAX_LAMBDA_BUS {
+        return Err(format!(
+            "law.lambda = {lambda}: the daemons take at most {MAX_LAMBDA_BUS} (output sample j travels on \
+                SENSOR_j; `dsmc sim` takes up to {})",
+            crate::control::limits::MAX_LAMBDA
+        ));
+    }
+    if cfg.can.fd {
+        return Err(
+            "law.kind = \"multirate\" sends its outputs as classic SENSOR_j frames: set can.fd = \
+            false"
+                .into(),
+        );
+    }
+    if cfg.plant_daemon.sample_on_sync {
+        return Err(
+            "law.kind = \"multirate\" samples on the plant's timer: set \
+            plant_daemon.sample_on_sync = false"
+                .into(),
+        );
+    }
+    Ok(Some(lambda))
+}
+
 /// Time of output sample `j` of period `k` (s): k h + j (h/Λ), the
 /// simulator's formula, bit for bit.
 pub fn output_instant(k: u64, j: usize, h: f64, lambda: usize) -> f64 {

@@ -47,6 +47,7 @@ use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};
 use super::reject::RejectCounts;
 
+mod output;
 mod reception;
 mod shell;
 
@@ -133,6 +134,9 @@ pub struct PlantStats {
     pub commands_bus_off: u64,
     /// Samples not sent because the bus was off.
     pub samples_withheld: u64,
+    /// Multirate: output samples not sent because the thread reached them
+    /// after the next sampling instant.
+    pub outputs_skipped: u64,
 }
 
 /// Result of handing a command to [`PlantCore::on_command`].

@@ -108,7 +108,8 @@ impl ControllerCore {
             len = lambda;
             let (stack_lost, have) = self.output_observation(k, s, &mut x[..lambda]);
             lost[0] = stack_lost;
-            lost_packets = lambda as u32 - have;
+            // outputs the law lacked (none when it started on y(kh))
+            lost_packets = if stack_lost { lambda as u32 - have } else { 0 };
             step.kind = match (stack_lost, have) {
                 (false, _) => StepKind::Sample,
                 (true, 0) => StepKind::Lost,

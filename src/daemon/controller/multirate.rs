@@ -20,7 +20,7 @@
 //! the previous stack is complete, as the simulator does at k = 0.
 
 use super::*;
-use crate::closedloop::multirate::{MAX_LAMBDA_BUS, OutputStacks, output_offset_ns};
+use crate::closedloop::multirate::{OutputStacks, bus_lambda, output_offset_ns};
 
 /// The multirate part of the controller's state.
 #[derive(Debug, Clone)]
@@ -31,35 +31,11 @@ pub(super) struct Multirate {
 }
 
 impl Multirate {
-    /// For `law` on a bus: Λ within the 8 sensor identifiers, classic CAN.
+    /// For the config's law on a bus (None: not multirate), or why not
+    /// ([`bus_lambda`]).
     pub(super) fn for_config(cfg: &LoopConfig) -> anyhow::Result<Option<Multirate>> {
-        let LawSpec::Multirate { lambda, .. } = cfg.law else {
-            return Ok(None);
-        };
-        let bad = |why: String| -> anyhow::Result<Option<Multirate>> {
-            Err(crate::daemon::error::DaemonError::Config(why).into())
-        };
-        if lambda > MAX_LAMBDA_BUS {
-            return bad(format!(
-                "law.lambda = {lambda}: on the bus at most {MAX_LAMBDA_BUS} (output sample j travels \
-                    on SENSOR_j; `dsmc sim` takes up to {})",
-                crate::control::limits::MAX_LAMBDA
-            ));
-        }
-        if cfg.can.fd {
-            return bad(
-                "law.kind = \"multirate\" sends its outputs as classic SENSOR_j frames: set can.fd = false"
-                    .into(),
-            );
-        }
-        if cfg.plant_daemon.sample_on_sync {
-            return bad(
-                "law.kind = \"multirate\" samples on the plant's timer: set plant_daemon.sample_on_sync \
-                    = false"
-                    .into(),
-            );
-        }
-        Ok(Some(Multirate {
+        let lambda = bus_lambda(cfg).map_err(crate::daemon::error::DaemonError::Config)?;
+        Ok(lambda.map(|lambda| Multirate {
             stacks: OutputStacks::new(lambda, cfg.timing.h),
             started: false,
         }))

@@ -252,7 +252,12 @@ impl ControllerCore {
         rx_ns: i64,
         rejects: &mut RejectCounts,
     ) -> [Option<Step>; 2] {
-        if self.multirate.is_some() && p.kind == SampleKind::Output {
+        if self.multirate.is_some() {
+            // ch.5: outputs only (a state frame is another loop's or forged)
+            if p.kind != SampleKind::Output {
+                rejects.unexpected += 1;
+                return [None, None];
+            }
             return [self.on_output(p, rx_ns, rejects), None];
         }
         if self.fd || usize::from(p.count) != self.n || p.kind != SampleKind::State {

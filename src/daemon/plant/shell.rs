@@ -57,12 +57,12 @@ pub struct Plant<'a, B: Bus> {
     pub(super) warn: RateLimit,
     summary: RateLimit,
     hb: Heartbeat,
-    link: LinkWatch,
+    pub(super) link: LinkWatch,
     /// Error frames → bus state: bus-off holds the actuator in its safe state.
     pub(super) health: HealthWatch,
     /// Frames received by the clock of their RX time (the τca measurements').
     pub(super) rx_clocks: crate::daemon::clocks::RxClocks,
-    timer: PeriodicTimer,
+    pub(super) timer: PeriodicTimer,
     /// CLOCK_REALTIME ns of sample 0: plant time 0.
     pub(super) t0_real: i64,
     end: Option<MonoTime>,
@@ -72,7 +72,7 @@ pub struct Plant<'a, B: Bus> {
     /// Timer mode, plant thread behind schedule: frames read from the socket
     /// that were received after the next sampling instant wait here for the
     /// period they belong to (a command for sample k + 1 must not meet sample k).
-    backlog: VecDeque<can::Received>,
+    pub(super) backlog: VecDeque<can::Received>,
     /// Every frame received, and those used for something other than a command
     /// (delay reports, SYNC in timer mode, other nodes' STATUS): with the
     /// outcome counters they account for every frame (final summary).
@@ -81,8 +81,10 @@ pub struct Plant<'a, B: Bus> {
     /// Changes to each actuator mode are logged at most once a second (a flood
     /// of implausible commands can flip the mode every period).
     mode_log: [RateLimit; 4],
-    k: u64,
-    tx_failed: u64,
+    pub(super) k: u64,
+    pub(super) tx_failed: u64,
+    /// `law.kind = "multirate"`: Λ output samples per period (output.rs).
+    pub(super) lambda: Option<usize>,
 }
 
 impl<'a, B: Bus> Plant<'a, B> {
@@ -117,6 +119,8 @@ impl<'a, B: Bus> Plant<'a, B> {
             None => None,
         };
         let fd = cfg.can.fd;
+        let lambda = crate::closedloop::multirate::bus_lambda(cfg)
+            .map_err(crate::daemon::error::DaemonError::Config)?;
         let on_sync = cfg.plant_daemon.sample_on_sync;
         let auth = crate::daemon::common::load_authenticator(
             cfg,
@@ -182,6 +186,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             mode_log: std::array::from_fn(|_| RateLimit::new(Duration::from_secs(1))),
             k: 0,
             tx_failed: 0,
+            lambda,
         })
     }
 
@@ -239,8 +244,12 @@ impl<'a, B: Bus> Plant<'a, B> {
             } else if self.on_sync || late < Duration::from_nanos(self.h_ns as u64) {
                 let (_, failed) = self.send_sample(sample_k as u8, can::stamp_us(t_k_ns), &x);
                 self.tx_failed += failed;
-                self.core
-                    .count_sample_sent(if self.fd { 1 } else { self.n as u64 });
+                let frames = match self.lambda {
+                    Some(_) => 1,
+                    None if self.fd => 1,
+                    None => self.n as u64,
+                };
+                self.core.count_sample_sent(frames);
             } else {
                 self.core.count_sample_skipped();
             }
@@ -264,6 +273,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             self.heartbeat();
             self.periodic_summary(sample_k, &x);
             if !self.on_sync {
+                self.sub_samples(sample_k, t_k_ns)?;
                 self.k += 1;
             }
         }
@@ -415,7 +425,9 @@ impl<'a, B: Bus> Plant<'a, B> {
     /// component): (sent, failed).
     fn send_sample(&mut self, seq: u8, t_us: u32, x: &[f64; MAX_STATES]) -> (u64, u64) {
         let n = self.n;
-        let frames: Vec<Result<WireFrame, can::WireError>> = if self.fd {
+        let frames: Vec<Result<WireFrame, can::WireError>> = if let Some(lambda) = self.lambda {
+            vec![self.output_frame(seq, 0, lambda, t_us, self.core.output_of(&x[..n]))]
+        } else if self.fd {
             let mut values = [0f32; MAX_STATES];
             for i in 0..n {
                 values[i] = x[i] as f32;
