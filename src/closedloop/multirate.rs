@@ -146,8 +146,8 @@ impl OutputStacks {
             return false;
         }
         let s = self.get(prev).expect("complete");
-        for j in 0..n {
-            out[j] = s.y[j] - reference.at(output_instant(prev, j, self.h, self.lambda));
+        for (j, o) in out[..n].iter_mut().enumerate() {
+            *o = s.y[j] - reference.at(output_instant(prev, j, self.h, self.lambda));
         }
         true
     }
