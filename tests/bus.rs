@@ -24,6 +24,8 @@ mod harness;
 mod hw;
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "bus/multirate.rs"]
+mod multirate;
 #[path = "bus/plausibility.rs"]
 mod plausibility;
 #[path = "support/python.rs"]

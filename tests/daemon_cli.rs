@@ -56,7 +56,10 @@ fn bad_config_exits_2_with_the_key_path() {
         &config("[law]\nkind = \"multirate\"\npsi = 1500.0\nlambda = 9"),
     );
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("law.lambda"), "more output samples than SENSOR ids: {err}");
+    assert!(
+        err.contains("law.lambda"),
+        "more output samples than SENSOR ids: {err}"
+    );
 }
 
 #[test]

@@ -39,7 +39,7 @@ const H: f64 = 0.03;
 const SETTLE_TOL: f64 = 3.0 * H;
 const TAU: f64 = 0.0064;
 
-fn lock() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn lock() -> std::sync::MutexGuard<'static, ()> {
     ONE_LOOP.lock().unwrap_or_else(|e| e.into_inner())
 }
 
@@ -333,7 +333,7 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
 
 /// Decode a candump -L log with cantools + dbc/dsmc.dbc: one JSON object per
 /// frame: {"name", "signals"} or {"id", "error"}.
-fn cantools_decode(log: &str) -> Vec<serde_json::Value> {
+pub(crate) fn cantools_decode(log: &str) -> Vec<serde_json::Value> {
     const SCRIPT: &str = r###"
 import json, sys, cantools
 db = cantools.database.load_file(sys.argv[1])

@@ -1,0 +1,108 @@
+//! Multirate output feedback (thesis ch.5, estimator 5.6 and law 5.16) on
+//! real vcan: `dsmc demo` runs the plant (sending y at ζ = h/Λ on SENSOR_j,
+//! kind = output), the gateway (constant 6.4 ms each way) and the controller
+//! with `law.kind = "multirate"`, Λ = 3, and compares the plant's trace with
+//! `dsmc sim` of the same config, with the tolerances of the state-feedback
+//! comparison (tests/bus/e2e.rs: settling within 3 h of the simulation's,
+//! |e| inside the simulation's 2 % band from then on). cantools with
+//! dbc/dsmc.dbc decodes the output frames: count Λ, kind output, one frame
+//! per output sample.
+
+use crate::e2e::{cantools_decode, lock};
+
+const H: f64 = 0.03;
+const SETTLE_TOL: f64 = 3.0 * H;
+const LAW: &str = r#"law={kind="multirate",psi=1500.0,lambda=3,compensator="thesis-thiran"}"#;
+
+#[test]
+fn multirate_loop_over_the_gateway_settles_like_the_simulation() {
+    let _g = lock();
+    let (a, b) = (
+        crate::common::TempVcan::new(),
+        crate::common::TempVcan::new(),
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let mut o = dsmc_can::demo::DemoOptions::new(tmp.path(), crate::common::dsmc_bin());
+    o.seconds = Some(3.0);
+    o.no_plots = true;
+    o.rt = true;
+    o.set = vec![
+        format!("gateway.a={:?}", a.name),
+        format!("gateway.b={:?}", b.name),
+        LAW.into(),
+    ];
+    let r = dsmc_can::demo::run(&o).unwrap_or_else(|e| panic!("dsmc demo failed: {e:#}"));
+    let c = r
+        .comparison
+        .as_ref()
+        .unwrap_or_else(|| panic!("no comparison: {:?}", r.warnings));
+    assert!(
+        c.sim.stable && c.bus.stable,
+        "verdicts: bus {} / sim {}\n{}",
+        c.bus.verdict,
+        c.sim.verdict,
+        r.text()
+    );
+    let (tb, ts) = (
+        c.bus.settling_time.expect("bus run never settles"),
+        c.sim.settling_time.expect("simulation never settles"),
+    );
+    assert!(
+        (tb - ts).abs() <= SETTLE_TOL,
+        "settling bus {tb:.3} s vs sim {ts:.3} s (tolerance {SETTLE_TOL} s)\n{}",
+        r.text()
+    );
+    let band = c.sim.settling_band;
+    let settled_at = c.sim.settled_at.expect("simulation settles");
+    for row in r
+        .bus_rows
+        .iter()
+        .filter(|row| (row.k as usize) < c.common_periods && row.t >= settled_at + SETTLE_TOL)
+    {
+        assert!(
+            row.e.abs() <= band,
+            "bus |e| = {} > band {band} at t = {} (sim settled at {settled_at})",
+            row.e.abs(),
+            row.t
+        );
+    }
+    // The controller ran the multirate law on full stacks nearly every period.
+    let log = dsmc_can::demo::compare::ControllerLog::read(&r.files.controller_log).unwrap();
+    let kinds = log.strs("kind").expect("kind column");
+    let full = kinds.iter().filter(|k| **k == "sample").count();
+    assert!(
+        full + 10 >= kinds.len() && full >= 60,
+        "{full} of {} periods on a full stack",
+        kinds.len()
+    );
+    // The output frames as cantools reads them with our DBC.
+    let text = std::fs::read_to_string(&r.files.bus_log).unwrap();
+    let plant_side: String = text
+        .lines()
+        .filter(|l| l.contains(&format!(" {} ", a.name)))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let mut per_seq = std::collections::BTreeMap::<u64, Vec<String>>::new();
+    for m in cantools_decode(&plant_side) {
+        let name = m["name"].as_str().unwrap_or("").to_string();
+        if !name.starts_with("SENSOR_") {
+            continue;
+        }
+        let s = &m["signals"];
+        assert_eq!(s["kind"], 1, "{m}");
+        assert_eq!(s["count"], 3, "{m}");
+        per_seq
+            .entry(s["seq"].as_u64().unwrap())
+            .or_default()
+            .push(name);
+    }
+    let full_periods = per_seq
+        .values()
+        .filter(|v| **v == ["SENSOR_0", "SENSOR_1", "SENSOR_2"])
+        .count();
+    assert!(
+        full_periods + 2 >= per_seq.len() && full_periods >= 60,
+        "{full_periods} of {} periods with SENSOR_0..2 in order",
+        per_seq.len()
+    );
+}
