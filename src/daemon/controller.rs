@@ -31,6 +31,10 @@
 //! its state is inside `limits.x_max` and the physics envelope from the
 //! previous sample; `implausible_failsafe` rejections in a row enter the
 //! fail-safe. Commands are clipped to `limits.u_max`.
+//!
+//! Multirate output feedback (`law.kind = "multirate"`, thesis ch.5): the
+//! sensor frames are the Λ outputs of each period; the step of period k uses
+//! those of period k − 1 (multirate.rs, docs/daemons.md).
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 

@@ -18,6 +18,9 @@
 //! state, left on two consecutive in-order commands. The applied input is
 //! clipped to ±u_max; a state beyond `limits.x_max` ends the run
 //! ([`LimitFault`](super::plausibility::LimitFault)).
+//!
+//! Multirate output feedback (`law.kind = "multirate"`, thesis ch.5): the
+//! plant sends y = C x Λ times per period instead of the state (output.rs).
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 
