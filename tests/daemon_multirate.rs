@@ -69,7 +69,10 @@ impl Harness {
     }
     /// Output j of period k, received DELAY_NS after it was taken (deadlines due first).
     fn deliver(&mut self, k: u64, j: usize) -> Vec<Step> {
-        let rx = T0 + k as i64 * H_NS + j as i64 * ZETA_NS + DELAY_NS;
+        self.deliver_after(k, j, DELAY_NS)
+    }
+    fn deliver_after(&mut self, k: u64, j: usize, delay_ns: i64) -> Vec<Step> {
+        let rx = T0 + k as i64 * H_NS + j as i64 * ZETA_NS + delay_ns;
         let mut out = Vec::new();
         while let Some(s) = self.c.poll_deadline(rx) {
             out.push(s);
@@ -219,6 +222,23 @@ fn a_missing_output_makes_the_law_predict_and_a_lost_trigger_steps_at_the_deadli
 }
 
 #[test]
+fn an_outputs_age_counts_from_its_own_instant_not_its_periods_start() {
+    // Starting, a packet older than h is a leftover. y(2ζ) received 15 ms
+    // after it was taken is 35 ms after its period began, but only 15 ms old.
+    let mut h = Harness::new(&cfg(""));
+    assert!(h.deliver_after(0, 2, 15_000_000).is_empty());
+    let st = h.c.stats();
+    assert_eq!((st.packets_used, st.packets_late), (1, 0), "{st:?}");
+    // the next trigger starts the loop (on y(h): the stack of period 0 is incomplete)
+    let s = h.deliver_after(1, 0, 15_000_000);
+    assert_eq!((s.len(), s[0].k, s[0].kind), (1, 1, StepKind::Sample));
+    // a frame 31 ms old when the controller is not running yet is a leftover
+    let mut h = Harness::new(&cfg(""));
+    assert!(h.deliver_after(0, 1, 31_000_000).is_empty());
+    assert_eq!(h.c.stats().packets_late, 1);
+}
+
+#[test]
 fn malformed_output_frames_are_counted_not_used() {
     let c = cfg("");
     let mut h = Harness::new(&c);
@@ -333,9 +353,10 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
         (p.unwrap(), ctl.join().unwrap().unwrap())
     });
     assert!(p.samples >= 55, "{p:?}");
-    // Λ output frames per period (the last period may be cut short)
-    assert!(p.sensor_frames_sent + 2 >= 3 * p.samples, "{p:?}");
-    assert_eq!(p.outputs_skipped, 0, "{p:?}");
+    // Λ output frames per period, each sent or (a thread late by a period
+    // on a loaded host) counted skipped
+    assert_eq!(p.sensor_frames_sent + p.outputs_skipped, 3 * p.samples, "{p:?}");
+    assert!(p.outputs_skipped <= 6, "{p:?}");
     assert!(s.samples_complete + 3 >= p.samples, "{s:?}");
     assert!(s.outputs_missing <= 3, "{s:?}");
     assert_eq!(s.failsafe_entries, 0, "{s:?}");

@@ -63,19 +63,12 @@ impl ControllerCore {
             rejects.unexpected += 1;
             return None;
         }
-        // A stamp after its reception is judged on the instant itself ...
-        let stamp_ns = can::unwrap_stamp_ns(p.t_us, rx_ns);
-        if stamp_ns - rx_ns > self.future_tol_ns {
-            self.stats.packets += 1;
-            self.stats.packets_future += 1;
-            self.stats.packets_stale += 1;
-            return None;
-        }
-        // ... everything else on the period's start: one sample per period.
-        let start_ns = stamp_ns - output_offset_ns(j, self.h_ns, lambda);
-        let t_us = can::stamp_us(start_ns);
+        // The grid sees the period's start kh = stamp − jζ; the future and
+        // age checks the instant itself.
+        let off = output_offset_ns(j, self.h_ns, lambda);
         // Outputs of period k serve period k + 1: late only once k + 1 is decided.
-        let k = self.classify_for(j, p.seq, t_us, rx_ns, &[], 1, rejects)?;
+        let k = self.classify_for(j, p.seq, (p.t_us, off), rx_ns, &[], 1, rejects)?;
+        let t_us = can::stamp_us(can::unwrap_stamp_ns(p.t_us, rx_ns) - off);
         if j == 0 || self.mode != CtlMode::Init {
             self.rebase(k, t_us, rx_ns);
         }

@@ -58,23 +58,26 @@ impl ControllerCore {
         values: &[(usize, f32)],
         rejects: &mut RejectCounts,
     ) -> Option<u64> {
-        self.classify_for(slot, seq, t_us, rx_ns, values, 0, rejects)
+        self.classify_for(slot, seq, (t_us, 0), rx_ns, values, 0, rejects)
     }
 
-    /// As [`classify`](Self::classify), for a packet of period k that serves
-    /// the decision of period k + `ahead` (multirate outputs: 1): late only
-    /// once that period is decided.
+    /// As [`classify`](Self::classify), for a packet stamped `offset_ns`
+    /// after its period's start (`stamp` = (t_us, offset): the period grid
+    /// and the recovery run see t_us − offset, the future and age checks
+    /// t_us itself) that serves the decision of period k + `serves`: late
+    /// only once that period is decided (multirate outputs: jζ, 1).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn classify_for(
         &mut self,
         slot: usize,
         seq: u8,
-        t_us: u32,
+        stamp: (u32, i64),
         rx_ns: i64,
         values: &[(usize, f32)],
-        ahead: u64,
+        serves: u64,
         rejects: &mut RejectCounts,
     ) -> Option<u64> {
+        let (t_us, offset_ns) = stamp;
         self.stats.packets += 1;
         if self.bus_hold {
             self.stats.packets_bus_off += 1;
@@ -109,6 +112,8 @@ impl ControllerCore {
             self.implausible(e, seq, rx_ns, rejects);
             return None;
         }
+        // the period grid: the start of the packet's period
+        let stamp_ns = stamp_ns - offset_ns;
         if self.mode == CtlMode::FailSafe && !self.confirms_recovery(seq, stamp_ns, rx_ns) {
             return None;
         }
@@ -130,7 +135,7 @@ impl ControllerCore {
             }
         }
         let (k, offset) = self.unwrap_k(seq, stamp_ns);
-        if self.last_decided.is_some_and(|l| k + ahead <= l) {
+        if self.last_decided.is_some_and(|l| k + serves <= l) {
             // Its deadline passed: decided already (lost/partial), never twice.
             self.trackers[slot].observe(seq);
             self.stats.packets_late += 1;
