@@ -355,7 +355,11 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
     assert!(p.samples >= 55, "{p:?}");
     // Λ output frames per period, each sent or (a thread late by a period
     // on a loaded host) counted skipped
-    assert_eq!(p.sensor_frames_sent + p.outputs_skipped, 3 * p.samples, "{p:?}");
+    assert_eq!(
+        p.sensor_frames_sent + p.outputs_skipped,
+        3 * p.samples,
+        "{p:?}"
+    );
     assert!(p.outputs_skipped <= 6, "{p:?}");
     assert!(s.samples_complete + 3 >= p.samples, "{s:?}");
     assert!(s.outputs_missing <= 3, "{s:?}");

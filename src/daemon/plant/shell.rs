@@ -133,10 +133,10 @@ impl<'a, B: Bus> Plant<'a, B> {
                 {} periods then u = {}, sampling on {}",
             cfg.title,
             map.base(),
-            if fd {
-                "CAN FD, 1 frame/sample"
-            } else {
-                "classic CAN, 1 frame/component"
+            match (lambda, fd) {
+                (Some(_), _) => "classic CAN, multirate: y at h/lambda, 1 frame/output sample",
+                (None, true) => "CAN FD, 1 frame/sample",
+                (None, false) => "classic CAN, 1 frame/component",
             },
             cfg.actuator,
             cfg.plant_daemon.delay_source,
