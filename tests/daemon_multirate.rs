@@ -396,3 +396,53 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
         tail.iter().map(|r| r.e).collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn silent_outputs_go_fail_safe_and_the_law_restarts_on_y_kh_after_recovery() {
+    let c = cfg("");
+    let mut h = Harness::new(&c);
+    let mut want = Reference::new(&c);
+    let tau = DELAY_NS as f64 * 1e-9;
+    let mut got: Vec<Step> = Vec::new();
+    for k in (0..5u64).chain(8..11) {
+        for j in 0..3 {
+            got.extend(h.deliver(k, j));
+        }
+    }
+    let kinds: Vec<(u64, StepKind)> = got.iter().map(|s| (s.k, s.kind)).collect();
+    use StepKind::*;
+    assert_eq!(
+        kinds,
+        [
+            (0, Sample),
+            (1, Sample),
+            (2, Sample),
+            (3, Sample),
+            (4, Sample),
+            (5, Sample), // at its deadline, on the complete stack of 4
+            (6, Lost),
+            (7, FailSafe), // failsafe_periods = 2 periods without anything
+            (8, FailSafe), // period 8's outputs only start the recovery run
+            (9, Sample),   // the second in-order period: running again
+            (10, Sample),
+        ]
+    );
+    for s in &got {
+        let u = match s.k {
+            0 => want.step(0, Some([f64::from(y_of(0, 0)); 3]), tau),
+            6 => want.step(6, None, tau),
+            7 | 8 => continue,
+            9 => {
+                // the law restarts on y(9h), as at k = 0
+                want.law.reset();
+                want.step(9, Some([f64::from(y_of(9, 0)); 3]), tau)
+            }
+            k => want.step(k, Some(stack(k - 1)), tau),
+        };
+        assert!(close(s.u, u), "k {}: controller {} vs law {u}", s.k, s.u);
+    }
+    assert_eq!(got[7].u, 0.0, "safe_command = zero");
+    let st = h.c.stats();
+    assert_eq!((st.failsafe_entries, st.recoveries), (1, 1), "{st:?}");
+    assert_eq!(st.packets_unconfirmed, 3, "{st:?}");
+}
