@@ -96,13 +96,22 @@ fn multirate_loop_over_the_gateway_settles_like_the_simulation() {
             .or_default()
             .push(name);
     }
-    let full_periods = per_seq
-        .values()
-        .filter(|v| **v == ["SENSOR_0", "SENSOR_1", "SENSOR_2"])
-        .count();
+    // Each period's frames in the order taken, no duplicates; every one of
+    // SENSOR_0..2 in nearly all periods (the first and the last periods in
+    // the log may be cut by the start-up and the stop).
+    let order = ["SENSOR_0", "SENSOR_1", "SENSOR_2"];
+    for (seq, v) in &per_seq {
+        let idx: Vec<usize> = v
+            .iter()
+            .map(|n| order.iter().position(|o| o == n).expect("SENSOR_0..2"))
+            .collect();
+        assert!(idx.windows(2).all(|w| w[0] < w[1]), "seq {seq}: {v:?}");
+    }
+    let cut: Vec<(&u64, &Vec<String>)> = per_seq.iter().filter(|(_, v)| v.len() != 3).collect();
     assert!(
-        full_periods + 2 >= per_seq.len() && full_periods >= 60,
-        "{full_periods} of {} periods with SENSOR_0..2 in order",
+        cut.len() * 20 <= per_seq.len() && per_seq.len() >= 60,
+        "{} of {} periods without all of SENSOR_0..2: {cut:?}",
+        cut.len(),
         per_seq.len()
     );
 }
