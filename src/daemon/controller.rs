@@ -31,6 +31,10 @@
 //! its state is inside `limits.x_max` and the physics envelope from the
 //! previous sample; `implausible_failsafe` rejections in a row enter the
 //! fail-safe. Commands are clipped to `limits.u_max`.
+//!
+//! Multirate output feedback (`law.kind = "multirate"`, thesis ch.5): the
+//! sensor frames are the Λ outputs of each period; the step of period k uses
+//! those of period k − 1 (multirate.rs, docs/daemons.md).
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 
@@ -61,6 +65,7 @@ use super::reject::RejectCounts;
 
 mod core;
 mod decide;
+mod multirate;
 mod reception;
 mod shell;
 mod steplog;
@@ -245,6 +250,9 @@ pub struct CtlStats {
     pub tx_queue_full: u64,
     pub commands_replaced: u64,
     pub commands_discarded: u64,
+    /// Multirate: outputs missing from the stacks of the periods stepped
+    /// without them (the law predicted instead of estimating).
+    pub outputs_missing: u64,
 }
 
 /// The controller's per-period logic.
@@ -308,6 +316,8 @@ pub struct ControllerCore {
     report_latest: Option<f64>,
     sync_times: [(u8, i64); 16],
     sync_valid: u16,
+    /// `law.kind = "multirate"`: the output stacks (multirate.rs).
+    multirate: Option<multirate::Multirate>,
     stats: CtlStats,
 }
 

@@ -18,6 +18,9 @@
 //! state, left on two consecutive in-order commands. The applied input is
 //! clipped to ±u_max; a state beyond `limits.x_max` ends the run
 //! ([`LimitFault`](super::plausibility::LimitFault)).
+//!
+//! Multirate output feedback (`law.kind = "multirate"`, thesis ch.5): the
+//! plant sends y = C x Λ times per period instead of the state (output.rs).
 
 #![allow(clippy::needless_range_loop)] // index loops over components read like the protocol
 
@@ -47,6 +50,7 @@ use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};
 use super::reject::RejectCounts;
 
+mod output;
 mod reception;
 mod shell;
 
@@ -133,6 +137,9 @@ pub struct PlantStats {
     pub commands_bus_off: u64,
     /// Samples not sent because the bus was off.
     pub samples_withheld: u64,
+    /// Multirate: output samples not sent because the thread reached them
+    /// after the next sampling instant.
+    pub outputs_skipped: u64,
 }
 
 /// Result of handing a command to [`PlantCore::on_command`].
