@@ -10,10 +10,12 @@
 //! * [`tracking`]: [`TrackingLaw`], error state → law → feed-forward.
 //! * [`physics`]: [`PlantPhysics`], exact propagation of the plant between events.
 //! * [`delay`]: [`check_measured_delay`], the rule for a measured τsc / τca.
+//! * [`ppc`]: [`ppc::PacketizedLaw`], the horizon of packetized predictive control.
 
 pub mod delay;
 pub mod design;
 pub mod physics;
+pub mod ppc;
 pub mod signals;
 pub mod trace;
 pub mod tracking;

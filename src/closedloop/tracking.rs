@@ -49,6 +49,21 @@ impl TrackingLaw {
         self.law.reset();
     }
 
+    /// A copy with the same history (see [`Law::fork`]); `None` if the law
+    /// cannot be copied.
+    pub fn fork(&self) -> Option<TrackingLaw> {
+        Some(TrackingLaw {
+            law: self.law.fork()?,
+            x_ref: self.x_ref,
+            u_ref: self.u_ref,
+        })
+    }
+
+    /// The feed-forward u_ref · r of reference value `r`.
+    pub fn feed_forward(&self, r: f64) -> f64 {
+        self.u_ref * r
+    }
+
     /// The wrapped law.
     pub fn law(&self) -> &dyn Law {
         &*self.law

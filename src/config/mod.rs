@@ -12,6 +12,7 @@
 //! let cfg = LoopConfig::load("examples/ch4_dc_motor_tau12.8.toml", &["law.psi=100".into()])?;
 //! ```
 
+mod actuation;
 pub mod daemon;
 mod error;
 pub mod limits;
@@ -24,6 +25,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use actuation::{Packetized, Playout};
 pub use error::{ConfigError, ConfigErrorKind};
 pub use sections::*;
 use source::from_toml_error;
@@ -47,6 +49,12 @@ pub struct LoopConfig {
     /// Actuator-side compensator; absent = `none` (apply what is received).
     #[serde(default = "no_actuator_compensation")]
     pub actuator: ActuatorSpec,
+    /// Fixed actuation instant k h + τ_max (beyond the thesis); absent = off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub playout: Option<Playout>,
+    /// Packetized predictive control (beyond the thesis); absent = off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub packetized: Option<Packetized>,
     #[serde(default)]
     pub network: Network,
     #[serde(default)]

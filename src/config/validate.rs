@@ -25,6 +25,7 @@ impl LoopConfig {
             ));
         }
         self.validate_law(h, n)?;
+        self.validate_actuation()?;
         let lost = self.sim.late_policy == LatePolicy::Lost;
         validate_link("network.sc", &self.network.sc, h, lost)?;
         validate_link("network.ca", &self.network.ca, h, lost)?;

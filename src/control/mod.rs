@@ -10,6 +10,8 @@ pub mod law;
 pub mod limits;
 pub mod lqr;
 pub mod model;
+pub mod playout;
+pub mod ppc;
 pub mod predictor;
 pub mod surface;
 pub mod thiran;

@@ -60,6 +60,11 @@ pub trait Law: Send + std::fmt::Debug {
     fn step(&mut self, obs: &Observation<'_>) -> Result<LawOutput, LawError>;
     /// Forget all history (as at k = 0).
     fn reset(&mut self);
+    /// A copy with the same history, to step on predicted states (packetized
+    /// predictive control); `None` if the law cannot be copied.
+    fn fork(&self) -> Option<Box<dyn Law>> {
+        None
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,7 +101,7 @@ impl Reaching {
     }
 }
 
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub(super) enum Source {
     /// packet boundaries: packet i covers x[bounds[i]..bounds[i+1]]
     State {
@@ -107,7 +112,7 @@ pub(super) enum Source {
 }
 
 /// The one law type behind every [`LawSpec`](super::LawSpec) kind.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct SmcLaw {
     pub(super) name: &'static str,
     pub(super) n: usize,
@@ -303,6 +308,10 @@ impl Law for SmcLaw {
             gain,
             held,
         })
+    }
+
+    fn fork(&self) -> Option<Box<dyn Law>> {
+        Some(Box::new(self.clone()))
     }
 
     fn reset(&mut self) {

@@ -11,6 +11,8 @@ pub(super) enum Kind {
     SubSample(u8),
     SensorArrive,
     CommandArrive,
+    /// Playout: the actuation instant k h + τ_max.
+    Actuate,
 }
 
 #[derive(Debug, Clone, Copy)]

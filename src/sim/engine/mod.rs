@@ -51,6 +51,7 @@ use crate::control::law::{LawSpec, Observation};
 use crate::control::model::MAX_STATES;
 use crate::net::{Link, STREAM_CA, STREAM_SC};
 
+mod actuation;
 mod events;
 mod fine;
 mod result;
@@ -110,6 +111,8 @@ pub struct Simulation {
     ran: bool,
     /// The inter-sample grid.
     fine: FineGrid,
+    /// Playout buffer and packetized predictive control (beyond the thesis).
+    actuation: actuation::Actuation,
 }
 
 impl std::fmt::Debug for Simulation {
@@ -194,6 +197,7 @@ impl Simulation {
             lost: [false; MAX_STATES],
             tau: 0.0,
         };
+        let actuation = actuation::Actuation::new(cfg, &design)?;
         let scale = cfg.plant.x0.iter().fold(1.0f64, |a, v| a.max(v.abs())) * 1e12;
         let sim = Simulation {
             design,
@@ -243,6 +247,7 @@ impl Simulation {
             diverge_limit: scale.max(1e12),
             ran: false,
             fine: FineGrid::new(cfg.sim.intersample, cfg.periods() as u64, h),
+            actuation,
         };
         Ok(sim)
     }
@@ -315,6 +320,7 @@ impl Simulation {
                 }
                 Kind::SensorArrive => self.on_sensor(ev.k, ev.t)?,
                 Kind::CommandArrive => self.on_command(ev.k, ev.t),
+                Kind::Actuate => self.on_actuate(ev.k, ev.t),
             }
             self.emit(&mut sink)?;
             if let Some(f) = fine.as_mut() {
@@ -484,6 +490,7 @@ impl Simulation {
             tk + tau
         };
         self.push(arrive, k, Kind::SensorArrive);
+        self.schedule_actuation(k);
         if k + 1 < self.periods {
             self.push((k + 1) as f64 * self.h, k + 1, Kind::Sample);
         }
@@ -497,7 +504,7 @@ impl Simulation {
             self.stats.sensor_stale += 1;
             self.rows[i].lost_sc = self.packets as u32;
             self.rows[i].lost_ca = true;
-            self.done[i] = true;
+            self.row_step_done(k);
             return Ok(());
         }
         self.last_used = Some(k);
@@ -513,12 +520,16 @@ impl Simulation {
             &lost1
         };
         let len = if self.lambda > 0 { self.lambda } else { self.n };
+        let (tau_sc, tau_ca) = match self.actuation.playout {
+            Some(_) => self.actuation.fixed_tau,
+            None => (self.tau_sc_known, self.tau_ca_known),
+        };
         let obs = Observation {
             k,
             x: &frame.x[..len],
             u_prev: None,
-            tau_sc: self.tau_sc_known,
-            tau_ca: self.tau_ca_known,
+            tau_sc,
+            tau_ca,
             lost,
         };
         let r = self.rows[i].r;
@@ -532,6 +543,7 @@ impl Simulation {
                 return Err(anyhow::anyhow!("law step at k = {k}: {e}"));
             }
         };
+        self.make_packet(&obs, out.u, r)?;
         let row = &mut self.rows[i];
         let u = out.u;
         row.s = out.s;
@@ -566,6 +578,9 @@ impl Simulation {
     }
 
     fn on_command(&mut self, k: u64, t: f64) {
+        if self.actuation.playout.is_some() {
+            return self.on_command_playout(k, t);
+        }
         let i = (k as usize) % RING;
         let cmd = self.cmds[i];
         if !cmd.lost && self.last_applied.is_some_and(|l| k <= l) {
@@ -582,9 +597,9 @@ impl Simulation {
             self.tau_ca_known = cmd.tau;
             self.last_applied = Some(k);
         }
-        let out = self
-            .act
-            .apply(if cmd.lost { None } else { Some(cmd.u) }, self.tau_ca_known);
+        let received = if cmd.lost { None } else { Some(cmd.u) };
+        let u_in = self.ppc_play(k, received);
+        let out = self.act.apply(u_in, self.tau_ca_known);
         if out.u_a.is_finite() {
             self.u_a = out.u_a;
         } else {

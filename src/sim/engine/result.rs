@@ -18,10 +18,17 @@ pub struct RunStats {
     pub commands_late: u64,
     pub commands_stale: u64,
     pub saturated: u64,
+    /// Playout: commands that arrived after their actuation instant k h + τ_max.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub commands_after_playout: u64,
     /// The run stopped early because the state became non-finite or too large.
     pub diverged: bool,
     /// Period at which it diverged.
     pub diverged_at: Option<u64>,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// A finished run.
