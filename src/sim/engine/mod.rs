@@ -574,6 +574,9 @@ impl Simulation {
             t_send + tau
         };
         self.push(arrive, k, Kind::CommandArrive);
+        if self.actuation.playout.is_some() {
+            self.row_step_done(k);
+        }
         Ok(())
     }
 
