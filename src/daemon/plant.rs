@@ -47,6 +47,7 @@ use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};
 use super::reject::RejectCounts;
 
+mod playout;
 mod reception;
 mod shell;
 
@@ -151,8 +152,10 @@ pub enum CommandOutcome {
     /// its safe state (`implausible_failsafe` in a row).
     Implausible { why: Implausible, failsafe: bool },
     /// Not applied: the first of the two in-order commands that end the safe
-    /// state.
+    /// state; or, with `[playout]`, later than its instant k h + τ_max.
     Held,
+    /// `[playout]`: buffered, applied at plant time `at` = k h + τ_max.
+    Scheduled { at: f64 },
 }
 
 /// The plant emulator's logic, transport-free.
@@ -192,6 +195,8 @@ pub struct PlantCore {
     /// SYNC mode: the period count from SYNC counters and RX times.
     sync: SyncClock,
     stats: PlantStats,
+    /// `[playout]`: commands held until k h + τ_max (`plant/playout.rs`).
+    playout: Option<playout::PlantPlayout>,
 }
 
 impl std::fmt::Debug for PlantCore {
@@ -247,6 +252,7 @@ impl PlantCore {
             newest_sample: None,
             sync: SyncClock::new(pd.max_delta(), h_ns),
             stats: PlantStats::default(),
+            playout: playout::PlantPlayout::new(cfg)?,
         })
     }
 
@@ -291,6 +297,7 @@ impl PlantCore {
     /// Exact propagation to `t` with the held input and the disturbance held on
     /// sub-intervals (as the simulator does). Earlier `t`: nothing (counted).
     pub fn advance_to(&mut self, t: f64) -> anyhow::Result<()> {
+        self.play_due(t)?;
         if t < self.t {
             if self.t - t > 1e-9 {
                 self.stats.events_reordered += 1;
@@ -459,6 +466,9 @@ impl PlantCore {
         }
         self.run.ok();
         self.stats.sample_lag_max = self.stats.sample_lag_max.max(lag);
+        if self.playout.is_some() {
+            return self.schedule_command(cmd, lag, t);
+        }
         self.advance_to(t)?;
         let recovered = safe;
         if recovered {

@@ -145,7 +145,9 @@ impl<B: Bus> Plant<'_, B> {
                     );
                 }
             }
-            CommandOutcome::Applied { .. } | CommandOutcome::Held => {}
+            CommandOutcome::Applied { .. }
+            | CommandOutcome::Held
+            | CommandOutcome::Scheduled { .. } => {}
         }
         Ok(())
     }

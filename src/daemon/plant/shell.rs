@@ -591,6 +591,9 @@ impl<'a, B: Bus> Plant<'a, B> {
             s.samples_withheld,
             self.rx_clocks.summary()
         );
+        if let Some(p) = self.core.playout_summary() {
+            tracing::info!("plant: {p}");
+        }
         result.map(|_| s)
     }
 }

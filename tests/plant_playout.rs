@@ -1,0 +1,134 @@
+#![allow(clippy::needless_range_loop)] // index loops read like the equations
+//! Host tests of the plant emulator's playout buffer (`[playout]`, issue 17
+//! item 12; `daemon/plant/playout.rs`): a command received before k h + τ_max
+//! acts from exactly k h + τ_max, checked against scipy's split-input
+//! matrices for τ = 6.4 ms (tests/data/references.json,
+//! scripts/gen-references.py); a later one is held; `packetized` is refused.
+
+use dsmc_can::can::CommandFrame;
+use dsmc_can::config::LoopConfig;
+use dsmc_can::daemon::plant::{CommandOutcome, PlantCore};
+
+#[path = "support/loop_toml.rs"]
+mod loop_toml;
+
+const H: f64 = 0.03;
+const TAU_MAX: f64 = 0.0064;
+
+fn cfg(extra: &str) -> LoopConfig {
+    let src = loop_toml::dc_motor_loop(&format!("[plant]\nx0 = [0.3, -0.2]\n{extra}"));
+    LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
+}
+
+/// (F, G0(τ), G1(τ)) of the DC motor at h = 0.03, τ = 6.4 ms, from scipy.
+fn reference() -> ([[f64; 2]; 2], [f64; 2], [f64; 2]) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/references.json");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).expect("references.json"))
+            .expect("json");
+    let p = v["plants"]
+        .as_array()
+        .expect("plants")
+        .iter()
+        .find(|p| p["name"] == "dc-motor")
+        .expect("dc-motor");
+    assert_eq!(p["split"]["tau"].as_f64(), Some(TAU_MAX));
+    let vec2 = |x: &serde_json::Value| [x[0].as_f64().expect("num"), x[1].as_f64().expect("num")];
+    (
+        [vec2(&p["c2d"]["f"][0]), vec2(&p["c2d"]["f"][1])],
+        vec2(&p["split"]["g0"]),
+        vec2(&p["split"]["g1"]),
+    )
+}
+
+fn cmd(seq: u8, sample: u64, u: f32) -> CommandFrame {
+    CommandFrame {
+        seq,
+        index: 0,
+        sample_ref: (sample as u8) & 0x0F,
+        t_us: 0,
+        u,
+    }
+}
+
+#[test]
+fn commands_act_from_k_h_plus_tau_max_whenever_they_arrive_before() {
+    let (f, g0, g1) = reference();
+    let mut p = PlantCore::new(&cfg("[playout]\ntau_max = 0.0064\n"), None).expect("plant");
+    let us = [0.5f32, -0.25, 1.5, 0.75, 0.0];
+    // arrival offsets after k h: all before τ_max, each different
+    let arrive = [0.0005, 0.006, 0.0031, 0.0064, 0.0012];
+    let mut x = [0.3, -0.2];
+    let mut u_old = 0.0;
+    for (k, &u) in us.iter().enumerate() {
+        let (row, s) = p.sample(k as u64, k as f64 * H).expect("sample");
+        for i in 0..2 {
+            assert!((s[i] - x[i]).abs() < 1e-12 * (1.0 + x[i].abs()), "k = {k}");
+        }
+        if let Some(row) = row {
+            assert!(!row.lost_ca && row.u_a == u_old, "{row:?}");
+        }
+        let out = p
+            .on_command(
+                &cmd(k as u8, k as u64, u),
+                k as f64 * H + arrive[k],
+                arrive[k],
+            )
+            .expect("cmd");
+        match out {
+            CommandOutcome::Scheduled { at } => {
+                assert_eq!(at, k as f64 * H + TAU_MAX)
+            }
+            o => panic!("{o:?}"),
+        }
+        assert_eq!(p.applied_input(), u_old, "held until k h + tau_max");
+        let u = f64::from(u);
+        let mut next = [0.0; 2];
+        for i in 0..2 {
+            next[i] = f[i][0] * x[0] + f[i][1] * x[1] + g0[i] * u + g1[i] * u_old;
+        }
+        x = next;
+        u_old = u;
+    }
+    p.sample(5, 5.0 * H).expect("sample");
+    assert_eq!(p.applied_input(), 0.0);
+    assert_eq!(p.stats().commands_applied, 5);
+    let summary = p.playout_summary().expect("playout on");
+    assert!(
+        summary.contains("buffered 5, applied at their instant 5"),
+        "{summary}"
+    );
+}
+
+#[test]
+fn a_command_after_its_instant_is_held() {
+    let mut p = PlantCore::new(&cfg("[playout]\ntau_max = 0.0064\n"), None).expect("plant");
+    p.sample(0, 0.0).expect("sample");
+    assert!(matches!(
+        p.on_command(&cmd(0, 0, 0.5), 0.002, 0.002).expect("cmd"),
+        CommandOutcome::Scheduled { .. }
+    ));
+    let (row, _) = p.sample(1, H).expect("sample");
+    assert!(!row.expect("row 0").lost_ca);
+    let late = p
+        .on_command(&cmd(1, 1, 2.0), H + 0.0065, 0.0065)
+        .expect("cmd");
+    assert_eq!(late, CommandOutcome::Held);
+    let (row, _) = p.sample(2, 2.0 * H).expect("sample");
+    let row = row.expect("row 1");
+    assert!(row.lost_ca && row.u_a == 0.5, "{row:?}");
+    assert_eq!(p.applied_input(), 0.5);
+    assert!(
+        p.playout_summary()
+            .expect("on")
+            .contains("later than their instant (held) 1")
+    );
+}
+
+#[test]
+fn the_plant_refuses_packetized_commands() {
+    let e = PlantCore::new(&cfg("[packetized]\nhorizon = 4\n"), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("simulator-only"), "{e}");
+}
