@@ -75,7 +75,7 @@ fn packet_buffer_plays_the_buffered_entries_in_order() {
     assert_eq!(b.step(5), Play::Buffered { u: 30.0, index: 2 });
     assert_eq!(b.step(6), Play::Hold(30.0), "horizon exhausted");
     assert!(PacketBuffer::new(0).is_err());
-    assert!(PacketBuffer::new(16).is_err());
+    assert!(PacketBuffer::new(15).is_err());
 }
 
 fn dc_motor(extra: &[&str]) -> LoopConfig {
@@ -216,7 +216,7 @@ fn playout_config_is_checked() {
     assert!(bad("playout={tau_max=0.03}").contains("playout.tau_max"));
     assert!(bad("playout={tau_max=0.02,tau_sc=0.021}").contains("playout.tau_sc"));
     assert!(bad("packetized={horizon=0}").contains("packetized.horizon"));
-    assert!(bad("packetized={horizon=16}").contains("packetized.horizon"));
+    assert!(bad("packetized={horizon=15}").contains("packetized.horizon"));
 }
 
 fn zero_delay(extra: &[&str]) -> LoopConfig {

@@ -26,6 +26,8 @@ mod hw;
 mod loop_toml;
 #[path = "bus/plausibility.rs"]
 mod plausibility;
+#[path = "bus/playout.rs"]
+mod playout;
 #[path = "support/python.rs"]
 mod python;
 #[path = "bus/robustness.rs"]

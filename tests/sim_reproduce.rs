@@ -2,7 +2,8 @@
 //! inputs, and a regeneration that must equal the committed file.
 
 use dsmc_can::sim::reproduce::{
-    Expect, Outcome, Verdict, check_holds, render_markdown, run_all, thesis_claims, verdict_of,
+    Expect, Outcome, Verdict, check_holds, render_report, run_all, run_beyond, thesis_claims,
+    verdict_of,
 };
 
 fn outcome(stable: f64, settling: Option<f64>, s_band: Option<f64>, chat: Option<f64>) -> Outcome {
@@ -112,7 +113,7 @@ fn every_claim_config_is_an_example_that_validates() {
 #[test]
 fn docs_results_md_is_up_to_date() {
     let results = run_all(&thesis_claims()).unwrap();
-    let md = render_markdown(&results);
+    let md = render_report(&results, &run_beyond().unwrap());
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/results.md");
     let committed = std::fs::read_to_string(path).unwrap();
     if committed != md {

@@ -22,6 +22,10 @@ use anyhow::Context;
 /// baseline holds), not reproduced (none); always with checks held / total.
 /// Random cases run over 10 seeds. Alternative compensators (true Thiran
 /// allpass, model predictor, none) are run on the same cases for comparison.
+/// A last section, beyond the thesis, maps delay × loss stability of the
+/// thesis compensator, the playout buffer and packetized predictive control
+/// on the ch.3/ch.4 DC motor loops, compares PPC with the ch.7 law at
+/// 10–70 % loss, and draws the maps (docs/img/beyond-*.png).
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Runs every thesis experiment (examples/ch3_* .. ch7_*), evaluates each claim's checks \
@@ -30,7 +34,10 @@ use anyhow::Context;
                 (Thiran allpass, model predictor, none) and a verdict computed by code from each claim's \
                     central and baseline checks: reproduced (all hold), partly reproduced (some central \
                         ones), not reproduced (only the baseline holds), not reproduced (none); with checks \
-                            held / total.\n\n\
+                            held / total. A last section, \"Beyond the thesis\", maps delay x loss stability of the \
+                thesis compensator, the playout buffer ([playout]) and packetized predictive control \
+                ([packetized]) on the ch.3/ch.4 DC motor loops (10 seeds a cell), compares PPC with the ch.7 \
+                law at 10-70 % loss, and writes the maps as img/beyond-*.png beside the report.\n\n\
                         Example:\n  dsmc reproduce                       # rewrites docs/results.md\n  dsmc \
                             reproduce --out out/repro       # also writes one response.png per claim"
 )]
@@ -58,7 +65,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             crate::sim::reproduce::held_text(&r.checks)
         );
     }
-    let md = crate::sim::reproduce::render_markdown(&results);
+    let beyond = crate::sim::reproduce::run_beyond()?;
+    let md = crate::sim::reproduce::render_report(&results, &beyond);
     if !args.check {
         if let Some(dir) = args.results.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -66,6 +74,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::write(&args.results, &md)
             .with_context(|| format!("writing {}", args.results.display()))?;
         say!("wrote {}", args.results.display());
+        let docs = args.results.parent().unwrap_or(std::path::Path::new(""));
+        crate::sim::reproduce::write_beyond_plots(&beyond, docs)?;
+        say!(
+            "wrote the beyond-the-thesis maps under {}",
+            docs.join("img").display()
+        );
     }
     if let Some(out) = &args.out {
         use rayon::prelude::*;

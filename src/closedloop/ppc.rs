@@ -32,7 +32,7 @@ impl PacketizedLaw {
             return Err(LawError::config(
                 "packetized.horizon",
                 horizon,
-                "1 ..= 15 (inputs per CAN FD frame)",
+                "1 ..= 14 (inputs per CAN FD frame)",
             ));
         }
         Ok(PacketizedLaw {

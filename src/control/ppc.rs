@@ -22,9 +22,9 @@
 
 use crate::control::error::LawError;
 
-/// Largest horizon N: 15 f32 inputs fit a 64-byte CAN FD frame beside the
-/// 4-byte header (docs/protocol.md, "Packetized commands").
-pub const MAX_HORIZON: usize = 15;
+/// Largest horizon N: 14 f32 inputs fit a 64-byte CAN FD frame beside the
+/// 8-byte header (docs/protocol.md, "Packetized commands").
+pub const MAX_HORIZON: usize = 14;
 
 /// What the actuator plays in one period.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,7 +63,7 @@ impl PacketBuffer {
             return Err(LawError::config(
                 "packetized.horizon",
                 horizon,
-                "1 ..= 15 (inputs per CAN FD frame)",
+                "1 ..= 14 (inputs per CAN FD frame)",
             ));
         }
         Ok(PacketBuffer {

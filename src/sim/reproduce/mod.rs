@@ -21,9 +21,13 @@ use super::engine::simulate;
 use super::summary::run_metrics;
 use crate::config::LoopConfig;
 
+mod beyond;
 mod claims;
 mod markdown;
 
+pub use beyond::{
+    Beyond, StabilityMap, render_beyond, render_report, run_beyond, write_beyond_plots,
+};
 pub use claims::thesis_claims;
 pub use markdown::{fill_notes, render_markdown};
 
