@@ -29,22 +29,37 @@ fn trace(p: &Path) -> Vec<TraceRow> {
         .unwrap_or_default()
 }
 
+/// A period whose input changed without a command: the hold timeout put the
+/// actuator in its safe state (an instant of its own, not k h + τ_max). A
+/// loaded VM delays commands past τ_max now and then, so this happens.
+fn safe_entry(rows: &[TraceRow], i: usize) -> bool {
+    i > 0 && rows[i].lost_ca && rows[i].u_a != rows[i - 1].u_a
+}
+
 /// Largest deviation of consecutive trace rows from the recursion of delay
-/// `tau`, relative to the state's size; and the number of pairs checked.
+/// `tau`, relative to the state's size; and the number of pairs checked
+/// (pairs around a safe entry are not: the input switched at another instant).
 fn recursion_error(rows: &[TraceRow], tau: f64) -> (f64, usize) {
     let sys = Preset::DcMotor.state_space();
     let d = c2d(&sys, H).expect("c2d");
     let s = split_input(&sys, H, tau).expect("split");
     let (mut worst, mut pairs) = (0.0f64, 0);
-    for w in rows.windows(3) {
+    for (i, w) in rows.windows(3).enumerate() {
         let (prev, now, next) = (&w[0], &w[1], &w[2]);
         if now.k != prev.k + 1 || next.k != now.k + 1 {
             continue; // a skipped sample: no pair
         }
+        if safe_entry(rows, i + 1) || safe_entry(rows, i + 2) {
+            continue;
+        }
         let x = DVector::from_column_slice(&now.x[..2]);
         let want = &d.f * &x + &s.g0 * now.u_a + &s.g1 * prev.u_a;
         let got = DVector::from_column_slice(&next.x[..2]);
-        worst = worst.max((want - got).amax() / (1.0 + x.amax()));
+        let dev = (want - got).amax() / (1.0 + x.amax());
+        if dev > 1e-9 && tau == TAU_MAX {
+            eprintln!("k = {}: deviation {dev:e}; rows {prev:?}\n{now:?}\n{next:?}", now.k);
+        }
+        worst = worst.max(dev);
         pairs += 1;
     }
     (worst, pairs)
