@@ -57,7 +57,10 @@ fn recursion_error(rows: &[TraceRow], tau: f64) -> (f64, usize) {
         let got = DVector::from_column_slice(&next.x[..2]);
         let dev = (want - got).amax() / (1.0 + x.amax());
         if dev > 1e-9 && tau == TAU_MAX {
-            eprintln!("k = {}: deviation {dev:e}; rows {prev:?}\n{now:?}\n{next:?}", now.k);
+            eprintln!(
+                "k = {}: deviation {dev:e}; rows {prev:?}\n{now:?}\n{next:?}",
+                now.k
+            );
         }
         worst = worst.max(dev);
         pairs += 1;
