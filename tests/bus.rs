@@ -28,6 +28,8 @@ mod loop_toml;
 mod multirate;
 #[path = "bus/plausibility.rs"]
 mod plausibility;
+#[path = "bus/playout.rs"]
+mod playout;
 #[path = "support/python.rs"]
 mod python;
 #[path = "bus/robustness.rs"]

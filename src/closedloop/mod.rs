@@ -12,11 +12,13 @@
 //! * [`delay`]: [`check_measured_delay`], the rule for a measured τsc / τca.
 //! * [`multirate`]: the output instants of the multirate law (ch.5) and the
 //!   stacks of output samples the controller daemon collects.
+//! * [`ppc`]: [`ppc::PacketizedLaw`], the horizon of packetized predictive control.
 
 pub mod delay;
 pub mod design;
 pub mod multirate;
 pub mod physics;
+pub mod ppc;
 pub mod signals;
 pub mod trace;
 pub mod tracking;
