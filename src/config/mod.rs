@@ -12,6 +12,7 @@
 //! let cfg = LoopConfig::load("examples/ch4_dc_motor_tau12.8.toml", &["law.psi=100".into()])?;
 //! ```
 
+pub mod bus;
 pub mod daemon;
 mod error;
 pub mod limits;
@@ -65,6 +66,10 @@ pub struct LoopConfig {
     pub gateway: daemon::Gateway,
     #[serde(default)]
     pub limits: daemon::Limits,
+    /// The network is the CAN bus model (several loops, background traffic); absent:
+    /// the drawn delays and losses of `[network]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bus: Option<bus::BusSection>,
 }
 
 fn no_actuator_compensation() -> ActuatorSpec {

@@ -53,6 +53,9 @@ impl LoopConfig {
         if !(sp.is_finite() && (0.0..=1.0).contains(&sp)) {
             return Err(ConfigError::range("network.split", sp, "in [0, 1]"));
         }
+        if let Some(b) = &self.bus {
+            b.validate(self)?;
+        }
         self.validate_disturbance()?;
         self.validate_reference()?;
         let s = &self.sim;
