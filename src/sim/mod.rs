@@ -4,6 +4,7 @@
 //!
 //! * [`engine`]: the event-driven simulator ([`Simulation`], [`simulate`]).
 //! * [`metrics`]: IAE, settling, chattering, verdict.
+//! * [`busnet`]: the CAN bus model as the network, several loops on one bus.
 //!
 //! The design, signals, trace rows, tracking wrapper and plant physics it
 //! shares with the daemons live one floor below, in [`crate::closedloop`].
@@ -13,6 +14,7 @@ pub mod metrics;
 
 pub use engine::{RunStats, SimResult, Simulation, simulate};
 pub mod bench;
+pub mod busnet;
 pub mod plots;
 pub mod summary;
 
