@@ -38,7 +38,11 @@ use crate::config::LoopConfig;
                                     intersample.csv (k,j,t,r,x0..,y,e,u_a,d every h/M).
 
 The plant is propagated exactly between events (sample, arrival, actuation); the law and actuator \
-    compensator are the daemons' own code.\n\nExamples:\n  dsmc sim --config \
+    compensator are the daemons' own code.\n\nWith a [bus] section the network is the CAN bus model \
+    (docs/config.md, docs/can-bus.md): trace.csv, summary.json and response.png are loop 0's, \
+    loopN/ holds the same for the other loops, frames.csv one line per frame (queueing, wire and \
+    response time, attempts, outcome) and bus.json the bus load and per-ID response times beside \
+    the Davis et al. (2007) bound; intersample metrics are not computed on the bus.\n\nExamples:\n  dsmc sim --config \
         examples/ch4_dc_motor_tau12.8.toml --out out/ch4\n  dsmc sim --config \
             examples/ch6_random_delay_loss.toml --out out/ch6 --seed 7 --set network.sc.loss.p=0.5")]
 pub struct Args {
@@ -79,6 +83,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "simulating {}",
         args.config.display()
     );
+    if cfg.bus.is_some() {
+        return run_bus(&args, &cfg, base.as_deref());
+    }
     let res = crate::sim::simulate(&cfg, base.as_deref())
         .map_err(|e| crate::cli::locate_config_error(e, &args.config))?;
     let trace_path = args.out.join("trace.csv");
@@ -165,6 +172,118 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ""
         },
         if args.no_plots { "" } else { ",response.png" }
+    );
+    Ok(())
+}
+
+/// `dsmc sim` of a config with `[bus]`: every loop's trace and summary, frames.csv, bus.json.
+fn run_bus(args: &Args, cfg: &LoopConfig, base: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let run = crate::sim::busnet::simulate_bus(cfg, base)
+        .map_err(|e| crate::cli::locate_config_error(e, &args.config))?;
+    for (i, l) in run.loops.iter().enumerate() {
+        let dir = if i == 0 {
+            args.out.clone()
+        } else {
+            args.out.join(&l.name)
+        };
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let tp = dir.join("trace.csv");
+        let f = std::fs::File::create(&tp).with_context(|| format!("creating {}", tp.display()))?;
+        let mut w =
+            crate::closedloop::TraceWriter::new(std::io::BufWriter::new(f), l.result.n)?;
+        for r in &l.result.rows {
+            w.write(r)?;
+        }
+        w.flush()
+            .with_context(|| format!("writing {}", tp.display()))?;
+        let summary = crate::sim::summary::summarize(&l.cfg, &l.result)?;
+        let sp = dir.join("summary.json");
+        let mut v = serde_json::to_value(&summary)?;
+        v["bus"] = serde_json::to_value(l.bus)?;
+        v["base_id"] = format!("{:#x}", l.base_id).into();
+        std::fs::write(&sp, serde_json::to_string_pretty(&v)? + "\n")
+            .with_context(|| format!("writing {}", sp.display()))?;
+        if !args.no_plots {
+            let title = format!(
+                "{} [{} on the bus, base {:#x}]",
+                if cfg.title.is_empty() {
+                    args.config.display().to_string()
+                } else {
+                    cfg.title.clone()
+                },
+                l.name,
+                l.base_id
+            );
+            crate::sim::plots::write_plots(
+                &dir,
+                &title,
+                &l.result.rows,
+                l.cfg.timing.h,
+                summary.band.guaranteed,
+            )?;
+        }
+        let m = &summary.metrics;
+        let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+        say!(
+            "{} (base {:#x}): {} | IAE {} | settling {} s | lost sc {} ca {} | refused sc {} ca {} | dropped sc {} ca {}",
+            l.name,
+            l.base_id,
+            if m.verdict.stable { "STABLE" } else { "UNSTABLE" },
+            fmt(m.iae),
+            fmt(m.settling_time),
+            l.result.stats.sensor_samples_lost,
+            l.result.stats.commands_lost,
+            l.bus.sensor_refused,
+            l.bus.commands_refused,
+            l.bus.sensor_dropped,
+            l.bus.commands_dropped
+        );
+    }
+    let fp = args.out.join("frames.csv");
+    let f = std::fs::File::create(&fp).with_context(|| format!("creating {}", fp.display()))?;
+    crate::sim::busnet::write_frames(std::io::BufWriter::new(f), &run.frames)
+        .with_context(|| format!("writing {}", fp.display()))?;
+    let bp = args.out.join("bus.json");
+    std::fs::write(&bp, serde_json::to_string_pretty(&run.summary)? + "\n")
+        .with_context(|| format!("writing {}", bp.display()))?;
+    let s = &run.summary;
+    say!(
+        "bus {} bit/s: {} loops | load {:.3} (worst-case utilisation {:.3}) | {} frames | {} error frames",
+        s.bitrate,
+        s.loops,
+        s.load,
+        s.utilisation_worst_case,
+        s.frames,
+        s.error_frames
+    );
+    for id in &s.ids {
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
+        say!(
+            "  {} {:<18} n {:>6} | mean {} p99 {} max {} us | bound {} us{}",
+            id.id,
+            id.name,
+            id.delivered,
+            f(id.mean_us),
+            f(id.p99_us),
+            f(id.max_us),
+            f(id.bound_us),
+            if id.dropped + id.refused > 0 {
+                format!(" | dropped {} refused {}", id.dropped, id.refused)
+            } else {
+                String::new()
+            }
+        );
+    }
+    say!("  bound: {}", s.bound_note);
+    say!(
+        "  wrote {}/{{trace.csv,summary.json,frames.csv,bus.json{}}}{}",
+        args.out.display(),
+        if args.no_plots { "" } else { ",response.png" },
+        if run.loops.len() > 1 {
+            " and loop1.. subfolders"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

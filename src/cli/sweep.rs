@@ -36,7 +36,9 @@ use crate::sim::sweep::{
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Grid parameters: tau (total constant delay in s, split evenly between the links), loss \
-        (Bernoulli loss on both links), or any dotted config key (e.g. law.psi). Laws: KIND[+COMPENSATOR] \
+        (Bernoulli loss on both links), or any dotted config key (e.g. law.psi). With a [bus] section (docs/config.md): bus.bitrate \
+        (bit/s), bus.copies (number of copies of the loop on the bus) and bus.load (background traffic \
+            scale, 0 = none); each row is then the worst loop on the bus. Laws: KIND[+COMPENSATOR] \
             (conventional, gao, bartoszewicz, random-delay, multi-packet, multirate; compensator \
                 thesis-thiran, thiran-allpass, predictor, none) or LABEL=<TOML table>. Writes sweep.csv (one \
                     row per law x point x seed) and per law stability_<law>.png (stable fraction) and \

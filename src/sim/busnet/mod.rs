@@ -568,3 +568,22 @@ fn event_tag(e: &Event) -> Option<u64> {
         EventKind::State { .. } => None,
     }
 }
+
+/// For a sweep point: the loop that did worst (unstable before stable, then the largest
+/// IAE), with its config, from a bus run of `cfg`.
+pub fn worst_loop(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<(LoopConfig, SimResult)> {
+    let run = simulate_bus(cfg, base)?;
+    let mut worst: Option<(bool, f64, LoopRun)> = None;
+    for l in run.loops {
+        let m = crate::sim::summary::run_metrics(&l.cfg, &l.result)?;
+        let key = (m.verdict.stable, m.iae.unwrap_or(f64::INFINITY));
+        let better = worst.as_ref().is_none_or(|(s, iae, _)| {
+            (key.0, -key.1).partial_cmp(&(*s, -*iae)) == Some(std::cmp::Ordering::Less)
+        });
+        if better {
+            worst = Some((key.0, key.1, l));
+        }
+    }
+    let (_, _, l) = worst.context("no loop on the bus")?;
+    Ok((l.cfg, l.result))
+}

@@ -10,6 +10,9 @@
 //!   [`LossDesign::Fixed`] both keep their config values. Each row records the
 //!   values used;
 //! - any dotted config key, e.g. `law.psi=10:100:10`, value set as a number.
+//!   With a `[bus]` section: `bus.bitrate` (bit/s), `bus.copies` (the number of
+//!   copies of the loop on the bus) and `bus.load` (background traffic scale); the
+//!   row is then the worst loop on the bus (unstable first, then the largest IAE).
 //!
 //! Laws (`--laws`): a kind (`conventional`, `gao`, `bartoszewicz`,
 //! `random-delay`, `multi-packet`, `multirate`) optionally with a compensator
@@ -372,8 +375,16 @@ impl Sweep<'_> {
             if let ActuatorSpec::Thesis632 { beta_bar } = cfg.actuator {
                 row.beta_bar = Some(beta_bar);
             }
-            let r = simulate(&cfg, self.base_dir)?;
-            let m = run_metrics(&cfg, &r)?;
+            let (r, m) = if cfg.bus.is_some() {
+                // bus runs: the worst loop on the bus stands for the point
+                let (lc, r) = super::busnet::worst_loop(&cfg, self.base_dir)?;
+                let m = run_metrics(&lc, &r)?;
+                (r, m)
+            } else {
+                let r = simulate(&cfg, self.base_dir)?;
+                let m = run_metrics(&cfg, &r)?;
+                (r, m)
+            };
             let p = r.stats.periods.max(1) as f64;
             row.stable = Some(m.verdict.stable);
             row.iae = m.iae;
