@@ -234,3 +234,55 @@ fn a_bus_config_with_drawn_delays_is_refused_with_its_key() {
         .unwrap_err();
     assert_eq!(e.key, "bus.load", "{e}");
 }
+
+#[test]
+fn further_loops_come_from_their_own_files_at_their_base_ids() {
+    let dir = tempfile::tempdir().unwrap();
+    let other = LOOP.replace("h = 0.03", "h = 0.02");
+    std::fs::write(dir.path().join("other.toml"), &other).unwrap();
+    let main = format!(
+        "{LOOP}\n[bus]\nbitrate = 250000\n[[bus.loops]]\nconfig = \"other.toml\"\nbase_id = 0x200\n\
+         set = [\"law.psi=1000\"]\n"
+    );
+    let path = dir.path().join("main.toml");
+    std::fs::write(&path, &main).unwrap();
+    let cfg = LoopConfig::from_file(&path).unwrap();
+    let run = simulate_bus(&cfg, Some(dir.path())).unwrap();
+    assert_eq!(run.loops.len(), 2);
+    assert_eq!(run.loops[1].base_id, 0x200);
+    assert_eq!(run.loops[1].cfg.timing.h, 0.02);
+    assert_eq!(run.loops[1].result.rows.len(), 75);
+    assert!(run.frames.iter().any(|f| f.id == 0x208));
+    // the same base twice is refused
+    let clash = main.replace("0x200", "0x100");
+    std::fs::write(&path, clash).unwrap();
+    let cfg = LoopConfig::from_file(&path).unwrap();
+    let e = simulate_bus(&cfg, Some(dir.path())).unwrap_err();
+    assert!(e.to_string().contains("base ID 0x100"), "{e}");
+}
+
+#[test]
+fn a_fifo_plant_node_with_low_priority_traffic_inverts_priorities() {
+    // loop 0's plant node also sends a burst of 0x700 frames every period just before
+    // sampling; behind them in a FIFO its sensor frames wait for loop 1's frames
+    let text = |queue: &str| {
+        format!(
+            "[bus]\nbitrate = 125000\ncopies = 2\nsources_node = 1\n\
+             plant_node = {{ queue = \"{queue}\", depth = 10 }}\n\
+             [[bus.sources]]\nid = 0x700\nlen = 8\n\
+             release = {{ kind = \"periodic\", period_ns = 30000000, offset_ns = 29990000 }}\n\
+             [[bus.sources]]\nid = 0x701\nlen = 8\n\
+             release = {{ kind = \"periodic\", period_ns = 30000000, offset_ns = 29995000 }}\n"
+        )
+    };
+    let mean_sc = |run: &dsmc_can::sim::busnet::BusRun, i: usize| {
+        let r = &run.loops[i].result.rows[1..];
+        r.iter().map(|r| r.tau_sc).sum::<f64>() / r.len() as f64
+    };
+    let prio = simulate_bus(&cfg(&text("priority")), None).unwrap();
+    let fifo = simulate_bus(&cfg(&text("fifo")), None).unwrap();
+    assert!(!fifo.summary.bound_applies);
+    // priority queue: loop 0 first; FIFO: loop 0 after the 0x700 frames and loop 1
+    assert!(mean_sc(&prio, 0) < mean_sc(&prio, 1));
+    assert!(mean_sc(&fifo, 0) > mean_sc(&fifo, 1), "{} {}", mean_sc(&fifo, 0), mean_sc(&fifo, 1));
+}

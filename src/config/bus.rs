@@ -61,6 +61,10 @@ pub struct BusSection {
     /// Background frames, all sent by the background node.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sources: Vec<SourceSpec>,
+    /// Send the sources from this node instead (e.g. 1: loop 0's plant node, which then
+    /// queues its own frames behind them: a FIFO node's priority inversion).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sources_node: Option<u16>,
 }
 
 /// One further loop on the bus: a loop config file (its plant, timing, law, ...) at a base ID.
@@ -212,6 +216,16 @@ impl BusSection {
                     "CAN FD source on a classic bus (set bus.data_bitrate)",
                 ));
             }
+        }
+        let nodes = 2 * (self.copies + self.loops.len());
+        if let Some(n) = self.sources_node
+            && usize::from(n) >= nodes
+        {
+            return Err(ConfigError::range(
+                "bus.sources_node",
+                n,
+                format!("a loop's node, 0 ..= {} (loop i: controller 2i, plant 2i + 1)", nodes - 1),
+            ));
         }
         for (i, l) in self.loops.iter().enumerate() {
             if let Some(b) = l.base_id

@@ -240,10 +240,14 @@ pub fn simulate_bus(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Bus
         }
     }
     if !sources.is_empty() {
-        let node = bus
-            .add_node(&section.background_node)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        roles.push("background".into());
+        let node = match section.sources_node {
+            Some(n) => NodeId(n),
+            None => {
+                roles.push("background".into());
+                bus.add_node(&section.background_node)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+            }
+        };
         for (i, s) in sources.iter().enumerate() {
             let frame = s
                 .validate(&format!("bus.sources[{i}]"))
@@ -272,7 +276,9 @@ pub fn simulate_bus(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Bus
     let fifo = [&section.plant_node, &section.controller_node]
         .iter()
         .any(|n| n.queue == crate::net::canbus::QueueOrder::Fifo)
-        || (!sources.is_empty() && section.background_node.queue == crate::net::canbus::QueueOrder::Fifo);
+        || (!sources.is_empty()
+            && section.sources_node.is_none()
+            && section.background_node.queue == crate::net::canbus::QueueOrder::Fifo);
     let errors = section.errors.ber > 0.0 || !section.errors.bursts.is_empty();
     let bound_applies = !fifo && !errors;
     let bound_note = match (fifo, errors) {
