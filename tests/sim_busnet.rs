@@ -52,18 +52,19 @@ fn an_idle_fast_bus_is_the_constant_delay_simulation_with_the_wire_time() {
     assert_eq!(c, 135);
     let tau_sc = (2 * c - 3) as f64 * 1e-6;
     let tau_ca = (c - 3) as f64 * 1e-6;
-    let bus = cfg("[bus]\nbitrate = 1000000\nlength = \"worst_case\"\n");
+    // a compute time of 10 bits: the COMMAND is submitted on an idle bus (at the SENSOR's
+    // end of EOF it would wait out the 3-bit intermission first)
+    let mut bus = cfg("[bus]\nbitrate = 1000000\nlength = \"worst_case\"\n");
+    bus.sim.compute_time = 10e-6;
     let run = simulate_bus(&bus, None).unwrap();
     assert_eq!(run.loops.len(), 1);
     let rows = &run.loops[0].result.rows;
-    let reference = simulate(
-        &cfg(&format!(
-            "[network.sc]\ndelay = {{ kind = \"constant\", value = {tau_sc} }}\n\
-             [network.ca]\ndelay = {{ kind = \"constant\", value = {tau_ca} }}\n"
-        )),
-        None,
-    )
-    .unwrap();
+    let mut constant = cfg(&format!(
+        "[network.sc]\ndelay = {{ kind = \"constant\", value = {tau_sc} }}\n\
+         [network.ca]\ndelay = {{ kind = \"constant\", value = {tau_ca} }}\n"
+    ));
+    constant.sim.compute_time = 10e-6;
+    let reference = simulate(&constant, None).unwrap();
     assert_eq!(rows.len(), reference.rows.len());
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
     for (a, b) in rows.iter().zip(&reference.rows) {
