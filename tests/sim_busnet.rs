@@ -118,7 +118,7 @@ release = { kind = "periodic", period_ns = 7000000, jitter_ns = 1000000 }
 id = 0x400
 len = 8
 payload = { kind = "random" }
-release = { kind = "sporadic", min_gap_ns = 2000000, mean_extra_ns = 3000000 }
+release = { kind = "sporadic", min_gap_ns = 5000000, mean_extra_ns = 3000000 }
 "#);
     c.sim.duration = 3.0;
     c.sim.seed = 4;
