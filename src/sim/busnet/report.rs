@@ -55,9 +55,10 @@ pub struct FrameRecord {
 }
 
 impl FrameRecord {
-    /// Queueing time start − queued (delivered frames).
+    /// Queueing time start − queued (delivered frames); 0 for a frame queued within the
+    /// SOF bit of its own transmission (it still takes part in that arbitration).
     pub fn queueing_ns(&self) -> Option<u64> {
-        self.start_ns.map(|s| s - self.queued_ns)
+        self.start_ns.map(|s| s.saturating_sub(self.queued_ns))
     }
     /// Wire time end of EOF − SOF (delivered frames; retransmissions not included).
     pub fn wire_ns(&self) -> Option<u64> {
