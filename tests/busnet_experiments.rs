@@ -16,7 +16,7 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::plot::{Heatmap, Markers, Panel, Series, TimeSeriesFigure};
 use dsmc_can::sim::busnet::{BusRun, simulate_bus};
 use dsmc_can::sim::simulate;
-use dsmc_can::sim::summary::{run_metrics, trace_metrics};
+use dsmc_can::sim::summary::trace_metrics;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -60,7 +60,10 @@ const NO_NET: [&str; 2] = ["network.sc={}", "network.ca={}"];
 /// (a) The ch.4 TrueTime CAN experiment with the delay from the bus.
 fn truetime(md: &mut String) {
     let cases: Vec<(&str, Vec<String>)> = vec![
-        ("80 kbit/s, the loop alone", vec!["bus={bitrate=80000}".into()]),
+        (
+            "80 kbit/s, the loop alone",
+            vec!["bus={bitrate=80000}".into()],
+        ),
         (
             "80 kbit/s + 2 higher-priority frames every 10 ms (34 % load)",
             vec![bg(80_000, 2, 10_000_000)],
@@ -76,7 +79,8 @@ fn truetime(md: &mut String) {
     ];
     let reference = load("ch4_truetime_can.toml", &[]);
     let rr = simulate(&reference, None).unwrap();
-    let rm = run_metrics(&reference, &rr).unwrap();
+    // the bus runs have no inter-sample grid: judge the constant run on its samples too
+    let rm = trace_metrics(&reference, &rr.rows).unwrap();
     writeln!(
         md,
         "| setup | τsc mean / max, ms | τca mean / max, ms | total mean / max, ms | lost sc / ca | stable | IAE | settling, s |\n|---|---|---|---|---|---|---|---|"
@@ -168,7 +172,7 @@ fn capacity(md: &mut String, img: &Path) {
                     .iter()
                     .map(|l| l.result.stats.sensor_samples_lost + l.result.stats.commands_lost)
                     .sum();
-                if stable == n && lost == 0 && fit_sim[ri] + 1 >= 1 {
+                if stable == n && lost == 0 {
                     fit_sim[ri] = fit_sim[ri].max(n);
                 }
                 // the bound: every loop's COMMAND (queued after its sample's last frame)
@@ -207,7 +211,7 @@ fn capacity(md: &mut String, img: &Path) {
         .unwrap();
         writeln!(
             md,
-            "\n**h = {label} ms** (![capacity](img/{file})):\n\n| bit rate | loops that fit (simulated: all stable, nothing lost) | worst τsc + c + τca of the last loop then | loops that fit by the bound (every COMMAND's R < h) |\n|---|---|---|---|"
+            "\n**h = {label} ms**\n\n![capacity, h = {label} ms](img/{file})\n\n| bit rate | loops that fit (simulated: all stable, nothing lost) | worst τsc + c + τca of the last loop then | loops that fit by the bound (every COMMAND's R < h) |\n|---|---|---|---|"
         )
         .unwrap();
         for (ri, rate) in rates.iter().enumerate() {
@@ -231,9 +235,11 @@ fn inversion(md: &mut String, img: &Path) {
         "| loop 0's plant queue | loop 0 (0x100) τsc mean / max, ms | loop 1 (0x120) τsc mean / max, ms | loop 0 IAE | loop 1 IAE |\n|---|---|---|---|---|"
     )
     .unwrap();
-    let mut fig = TimeSeriesFigure::new("τsc per period: loop 0 (0x100) behind 0x700/0x701 in its node's queue")
-        .x_label("t, s")
-        .size(1200, 700);
+    let mut fig = TimeSeriesFigure::new(
+        "τsc per period: loop 0 (0x100) behind 0x700/0x701 in its node's queue",
+    )
+    .x_label("t, s")
+    .size(1200, 700);
     for q in ["priority", "fifo"] {
         let bus = format!(
             "bus={{bitrate=125000,copies=2,sources_node=1,plant_node={{queue=\"{q}\",depth=10}},sources=[\
@@ -246,9 +252,16 @@ fn inversion(md: &mut String, img: &Path) {
         let r = run(&cfg);
         let sc = |i: usize| {
             let rows = &r.loops[i].result.rows[1..];
-            (mean(rows.iter().map(|r| r.tau_sc)), max(rows.iter().map(|r| r.tau_sc)))
+            (
+                mean(rows.iter().map(|r| r.tau_sc)),
+                max(rows.iter().map(|r| r.tau_sc)),
+            )
         };
-        let iae = |i: usize| trace_metrics(&r.loops[i].cfg, &r.loops[i].result.rows).unwrap().iae;
+        let iae = |i: usize| {
+            trace_metrics(&r.loops[i].cfg, &r.loops[i].result.rows)
+                .unwrap()
+                .iae
+        };
         let (a, b) = (sc(0), sc(1));
         writeln!(
             md,
@@ -276,34 +289,37 @@ fn inversion(md: &mut String, img: &Path) {
     writeln!(md, "\n![priority inversion](img/bus-inversion.png)").unwrap();
 }
 
-/// (d) A bus-off of the plant node during a running loop.
+/// (d) A bus-off of the plant node during a running loop (in its step response).
 fn bus_off(md: &mut String, img: &Path) {
     writeln!(
         md,
-        "| plant node recovery | bus-off at, s | back (error active) at, s | samples lost | commands lost | max abs(e) before / in 1.0–2.0 s / after 2 s | stable |\n|---|---|---|---|---|---|---|"
+        "| plant node recovery | bus-off at, s | back (error active) at, s | samples lost | commands lost | IAE | max abs(y − y without fault) | stable |\n|---|---|---|---|---|---|---|---|"
     )
     .unwrap();
     let mut fig = TimeSeriesFigure::new(
-        "loop 0's plant node: every transmission fails in 1.00–1.20 s (500 kbit/s)",
+        "loop 0's plant node: every transmission fails in 0.10–0.30 s (500 kbit/s)",
     )
     .x_label("t, s")
+    .x_range(0.0, 1.0)
     .size(1200, 1000);
-    let mut ys = Panel::new("output y and reference", "y");
+    let mut ys = Panel::new("output y", "y");
     let mut us = Panel::new("applied input u_a", "u_a");
-    for (name, rec) in [
-        ("auto (128 × 11 recessive bits)", "{kind=\"auto\"}"),
-        ("restart_ms = 100", "{kind=\"restart_ms\",ms=100}"),
-        ("restart_ms = 500", "{kind=\"restart_ms\",ms=500}"),
+    let mut base_y: Vec<f64> = Vec::new();
+    for (name, bus) in [
+        ("no fault", "bus={bitrate=500000}".to_string()),
+        ("auto (128 × 11 recessive bits)", faulty("{kind=\"auto\"}")),
+        ("restart_ms = 100", faulty("{kind=\"restart_ms\",ms=100}")),
+        ("restart_ms = 500", faulty("{kind=\"restart_ms\",ms=500}")),
     ] {
-        let bus = format!(
-            "bus={{bitrate=500000,plant_node={{recovery={rec}}},errors={{bursts=[{{from_ns=1000000000,to_ns=1200000000,node=1}}]}}}}"
-        );
         let mut sets: Vec<&str> = NO_NET.to_vec();
         sets.push(&bus);
         let cfg = load("ch4_dc_motor_bartoszewicz.toml", &sets);
         let r = run(&cfg);
         let l = &r.loops[0];
         let rows = &l.result.rows;
+        if base_y.is_empty() {
+            base_y = rows.iter().map(|r| r.y).collect();
+        }
         let changes: Vec<_> = r.summary.state_changes.iter().filter(|c| c.node == 1).collect();
         let off = changes
             .iter()
@@ -314,32 +330,37 @@ fn bus_off(md: &mut String, img: &Path) {
             .rev()
             .find(|c| c.state == dsmc_can::net::canbus::ErrorState::Active)
             .map(|c| c.t_ns as f64 * 1e-9);
-        let emax = |a: f64, b: f64| max(rows.iter().filter(|r| r.t >= a && r.t < b).map(|r| r.e.abs()));
+        let dev = max(rows.iter().zip(&base_y).map(|(r, b)| (r.y - b).abs()));
         let m = trace_metrics(&l.cfg, rows).unwrap();
         writeln!(
             md,
-            "| {name} | {} | {} | {} | {} | {:.4} / {:.4} / {:.4} | {} |",
+            "| {name} | {} | {} | {} | {} | {} | {:.4} | {} |",
             opt(off, 4),
             opt(back, 4),
             l.result.stats.sensor_samples_lost,
             l.result.stats.commands_lost,
-            emax(0.5, 1.0),
-            emax(1.0, 2.0),
-            emax(2.0, 10.0),
+            opt(m.iae, 4),
+            dev,
             if m.verdict.stable { "yes" } else { "no" }
         )
         .unwrap();
         let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
         ys = ys.with(Series::line(name, t.clone(), rows.iter().map(|r| r.y).collect()));
         us = us.with(Series::step(name, t, rows.iter().map(|r| r.u_a).collect()));
-        if name.starts_with("auto") {
+        if name.starts_with("restart_ms = 500") {
             let lost: Vec<f64> = rows.iter().filter(|r| r.lost_sc > 0).map(|r| r.t).collect();
-            ys = ys.markers(Markers::at_times("sample lost (auto)", lost));
+            ys = ys.markers(Markers::at_times("sample lost (restart_ms = 500)", lost));
         }
     }
     fig = fig.panel(ys).panel(us);
     fig.save_png(img.join("bus-off.png")).unwrap();
     writeln!(md, "\n![bus-off during a running loop](img/bus-off.png)").unwrap();
+}
+
+fn faulty(recovery: &str) -> String {
+    format!(
+        "bus={{bitrate=500000,plant_node={{recovery={recovery}}},errors={{bursts=[{{from_ns=100000000,to_ns=300000000,node=1}}]}}}}"
+    )
 }
 
 #[test]
@@ -361,7 +382,8 @@ fn write_the_can_bus_experiments() {
     let doc = std::fs::read_to_string(&path).unwrap();
     let (a, b) = (
         doc.find("<!-- experiments:begin").expect("begin marker"),
-        doc.find("<!-- experiments:end -->").expect("end marker") + "<!-- experiments:end -->".len(),
+        doc.find("<!-- experiments:end -->").expect("end marker")
+            + "<!-- experiments:end -->".len(),
     );
     let out = format!("{}{}{}", &doc[..a], md, &doc[b..]);
     std::fs::write(&path, out).unwrap();

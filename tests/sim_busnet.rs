@@ -68,12 +68,34 @@ fn an_idle_fast_bus_is_the_constant_delay_simulation_with_the_wire_time() {
     assert_eq!(rows.len(), reference.rows.len());
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
     for (a, b) in rows.iter().zip(&reference.rows) {
-        assert!(close(a.tau_sc, b.tau_sc), "k {}: tau_sc {} vs {}", a.k, a.tau_sc, b.tau_sc);
-        assert!(close(a.tau_ca, b.tau_ca), "k {}: tau_ca {} vs {}", a.k, a.tau_ca, b.tau_ca);
+        assert!(
+            close(a.tau_sc, b.tau_sc),
+            "k {}: tau_sc {} vs {}",
+            a.k,
+            a.tau_sc,
+            b.tau_sc
+        );
+        assert!(
+            close(a.tau_ca, b.tau_ca),
+            "k {}: tau_ca {} vs {}",
+            a.k,
+            a.tau_ca,
+            b.tau_ca
+        );
         for i in 0..2 {
-            assert!(close(a.x[i], b.x[i]), "k {}: x{i} {} vs {}", a.k, a.x[i], b.x[i]);
+            assert!(
+                close(a.x[i], b.x[i]),
+                "k {}: x{i} {} vs {}",
+                a.k,
+                a.x[i],
+                b.x[i]
+            );
         }
-        assert!(close(a.u, b.u) && close(a.u_a, b.u_a) && close(a.s, b.s), "k {}", a.k);
+        assert!(
+            close(a.u, b.u) && close(a.u_a, b.u_a) && close(a.s, b.s),
+            "k {}",
+            a.k
+        );
         assert_eq!((a.lost_sc, a.lost_ca), (b.lost_sc, b.lost_ca));
     }
     // the wire time of every frame is the independently computed C − 3 bits
@@ -128,20 +150,35 @@ release = { kind = "sporadic", min_gap_ns = 5000000, mean_extra_ns = 3000000 }
     assert!(s.bound_applies, "{}", s.bound_note);
     assert_eq!(s.loops, 4);
     // 4 loops × (2 sensor + 1 command) + 2 sources
-    assert_eq!(s.ids.len(), 14, "{:?}", s.ids.iter().map(|i| &i.id).collect::<Vec<_>>());
+    assert_eq!(
+        s.ids.len(),
+        14,
+        "{:?}",
+        s.ids.iter().map(|i| &i.id).collect::<Vec<_>>()
+    );
     let mut reached = 0.0f64;
     for id in &s.ids {
         let (Some(max), Some(bound)) = (id.max_us, id.bound_us) else {
             panic!("{} has no bound or no frame: {id:?}", id.id);
         };
         assert!(id.delivered > 0);
-        assert!(max <= bound, "{} {}: observed {max} us > bound {bound} us", id.id, id.name);
+        assert!(
+            max <= bound,
+            "{} {}: observed {max} us > bound {bound} us",
+            id.id,
+            id.name
+        );
         reached = reached.max(max / bound);
     }
     // the loops all sample at k·h: the lowest loop meets the others' frames every period
     assert!(reached > 0.5, "largest observed / bound = {reached}");
     // bus load = busy time / duration; the analysed set's worst case is above it
-    assert!(s.load > 0.1 && s.load < s.utilisation_worst_case, "{} vs {}", s.load, s.utilisation_worst_case);
+    assert!(
+        s.load > 0.1 && s.load < s.utilisation_worst_case,
+        "{} vs {}",
+        s.load,
+        s.utilisation_worst_case
+    );
 }
 
 #[test]
@@ -179,8 +216,16 @@ errors = { bursts = [{ from_ns = 500000000, to_ns = 600000000, node = 1 }] }
         .filter(|c| c.node == 1 && c.state == dsmc_can::net::canbus::ErrorState::BusOff)
         .count();
     assert!(off >= 1, "{:?}", run.summary.state_changes);
-    assert!(l.result.stats.sensor_samples_lost >= 2, "{:?}", l.result.stats);
-    assert!(l.bus.sensor_refused + l.bus.sensor_dropped > 0, "{:?}", l.bus);
+    assert!(
+        l.result.stats.sensor_samples_lost >= 2,
+        "{:?}",
+        l.result.stats
+    );
+    assert!(
+        l.bus.sensor_refused + l.bus.sensor_dropped > 0,
+        "{:?}",
+        l.bus
+    );
     let lost_frames = run
         .frames
         .iter()
@@ -190,7 +235,11 @@ errors = { bursts = [{ from_ns = 500000000, to_ns = 600000000, node = 1 }] }
     // before the burst and well after it every sample arrives
     let rows = &l.result.rows;
     assert!(rows.iter().filter(|r| r.t < 0.49).all(|r| r.lost_sc == 0));
-    assert!(rows.iter().filter(|r| r.t > 0.75).all(|r| r.lost_sc == 0 && !r.lost_ca));
+    assert!(
+        rows.iter()
+            .filter(|r| r.t > 0.75)
+            .all(|r| r.lost_sc == 0 && !r.lost_ca)
+    );
 }
 
 #[test]
@@ -211,7 +260,10 @@ release = { kind = "sporadic", min_gap_ns = 1000000, mean_extra_ns = 2000000 }
     assert_eq!(a.frames, b.frames);
     assert!(a.summary.error_frames > 0);
     for (x, y) in a.loops.iter().zip(&b.loops) {
-        assert_eq!(format!("{:?}", x.result.rows), format!("{:?}", y.result.rows));
+        assert_eq!(
+            format!("{:?}", x.result.rows),
+            format!("{:?}", y.result.rows)
+        );
     }
     let mut c = cfg(text);
     c.sim.seed = 2;
@@ -285,5 +337,10 @@ fn a_fifo_plant_node_with_low_priority_traffic_inverts_priorities() {
     assert!(!fifo.summary.bound_applies);
     // priority queue: loop 0 first; FIFO: loop 0 after the 0x700 frames and loop 1
     assert!(mean_sc(&prio, 0) < mean_sc(&prio, 1));
-    assert!(mean_sc(&fifo, 0) > mean_sc(&fifo, 1), "{} {}", mean_sc(&fifo, 0), mean_sc(&fifo, 1));
+    assert!(
+        mean_sc(&fifo, 0) > mean_sc(&fifo, 1),
+        "{} {}",
+        mean_sc(&fifo, 0),
+        mean_sc(&fifo, 1)
+    );
 }

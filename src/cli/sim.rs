@@ -189,8 +189,7 @@ fn run_bus(args: &Args, cfg: &LoopConfig, base: Option<&std::path::Path>) -> any
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let tp = dir.join("trace.csv");
         let f = std::fs::File::create(&tp).with_context(|| format!("creating {}", tp.display()))?;
-        let mut w =
-            crate::closedloop::TraceWriter::new(std::io::BufWriter::new(f), l.result.n)?;
+        let mut w = crate::closedloop::TraceWriter::new(std::io::BufWriter::new(f), l.result.n)?;
         for r in &l.result.rows {
             w.write(r)?;
         }
@@ -228,7 +227,11 @@ fn run_bus(args: &Args, cfg: &LoopConfig, base: Option<&std::path::Path>) -> any
             "{} (base {:#x}): {} | IAE {} | settling {} s | lost sc {} ca {} | refused sc {} ca {} | dropped sc {} ca {}",
             l.name,
             l.base_id,
-            if m.verdict.stable { "STABLE" } else { "UNSTABLE" },
+            if m.verdict.stable {
+                "STABLE"
+            } else {
+                "UNSTABLE"
+            },
             fmt(m.iae),
             fmt(m.settling_time),
             l.result.stats.sensor_samples_lost,

@@ -224,7 +224,10 @@ impl BusSection {
             return Err(ConfigError::range(
                 "bus.sources_node",
                 n,
-                format!("a loop's node, 0 ..= {} (loop i: controller 2i, plant 2i + 1)", nodes - 1),
+                format!(
+                    "a loop's node, 0 ..= {} (loop i: controller 2i, plant 2i + 1)",
+                    nodes - 1
+                ),
             ));
         }
         for (i, l) in self.loops.iter().enumerate() {

@@ -131,7 +131,10 @@ impl LoopSim {
         let n = design.plant.n();
         let h = cfg.timing.h;
         let law = cfg.build_law(&design.law_context())?;
-        let act = cfg.actuator.build(h).map_err(|e| anyhow::anyhow!("actuator: {e}"))?;
+        let act = cfg
+            .actuator
+            .build(h)
+            .map_err(|e| anyhow::anyhow!("actuator: {e}"))?;
         let dist = DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?;
         let reference = ReferenceGen::new(&cfg.reference, base)?;
         let phys = PlantPhysics::new(
@@ -238,12 +241,21 @@ impl LoopSim {
 
     fn advance_to(&mut self, t: f64) {
         let t = t.max(self.t);
-        if self.phys.advance_to(&mut self.x, &mut self.t, self.u_a, t).is_err() {
+        if self
+            .phys
+            .advance_to(&mut self.x, &mut self.t, self.u_a, t)
+            .is_err()
+        {
             self.mark_diverged();
         }
     }
 
-    fn sample_frames(&self, k: u64, t_ns: u64, x: &[f64; MAX_STATES]) -> anyhow::Result<Vec<Frame>> {
+    fn sample_frames(
+        &self,
+        k: u64,
+        t_ns: u64,
+        x: &[f64; MAX_STATES],
+    ) -> anyhow::Result<Vec<Frame>> {
         let seq = k as u8;
         let t_us = stamp_us(t_ns as i64);
         let n = self.n;
@@ -340,7 +352,13 @@ impl LoopSim {
     }
 
     /// Frame `packet` of sample k was delivered (`delivered`) or lost at `t` (s).
-    pub(super) fn sensor_resolved(&mut self, k: u64, packet: usize, delivered: bool, t: f64) -> Next {
+    pub(super) fn sensor_resolved(
+        &mut self,
+        k: u64,
+        packet: usize,
+        delivered: bool,
+        t: f64,
+    ) -> Next {
         let Some(s) = self.samples.get_mut(k as usize) else {
             return Next::Nothing;
         };

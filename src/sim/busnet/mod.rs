@@ -186,15 +186,22 @@ pub fn bus_loops(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Vec<(L
 /// Run `cfg` with its `[bus]` as the network. Relative paths resolve against `base`.
 pub fn simulate_bus(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<BusRun> {
     cfg.validate()?;
-    let section: &BusSection = cfg.bus.as_ref().context("the config has no [bus] section")?;
+    let section: &BusSection = cfg
+        .bus
+        .as_ref()
+        .context("the config has no [bus] section")?;
     let spec = section.spec();
     let mut bus = Bus::new(&spec, cfg.sim.seed).map_err(|e| anyhow::anyhow!("{e}"))?;
     let loop_cfgs = bus_loops(cfg, base)?;
     let mut loops = Vec::with_capacity(loop_cfgs.len());
     let mut roles = Vec::new();
     for (i, (c, id)) in loop_cfgs.iter().enumerate() {
-        let ctrl = bus.add_node(&section.controller_node).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let plant = bus.add_node(&section.plant_node).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let ctrl = bus
+            .add_node(&section.controller_node)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let plant = bus
+            .add_node(&section.plant_node)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         roles.push(format!("loop{i}.controller"));
         roles.push(format!("loop{i}.plant"));
         let timing = *bus.timing();
@@ -252,7 +259,8 @@ pub fn simulate_bus(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Bus
             let frame = s
                 .validate(&format!("bus.sources[{i}]"))
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
-            bus.add_source(node, s).map_err(|e| anyhow::anyhow!("{e}"))?;
+            bus.add_source(node, s)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             streams.push(Stream::of_source(format!("source{i}"), s, frame));
         }
     }
@@ -307,7 +315,11 @@ pub fn simulate_bus(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<Bus
         loops: d.loops.len(),
         frames: stats.frames,
         error_frames: stats.error_frames,
-        load: if end > 0 { stats.busy_ns as f64 / end as f64 } else { 0.0 },
+        load: if end > 0 {
+            stats.busy_ns as f64 / end as f64
+        } else {
+            0.0
+        },
         utilisation_worst_case: report::worst_case_utilisation(&streams, &timing),
         bound_applies,
         bound_note,
@@ -367,8 +379,9 @@ impl Driver {
             if let Some(tb) = self.bus.next_event_time()
                 && tb < ts
             {
-                self.bus
-                    .advance_until(ts - 1, |e| event_tag(e).is_none_or(|t| t & TRAFFIC_TAG == 0));
+                self.bus.advance_until(ts - 1, |e| {
+                    event_tag(e).is_none_or(|t| t & TRAFFIC_TAG == 0)
+                });
                 buf.extend(self.bus.events());
                 for ev in buf.drain(..) {
                     self.on_bus(ev)?;
@@ -453,7 +466,14 @@ impl Driver {
         Ok(())
     }
 
-    fn sensor(&mut self, lp: usize, k: u64, p: usize, delivered: bool, t_ns: u64) -> anyhow::Result<()> {
+    fn sensor(
+        &mut self,
+        lp: usize,
+        k: u64,
+        p: usize,
+        delivered: bool,
+        t_ns: u64,
+    ) -> anyhow::Result<()> {
         let t = to_s(t_ns);
         if let Next::Step = self.loops[lp].sensor_resolved(k, p, delivered, t) {
             self.step(lp, k, t)?;
@@ -484,7 +504,17 @@ impl Driver {
         });
     }
 
-    fn record(&mut self, t: u64, node: NodeId, tg: u64, id: crate::net::canbus::Id, dlc: u8, queued: u64, start: Option<u64>, outcome: Outcome) {
+    fn record(
+        &mut self,
+        t: u64,
+        node: NodeId,
+        tg: u64,
+        id: crate::net::canbus::Id,
+        dlc: u8,
+        queued: u64,
+        start: Option<u64>,
+        outcome: Outcome,
+    ) {
         let errors = self.attempts.remove(&tg).unwrap_or(0);
         let (role, lp, k, packet) = if traffic_source(tg).is_some() {
             (FrameRole::Background, None, tg & 0xFFFF_FFFF, 0)
@@ -523,7 +553,16 @@ impl Driver {
                 queued,
                 start,
             } => {
-                self.record(ev.t, node, tg, frame.id(), frame.len() as u8, queued, Some(start), Outcome::Delivered);
+                self.record(
+                    ev.t,
+                    node,
+                    tg,
+                    frame.id(),
+                    frame.len() as u8,
+                    queued,
+                    Some(start),
+                    Outcome::Delivered,
+                );
                 if tg & TRAFFIC_TAG == 0 {
                     let (lp, role, p, k) = untag(tg);
                     if role == ROLE_SENSOR {
@@ -533,7 +572,9 @@ impl Driver {
                     }
                 }
             }
-            EventKind::Dropped { node, tag: tg, id, .. } => {
+            EventKind::Dropped {
+                node, tag: tg, id, ..
+            } => {
                 self.record(ev.t, node, tg, id, 0, ev.t, None, Outcome::Dropped);
                 if tg & TRAFFIC_TAG == 0 {
                     let (lp, role, p, k) = untag(tg);
@@ -577,7 +618,10 @@ fn event_tag(e: &Event) -> Option<u64> {
 
 /// For a sweep point: the loop that did worst (unstable before stable, then the largest
 /// IAE), with its config, from a bus run of `cfg`.
-pub fn worst_loop(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<(LoopConfig, SimResult)> {
+pub fn worst_loop(
+    cfg: &LoopConfig,
+    base: Option<&Path>,
+) -> anyhow::Result<(LoopConfig, SimResult)> {
     let run = simulate_bus(cfg, base)?;
     let mut worst: Option<(bool, f64, LoopRun)> = None;
     for l in run.loops {

@@ -167,7 +167,13 @@ pub struct IdStats {
 /// sample's response bound plus the compute time) until nothing changes.
 pub fn stream_bounds(streams: &[Stream], timing: &BitTiming) -> Vec<Option<u64>> {
     let bit = timing.nominal_ns(1);
-    let limit = streams.iter().map(|s| s.t_ns).max().unwrap_or(0).saturating_mul(64).max(1_000_000_000);
+    let limit = streams
+        .iter()
+        .map(|s| s.t_ns)
+        .max()
+        .unwrap_or(0)
+        .saturating_mul(64)
+        .max(1_000_000_000);
     let mut jitter: Vec<u64> = streams.iter().map(|s| s.j_ns).collect();
     let mut out = vec![None; streams.len()];
     for _ in 0..32 {
@@ -189,7 +195,9 @@ pub fn stream_bounds(streams: &[Stream], timing: &BitTiming) -> Vec<Option<u64>>
         let mut changed = false;
         for (i, s) in streams.iter().enumerate() {
             if let Some((from, extra)) = s.jitter_from {
-                let j = res[from].r_ns.map_or(s.t_ns, |r| (r - eof + extra).min(s.t_ns * 16));
+                let j = res[from]
+                    .r_ns
+                    .map_or(s.t_ns, |r| (r - eof + extra).min(s.t_ns * 16));
                 if j != jitter[i] {
                     jitter[i] = j;
                     changed = true;
@@ -220,7 +228,11 @@ fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
 }
 
 /// Per-ID statistics of `frames`, named and bounded by `streams` where an ID has one.
-pub fn id_stats(frames: &[FrameRecord], streams: &[Stream], bounds: &[Option<u64>]) -> Vec<IdStats> {
+pub fn id_stats(
+    frames: &[FrameRecord],
+    streams: &[Stream],
+    bounds: &[Option<u64>],
+) -> Vec<IdStats> {
     let mut by: BTreeMap<(bool, u32), Vec<&FrameRecord>> = BTreeMap::new();
     for f in frames {
         by.entry((f.extended, f.id)).or_default().push(f);
@@ -230,9 +242,9 @@ pub fn id_stats(frames: &[FrameRecord], streams: &[Stream], bounds: &[Option<u64
             let mut r: Vec<u64> = fs.iter().filter_map(|f| f.response_ns()).collect();
             r.sort_unstable();
             let q = fs.iter().filter_map(|f| f.queueing_ns()).max();
-            let stream = streams.iter().position(|s| {
-                s.frame.id().raw() == id && s.frame.id().is_extended() == ext
-            });
+            let stream = streams
+                .iter()
+                .position(|s| s.frame.id().raw() == id && s.frame.id().is_extended() == ext);
             let bound = stream.and_then(|i| bounds[i]);
             let max = r.last().copied();
             IdStats {
