@@ -320,7 +320,12 @@ fn bus_off(md: &mut String, img: &Path) {
         if base_y.is_empty() {
             base_y = rows.iter().map(|r| r.y).collect();
         }
-        let changes: Vec<_> = r.summary.state_changes.iter().filter(|c| c.node == 1).collect();
+        let changes: Vec<_> = r
+            .summary
+            .state_changes
+            .iter()
+            .filter(|c| c.node == 1)
+            .collect();
         let off = changes
             .iter()
             .find(|c| c.state == dsmc_can::net::canbus::ErrorState::BusOff)
@@ -345,7 +350,11 @@ fn bus_off(md: &mut String, img: &Path) {
         )
         .unwrap();
         let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
-        ys = ys.with(Series::line(name, t.clone(), rows.iter().map(|r| r.y).collect()));
+        ys = ys.with(Series::line(
+            name,
+            t.clone(),
+            rows.iter().map(|r| r.y).collect(),
+        ));
         us = us.with(Series::step(name, t, rows.iter().map(|r| r.u_a).collect()));
         if name.starts_with("restart_ms = 500") {
             let lost: Vec<f64> = rows.iter().filter(|r| r.lost_sc > 0).map(|r| r.t).collect();

@@ -504,17 +504,31 @@ impl Driver {
         });
     }
 
-    fn record(
-        &mut self,
-        t: u64,
-        node: NodeId,
-        tg: u64,
-        id: crate::net::canbus::Id,
-        dlc: u8,
-        queued: u64,
-        start: Option<u64>,
-        outcome: Outcome,
-    ) {
+    /// A frame record of a `Delivered` or `Dropped` event (no-op for the others).
+    fn record(&mut self, ev: &Event) {
+        let (t, node, tg, id, dlc, queued, start, outcome) = match ev.kind {
+            EventKind::Delivered {
+                node,
+                tag,
+                frame,
+                queued,
+                start,
+            } => (
+                ev.t,
+                node,
+                tag,
+                frame.id(),
+                frame.len() as u8,
+                queued,
+                Some(start),
+                Outcome::Delivered,
+            ),
+            // the drop event carries no frame: its length is unknown (0), queued = dropped
+            EventKind::Dropped { node, tag, id, .. } => {
+                (ev.t, node, tag, id, 0, ev.t, None, Outcome::Dropped)
+            }
+            _ => return,
+        };
         let errors = self.attempts.remove(&tg).unwrap_or(0);
         let (role, lp, k, packet) = if traffic_source(tg).is_some() {
             (FrameRole::Background, None, tg & 0xFFFF_FFFF, 0)
@@ -546,23 +560,8 @@ impl Driver {
 
     fn on_bus(&mut self, ev: Event) -> anyhow::Result<()> {
         match ev.kind {
-            EventKind::Delivered {
-                node,
-                tag: tg,
-                frame,
-                queued,
-                start,
-            } => {
-                self.record(
-                    ev.t,
-                    node,
-                    tg,
-                    frame.id(),
-                    frame.len() as u8,
-                    queued,
-                    Some(start),
-                    Outcome::Delivered,
-                );
+            EventKind::Delivered { tag: tg, .. } => {
+                self.record(&ev);
                 if tg & TRAFFIC_TAG == 0 {
                     let (lp, role, p, k) = untag(tg);
                     if role == ROLE_SENSOR {
@@ -572,10 +571,8 @@ impl Driver {
                     }
                 }
             }
-            EventKind::Dropped {
-                node, tag: tg, id, ..
-            } => {
-                self.record(ev.t, node, tg, id, 0, ev.t, None, Outcome::Dropped);
+            EventKind::Dropped { tag: tg, .. } => {
+                self.record(&ev);
                 if tg & TRAFFIC_TAG == 0 {
                     let (lp, role, p, k) = untag(tg);
                     if role == ROLE_SENSOR {
