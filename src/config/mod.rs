@@ -13,6 +13,7 @@
 //! ```
 
 mod actuation;
+pub mod bus;
 pub mod daemon;
 mod error;
 pub mod limits;
@@ -73,6 +74,10 @@ pub struct LoopConfig {
     pub gateway: daemon::Gateway,
     #[serde(default)]
     pub limits: daemon::Limits,
+    /// The network is the CAN bus model (several loops, background traffic); absent:
+    /// the drawn delays and losses of `[network]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bus: Option<bus::BusSection>,
 }
 
 fn no_actuator_compensation() -> ActuatorSpec {
