@@ -295,3 +295,15 @@ mod tests {
         assert!(req.lock_memory);
     }
 }
+
+/// `[packetized]` is simulator-only: both loop daemons refuse it the same way.
+pub fn refuse_packetized(cfg: &crate::config::LoopConfig) -> Result<(), super::error::DaemonError> {
+    if cfg.packetized.is_some() {
+        return Err(super::error::DaemonError::Config(
+            "packetized = { ... }: packetized predictive control is simulator-only (dsmc sim); \
+             the daemons send one input per command"
+                .into(),
+        ));
+    }
+    Ok(())
+}

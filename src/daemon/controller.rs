@@ -268,6 +268,9 @@ pub struct ControllerCore {
     packets: usize,
     reference: ReferenceGen,
     delay_source: DelaySource,
+    /// `[playout]`: the (τ_sc, τ_ca) the law compensates, fixed by the
+    /// plant's actuation at k h + τ_max (the measured τsc is still logged).
+    fixed_tau: Option<(f64, f64)>,
     failsafe_periods: u32,
     safe_command: SafeCommand,
     time_triggered: bool,

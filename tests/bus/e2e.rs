@@ -126,24 +126,21 @@ fn hops(
     (hop, age)
 }
 
-#[test]
-fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
-    let _g = lock();
-    let (a, b) = pair();
-    let tmp = tempfile::tempdir().unwrap();
-    // Independent witnesses of the traffic: candump on both sides.
-    let dump_a = candump(&a.name, &[]);
-    let dump_b = candump(&b.name, &[]);
-    let r = run_demo(&a.name, &b.name, tmp.path(), 3.0, &[]);
+/// The bus run of a `dsmc demo` against its `dsmc sim` (the comparison this
+/// file's header describes): both stable, settling within `SETTLE_TOL`, and
+/// |e| inside the simulation's band once it settled. The bus rows of the
+/// periods both runs have.
+pub(crate) fn assert_settles_like_the_simulation(r: &DemoReport) -> Vec<&TraceRow> {
     let c = r
         .comparison
         .as_ref()
         .unwrap_or_else(|| panic!("no comparison: {:?}", r.warnings));
     assert!(
         c.sim.stable && c.bus.stable,
-        "verdicts: bus {} / sim {}",
+        "verdicts: bus {} / sim {}\n{}",
         c.bus.verdict,
-        c.sim.verdict
+        c.sim.verdict,
+        r.text()
     );
     let (tb, ts) = (
         c.bus.settling_time.expect("bus run never settles"),
@@ -170,6 +167,19 @@ fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
             row.t
         );
     }
+    window
+}
+
+#[test]
+fn e2e_dc_motor_loop_over_the_gateway_settles_like_the_simulation() {
+    let _g = lock();
+    let (a, b) = pair();
+    let tmp = tempfile::tempdir().unwrap();
+    // Independent witnesses of the traffic: candump on both sides.
+    let dump_a = candump(&a.name, &[]);
+    let dump_b = candump(&b.name, &[]);
+    let r = run_demo(&a.name, &b.name, tmp.path(), 3.0, &[]);
+    let window = assert_settles_like_the_simulation(&r);
     // The actuator's τca (plant trace); τsc is checked against candump below.
     let tca = finite(window.iter().filter(|r| !r.lost_ca).map(|r| r.tau_ca));
     assert_constant_delay("actuator tau_ca", tca, TAU, 3e-3);

@@ -8,10 +8,8 @@
 //! dbc/dsmc.dbc decodes the output frames: count Λ, kind output, one frame
 //! per output sample.
 
-use crate::e2e::{cantools_decode, lock};
+use crate::e2e::{assert_settles_like_the_simulation, cantools_decode, lock};
 
-const H: f64 = 0.03;
-const SETTLE_TOL: f64 = 3.0 * H;
 const LAW: &str = r#"law={kind="multirate",psi=1500.0,lambda=3,compensator="thesis-thiran"}"#;
 
 #[test]
@@ -32,40 +30,7 @@ fn multirate_loop_over_the_gateway_settles_like_the_simulation() {
         LAW.into(),
     ];
     let r = dsmc_can::demo::run(&o).unwrap_or_else(|e| panic!("dsmc demo failed: {e:#}"));
-    let c = r
-        .comparison
-        .as_ref()
-        .unwrap_or_else(|| panic!("no comparison: {:?}", r.warnings));
-    assert!(
-        c.sim.stable && c.bus.stable,
-        "verdicts: bus {} / sim {}\n{}",
-        c.bus.verdict,
-        c.sim.verdict,
-        r.text()
-    );
-    let (tb, ts) = (
-        c.bus.settling_time.expect("bus run never settles"),
-        c.sim.settling_time.expect("simulation never settles"),
-    );
-    assert!(
-        (tb - ts).abs() <= SETTLE_TOL,
-        "settling bus {tb:.3} s vs sim {ts:.3} s (tolerance {SETTLE_TOL} s)\n{}",
-        r.text()
-    );
-    let band = c.sim.settling_band;
-    let settled_at = c.sim.settled_at.expect("simulation settles");
-    for row in r
-        .bus_rows
-        .iter()
-        .filter(|row| (row.k as usize) < c.common_periods && row.t >= settled_at + SETTLE_TOL)
-    {
-        assert!(
-            row.e.abs() <= band,
-            "bus |e| = {} > band {band} at t = {} (sim settled at {settled_at})",
-            row.e.abs(),
-            row.t
-        );
-    }
+    assert_settles_like_the_simulation(&r);
     // The controller ran the multirate law on full stacks nearly every period.
     let log = dsmc_can::demo::compare::ControllerLog::read(&r.files.controller_log).unwrap();
     let kinds = log.strs("kind").expect("kind column");

@@ -123,3 +123,33 @@ fn plant_applies_each_command_at_k_h_plus_tau_max() {
     assert!(line.contains("commands buffered"), "{line}");
     assert!(!plant_err.contains("panicked") && !ctl_err.contains("panicked"));
 }
+
+/// The whole loop under playout, as `dsmc demo` runs it (plant, gateway with
+/// 6.4 ms each way, controller) against `dsmc sim` of the same config: the
+/// controller compensates the fixed split of τ_max, the plant applies at
+/// k h + τ_max, and the simulation does both, so the runs settle alike.
+#[test]
+fn playout_loop_over_the_gateway_settles_like_the_simulation() {
+    let _g = crate::e2e::lock();
+    let (a, b) = (
+        crate::common::TempVcan::new(),
+        crate::common::TempVcan::new(),
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let mut o = dsmc_can::demo::DemoOptions::new(tmp.path(), crate::common::dsmc_bin());
+    o.seconds = Some(3.0);
+    o.no_plots = true;
+    o.rt = true;
+    o.set = vec![
+        format!("gateway.a={:?}", a.name),
+        format!("gateway.b={:?}", b.name),
+        "playout={tau_max=0.025}".into(),
+    ];
+    let r = dsmc_can::demo::run(&o).unwrap_or_else(|e| panic!("dsmc demo failed: {e:#}"));
+    crate::e2e::assert_settles_like_the_simulation(&r);
+    let plant_log = std::fs::read_to_string(&r.files.logs[0]).unwrap_or_default();
+    assert!(
+        plant_log.contains("playout at k h + 0.025000 s"),
+        "the plant did not run the playout buffer:\n{plant_log}"
+    );
+}

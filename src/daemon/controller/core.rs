@@ -6,6 +6,7 @@ use super::*;
 impl ControllerCore {
     /// Build from a validated config (law, design, reference, `[controller]`).
     pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<ControllerCore> {
+        crate::daemon::common::refuse_packetized(cfg)?;
         let multirate = multirate::Multirate::for_config(cfg)?;
         let design = Design::new(cfg)?;
         let n = design.plant.n();
@@ -84,6 +85,7 @@ impl ControllerCore {
             last_u: 0.0,
             tau_sc: 0.0,
             tau_ca,
+            fixed_tau: cfg.playout.map(|p| p.split()),
             report_sc: [(0, 0.0); 16],
             report_sc_valid: 0,
             report_latest: None,

@@ -161,12 +161,13 @@ impl ControllerCore {
             step.tau_source = src;
         }
         step.lost_packets = lost_packets;
+        let (tau_sc, tau_ca) = self.fixed_tau.unwrap_or((self.tau_sc, self.tau_ca));
         let obs = Observation {
             k,
             x: &x[..len],
             u_prev: None,
-            tau_sc: self.tau_sc,
-            tau_ca: self.tau_ca,
+            tau_sc,
+            tau_ca,
             lost: &lost[..self.packets],
         };
         match self.law.step(&obs, r) {

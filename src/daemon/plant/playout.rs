@@ -33,13 +33,7 @@ pub(super) struct PlantPlayout {
 
 impl PlantPlayout {
     pub(super) fn new(cfg: &LoopConfig) -> anyhow::Result<Option<PlantPlayout>> {
-        if cfg.packetized.is_some() {
-            anyhow::bail!(crate::daemon::error::DaemonError::Config(
-                "packetized = { ... }: packetized predictive control is simulator-only (dsmc sim); \
-                 the daemons send one input per command"
-                    .into()
-            ));
-        }
+        crate::daemon::common::refuse_packetized(cfg)?;
         let Some(p) = cfg.playout else {
             return Ok(None);
         };
