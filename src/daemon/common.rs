@@ -221,6 +221,18 @@ pub fn create_output(path: &std::path::Path, what: &str) -> anyhow::Result<std::
     std::fs::File::create(path).with_context(|| format!("{what}: cannot create {}", path.display()))
 }
 
+/// `[packetized]` is simulator-only: both loop daemons refuse it the same way.
+pub fn refuse_packetized(cfg: &crate::config::LoopConfig) -> Result<(), super::error::DaemonError> {
+    if cfg.packetized.is_some() {
+        return Err(super::error::DaemonError::Config(
+            "packetized = { ... }: packetized predictive control is simulator-only (dsmc sim); \
+             the daemons send one input per command"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
 
@@ -294,16 +306,4 @@ mod tests {
         assert_eq!(req.priority, Some(50));
         assert!(req.lock_memory);
     }
-}
-
-/// `[packetized]` is simulator-only: both loop daemons refuse it the same way.
-pub fn refuse_packetized(cfg: &crate::config::LoopConfig) -> Result<(), super::error::DaemonError> {
-    if cfg.packetized.is_some() {
-        return Err(super::error::DaemonError::Config(
-            "packetized = { ... }: packetized predictive control is simulator-only (dsmc sim); \
-             the daemons send one input per command"
-                .into(),
-        ));
-    }
-    Ok(())
 }
