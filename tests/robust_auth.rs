@@ -70,7 +70,7 @@ fn auth_every_flipped_bit_is_rejected() {
         let mut rx = auth();
         let e = rx.verify(&g, &map(), NOW_NS).unwrap_err();
         assert!(
-            matches!(e, AuthError::BadMac { id: 0x104 }),
+            matches!(e, AuthError::BadMac { id: 0x104, .. }),
             "bit {bit}: {e}"
         );
         assert_eq!(rx.counts().bad_mac, 1);
@@ -91,7 +91,7 @@ fn auth_wrong_key_and_moved_id_fail_the_mac() {
     let mut g = f;
     g.id = Id::Standard(StandardId::new(0x105).unwrap());
     let e = auth().verify(&g, &map(), NOW_NS).unwrap_err();
-    assert!(matches!(e, AuthError::BadMac { id: 0x105 }), "{e}");
+    assert!(matches!(e, AuthError::BadMac { id: 0x105, .. }), "{e}");
     // Same raw ID as a 29-bit frame on a 29-bit loop: the EFF flag is under the MAC too.
     let emap = IdMap::new_extended(0x100).unwrap();
     let mut g = f;
@@ -196,7 +196,7 @@ fn auth_format_errors() {
     let classic = cmd(1, 0, 1.0).encode(&map()).unwrap();
     let mut rx = auth();
     let e = rx.verify(&classic, &map(), NOW_NS).unwrap_err();
-    assert!(matches!(e, AuthError::NotFd { id: 0x104 }), "{e}");
+    assert!(matches!(e, AuthError::NotFd { id: 0x104, .. }), "{e}");
     // Wrong FD lengths.
     for len in [8usize, 12, 16, 24, 64] {
         let g = WireFrame::new(good.id, true, &[0u8; 64][..len]);

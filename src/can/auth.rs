@@ -1,28 +1,39 @@
-//! Optional authenticated command frames, in the spirit of AUTOSAR SecOC: a
-//! truncated MAC and a freshness value appended to the COMMAND payload.
+//! Optional authenticated frames, in the spirit of AUTOSAR SecOC: a
+//! truncated MAC and a freshness value appended to the payload of the two
+//! kinds that carry control data, COMMAND_j (signed by the controller) and
+//! SENSOR_FD (signed by the plant). One implementation for both kinds.
 //!
 //! Classic CAN COMMAND frames are full (8 bytes: header + f32 u), so the
-//! authenticated form is a **CAN FD** frame on the same identifier, 20 bytes
-//! (a valid FD length):
+//! authenticated mode is **CAN FD** only: a signed frame is an FD frame on
+//! its usual identifier, laid out the same way whatever its kind:
 //!
 //! | bytes | field |
 //! |---|---|
-//! | 0–7 | the classic COMMAND payload, unchanged (seq, t_us, sample_ref, u) |
-//! | 8–11 | freshness, low 32 bits, little-endian |
-//! | 12–19 | MAC: first 8 bytes of HMAC-SHA256(key, domain ‖ id ‖ bytes 0–7 ‖ freshness) |
+//! | 0 … c−1 | the plain payload's content, unchanged (COMMAND: c = 8; SENSOR_FD: c = 4 + 4·count) |
+//! | c … L−13 | zero padding up to a valid FD length (none for COMMAND) |
+//! | L−12 … L−9 | freshness, low 32 bits, little-endian |
+//! | L−8 … L−1 | MAC: first 8 bytes of HMAC-SHA256(key, domain ‖ id ‖ bytes 0 … L−13 ‖ freshness) |
+//!
+//! with L = [`signed_len`]`(c)`, the smallest FD length ≥ c + 12: 20 bytes for
+//! a COMMAND, 20, 24, 32, 32, 48, 48, 48, 48 for a SENSOR_FD of count 1…8. The
+//! domain string differs per kind (COMMAND `"dsmc-can cmd v1\0"`, SENSOR_FD
+//! `"dsmc-can sfd v1\0"`).
 //!
 //! The MAC covers the full 64-bit freshness and the CAN identifier (with its
-//! 29-bit flag), so a frame moved to another command ID, or a freshness the
-//! receiver reconstructs wrongly, fails verification.
+//! 29-bit flag), so a frame moved to another ID, or a freshness the receiver
+//! reconstructs wrongly, fails verification.
 //!
 //! **Freshness** is a time stamp, not a persisted counter: the sender uses its
 //! CLOCK_REALTIME in µs, forced strictly increasing. The receiver rebuilds the
 //! 64-bit value from the 32 low bits nearest to its own clock and accepts it
 //! only if it lies within `window` of its clock *and* is newer than the last
-//! accepted one on that identifier. This survives restarts of either side
-//! without state on disk (a counter would restart at 0 and be refused, or need
-//! storage), at the price of needing the clocks within `window` of each other,
-//! which delay measurement already assumes (docs/protocol.md, clock domain).
+//! accepted one on that identifier (each ID has its own freshness history).
+//! This survives restarts of either side without state on disk (a counter
+//! would restart at 0 and be refused, or need storage), at the price of
+//! needing the clocks within `window` of each other, which delay measurement
+//! already assumes (docs/protocol.md, clock domain). A recorded sequence of
+//! genuine frames replayed later is older than what was accepted (`replay`)
+//! or outside the window (`stale`).
 //!
 //! Why not a second authenticator frame on classic CAN: it doubles the command
 //! traffic, the actuator must hold a command until its authenticator arrives
@@ -33,273 +44,52 @@
 //!
 //! Constant-time comparison: [`hmac::Mac::verify_truncated_left`].
 
-use super::frame::{CommandFrame, Message, WireFrame};
-use super::ids::{FrameKind, IdMap, MAX_INPUTS, split_id};
+use super::frame::{CommandFrame, Message, SensorFdFrame, WireFrame, fd_len};
+use super::ids::{BLOCK, FrameKind, IdMap, split_id};
 use super::wire_error::WireError;
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
-use std::path::{Path, PathBuf};
+
+pub use super::auth_key::{AuthError, KEY_LEN, Key};
 
 type HmacSha256 = Hmac<Sha256>;
 
-/// Key length in bytes (256-bit HMAC-SHA256 key).
-pub const KEY_LEN: usize = 32;
 /// Bytes of the truncated MAC on the wire (64 bits).
 pub const MAC_LEN: usize = 8;
 /// Bytes of freshness on the wire (low 32 bits of the µs time stamp).
 pub const FRESHNESS_LEN: usize = 4;
+/// Bytes after the signed part of every authenticated frame: freshness, MAC.
+pub const TRAILER_LEN: usize = FRESHNESS_LEN + MAC_LEN;
 /// Data length of an authenticated COMMAND frame (CAN FD).
-pub const AUTH_LEN: usize = 8 + FRESHNESS_LEN + MAC_LEN;
+pub const AUTH_LEN: usize = 8 + TRAILER_LEN;
 /// Default acceptance window: freshness within ±1 s of the receiver's clock.
 pub const DEFAULT_WINDOW_US: u64 = 1_000_000;
 /// Largest window allowed (60 s); far below the 2^31 µs the 32 wire bits resolve.
 pub const MAX_WINDOW_US: u64 = 60_000_000;
 
-/// Domain separation: these MACs cannot be confused with any other use of the key.
-const DOMAIN: &[u8; 16] = b"dsmc-can cmd v1\0";
+/// Domain separation: these MACs cannot be confused with any other use of
+/// the key, nor a COMMAND's with a SENSOR_FD's.
+const COMMAND_DOMAIN: &[u8; 16] = b"dsmc-can cmd v1\0";
+const SENSOR_FD_DOMAIN: &[u8; 16] = b"dsmc-can sfd v1\0";
 
-/// Why a key could not be loaded or a frame was not accepted.
-#[derive(Debug, thiserror::Error)]
-pub enum AuthError {
-    #[error("cannot read key file {}: {source}", path.display())]
-    KeyIo {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("key file {} is not a regular file", path.display())]
-    KeyNotFile { path: PathBuf },
-    #[error(
-        "key file {} has mode {mode:03o}: it must not be readable or writable by group or others; run `chmod \
-            600 {}`",
-        path.display(), path.display()
-    )]
-    KeyPermissions { path: PathBuf, mode: u32 },
-    #[error("key file {} is owned by uid {owner}, not by this user (uid {euid}) or root", path.display())]
-    KeyOwner {
-        path: PathBuf,
-        owner: u32,
-        euid: u32,
-    },
-    #[error("key must be {expected} bytes ({} hex digits), got {got} bytes", expected * 2)]
-    KeyLength { expected: usize, got: usize },
-    #[error("key file {}: not {KEY_LEN} raw bytes and not {} hex digits", path.display(), KEY_LEN * 2)]
-    KeyFormat { path: PathBuf },
-    #[error("key is all zero bytes: generate a random key")]
-    WeakKey,
-    #[error("freshness window {window_us} µs out of range 1..={MAX_WINDOW_US} µs")]
-    BadWindow { window_us: u64 },
-    #[error("authenticated COMMAND 0x{id:X} must be a CAN FD frame (got classic CAN)")]
-    NotFd { id: u32 },
-    #[error("authenticated COMMAND 0x{id:X}: data length {got}, expected {AUTH_LEN}")]
-    Length { id: u32, got: usize },
-    #[error("frame 0x{id:X} is not a COMMAND frame")]
-    NotCommand { id: u32 },
-    #[error(
-        "COMMAND 0x{id:X}: MAC does not verify (forged, corrupted, wrong key or wrong freshness)"
-    )]
-    BadMac { id: u32 },
-    #[error(
-        "COMMAND 0x{id:X}: freshness {freshness} not newer than the last accepted {last} (replay or \
-            reordered)"
-    )]
-    Replay { id: u32, freshness: u64, last: u64 },
-    #[error(
-        "COMMAND 0x{id:X}: freshness {offset_us:+} µs from this clock, outside the window ±{window_us} µs"
-    )]
-    Stale {
-        id: u32,
-        offset_us: i64,
-        window_us: u64,
-    },
-    #[error("COMMAND payload: {0}")]
-    Wire(#[from] WireError),
+/// Data length of the authenticated form of a frame whose plain payload has
+/// `content` bytes of content: the smallest CAN FD length ≥ content + 12.
+pub fn signed_len(content: usize) -> usize {
+    fd_len(content + TRAILER_LEN)
 }
 
-impl AuthError {
-    /// Short name of the rejection kind, for per-kind counters and logs.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Self::KeyIo { .. }
-            | Self::KeyNotFile { .. }
-            | Self::KeyPermissions { .. }
-            | Self::KeyOwner { .. }
-            | Self::KeyLength { .. }
-            | Self::KeyFormat { .. }
-            | Self::WeakKey
-            | Self::BadWindow { .. } => "key",
-            Self::NotFd { .. } | Self::Length { .. } | Self::NotCommand { .. } => "format",
-            Self::BadMac { .. } => "bad_mac",
-            Self::Replay { .. } => "replay",
-            Self::Stale { .. } => "stale",
-            Self::Wire(_) => "malformed",
-        }
-    }
+/// Data length of an authenticated SENSOR_FD frame of `count` components.
+pub fn sensor_fd_len(count: u8) -> usize {
+    signed_len(4 + 4 * usize::from(count))
 }
 
-/// A 256-bit MAC key. Its bytes are zeroed on drop and never printed.
-pub struct Key([u8; KEY_LEN]);
-
-impl std::fmt::Debug for Key {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Key(<redacted>)")
-    }
-}
-
-impl Drop for Key {
-    fn drop(&mut self) {
-        for b in self.0.iter_mut() {
-            // Volatile so the wipe is not optimised away.
-            // SAFETY: `b` is a unique reference to a live, aligned u8 of the key.
-            unsafe { std::ptr::write_volatile(b, 0) };
-        }
-    }
-}
-
-impl Key {
-    /// A key from exactly [`KEY_LEN`] bytes; all-zero keys are refused.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Key, AuthError> {
-        let arr: [u8; KEY_LEN] = bytes.try_into().map_err(|_| AuthError::KeyLength {
-            expected: KEY_LEN,
-            got: bytes.len(),
-        })?;
-        if arr.iter().all(|b| *b == 0) {
-            return Err(AuthError::WeakKey);
-        }
-        Ok(Key(arr))
-    }
-
-    /// A key from 64 hex digits (surrounding whitespace ignored).
-    pub fn from_hex(text: &str) -> Result<Key, AuthError> {
-        let t = text.trim();
-        if t.len() != 2 * KEY_LEN {
-            return Err(AuthError::KeyLength {
-                expected: KEY_LEN,
-                got: t.len() / 2,
-            });
-        }
-        let mut b = [0u8; KEY_LEN];
-        for (i, out) in b.iter_mut().enumerate() {
-            *out = t
-                .get(2 * i..2 * i + 2)
-                .and_then(|s| u8::from_str_radix(s, 16).ok())
-                .ok_or(AuthError::KeyFormat {
-                    path: PathBuf::from("<text>"),
-                })?;
-        }
-        let k = Key::from_bytes(&b);
-        b.fill(0);
-        k
-    }
-
-    /// Load a key file: a regular file, owned by this user or root, with no
-    /// group/other permission bits (like ssh private keys), holding either
-    /// 32 raw bytes or 64 hex digits (optionally with a trailing newline).
-    /// 32 hex digits are refused as a 128-bit key, not read as raw bytes.
-    pub fn load(path: impl AsRef<Path>) -> Result<Key, AuthError> {
-        use std::io::Read;
-        use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
-        let path = path.as_ref();
-        let io = |source| AuthError::KeyIo {
-            path: path.to_path_buf(),
-            source,
-        };
-        // O_NONBLOCK: opening a FIFO named as the key must not hang (it is then
-        // refused as not a regular file); no effect on regular files.
-        let mut f = std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(libc::O_NONBLOCK)
-            .open(path)
-            .map_err(io)?;
-        // Check the opened file itself (no race with a rename between check and read).
-        let meta = f.metadata().map_err(io)?;
-        if !meta.is_file() {
-            return Err(AuthError::KeyNotFile {
-                path: path.to_path_buf(),
-            });
-        }
-        let mode = meta.mode() & 0o7777;
-        if mode & 0o077 != 0 {
-            return Err(AuthError::KeyPermissions {
-                path: path.to_path_buf(),
-                mode,
-            });
-        }
-        let euid = nix::unistd::geteuid().as_raw();
-        if meta.uid() != euid && meta.uid() != 0 {
-            return Err(AuthError::KeyOwner {
-                path: path.to_path_buf(),
-                owner: meta.uid(),
-                euid,
-            });
-        }
-        // Bounded read: a key file is tiny; refuse anything large without reading it all.
-        let mut buf = Vec::with_capacity(128);
-        f.by_ref().take(256).read_to_end(&mut buf).map_err(io)?;
-        // 32 bytes that are all hex digits are a 128-bit key in hex, not a raw
-        // key (a random raw key is all hex digits with probability (22/256)^32).
-        let looks_hex = buf.iter().all(|c| c.is_ascii_hexdigit());
-        let key = if buf.len() == KEY_LEN && !looks_hex {
-            Key::from_bytes(&buf)
-        } else {
-            match std::str::from_utf8(&buf) {
-                Ok(s) if s.trim().len() == 2 * KEY_LEN => Key::from_hex(s).map_err(|e| match e {
-                    AuthError::KeyFormat { .. } => AuthError::KeyFormat {
-                        path: path.to_path_buf(),
-                    },
-                    other => other,
-                }),
-                Ok(s)
-                    if s.trim().bytes().all(|c| c.is_ascii_hexdigit()) && !s.trim().is_empty() =>
-                {
-                    Err(AuthError::KeyLength {
-                        expected: KEY_LEN,
-                        got: s.trim().len() / 2,
-                    })
-                }
-                _ if buf.len() < 2 * KEY_LEN => Err(AuthError::KeyLength {
-                    expected: KEY_LEN,
-                    got: buf.len(),
-                }),
-                _ => Err(AuthError::KeyFormat {
-                    path: path.to_path_buf(),
-                }),
-            }
-        };
-        buf.fill(0);
-        key
-    }
-
-    /// Create a new random key file (hex, mode 0600); fails if `path` exists.
-    /// Randomness from /dev/urandom.
-    pub fn generate(path: impl AsRef<Path>) -> Result<Key, AuthError> {
-        use std::io::{Read, Write};
-        use std::os::unix::fs::OpenOptionsExt;
-        let path = path.as_ref();
-        let io = |source| AuthError::KeyIo {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut raw = [0u8; KEY_LEN];
-        std::fs::File::open("/dev/urandom")
-            .and_then(|mut r| r.read_exact(&mut raw))
-            .map_err(io)?;
-        let key = Key::from_bytes(&raw)?;
-        raw.fill(0);
-        let mut hex = String::with_capacity(2 * KEY_LEN + 1);
-        for b in key.0 {
-            hex.push_str(&format!("{b:02x}"));
-        }
-        hex.push('\n');
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .mode(0o600)
-            .open(path)
-            .map_err(io)?;
-        f.write_all(hex.as_bytes())
-            .and_then(|_| f.sync_all())
-            .map_err(io)?;
-        Ok(key)
+/// The kinds the authenticated mode signs: their MAC domain and the bytes of
+/// content at the start of payload `d` (`None`: not a signed kind, or no header).
+fn signed_layout(kind: FrameKind, d: &[u8]) -> Option<(&'static [u8; 16], usize)> {
+    match kind {
+        FrameKind::Command(_) => Some((COMMAND_DOMAIN, 8)),
+        FrameKind::SensorFd => Some((SENSOR_FD_DOMAIN, SensorFdFrame::content_len(d)?)),
+        _ => None,
     }
 }
 
@@ -307,6 +97,14 @@ impl Key {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Verified {
     pub command: CommandFrame,
+    /// Full 64-bit freshness (sender's CLOCK_REALTIME µs, strictly increasing).
+    pub freshness: u64,
+}
+
+/// A frame of any signed kind (COMMAND_j, SENSOR_FD) that passed verification.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VerifiedMessage {
+    pub message: Message,
     /// Full 64-bit freshness (sender's CLOCK_REALTIME µs, strictly increasing).
     pub freshness: u64,
 }
@@ -322,16 +120,16 @@ pub struct AuthCounts {
     pub malformed: u64,
 }
 
-/// Signs outgoing and verifies incoming COMMAND frames with one key.
-/// Pure: the caller passes the clock (`now_ns`, CLOCK_REALTIME ns; for received
-/// frames the kernel RX time stamp).
+/// Signs outgoing and verifies incoming frames of the signed kinds (COMMAND_j,
+/// SENSOR_FD) with one key. Pure: the caller passes the clock (`now_ns`,
+/// CLOCK_REALTIME ns; for received frames the kernel RX time stamp).
 pub struct Authenticator {
     mac: HmacSha256,
     window_us: u64,
-    /// Last freshness this side sent.
+    /// Last freshness this side sent (one sequence over all kinds it signs).
     tx_last: u64,
-    /// Last freshness accepted per command index.
-    rx_last: [Option<u64>; MAX_INPUTS],
+    /// Last freshness accepted, per ID offset in the loop's block.
+    rx_last: [Option<u64>; BLOCK as usize],
     counts: AuthCounts,
 }
 
@@ -360,7 +158,10 @@ impl Authenticator {
     /// `window_us`: how far (either way) a freshness may be from the receiver's clock.
     pub fn with_window(key: &Key, window_us: u64) -> Result<Self, AuthError> {
         if window_us == 0 || window_us > MAX_WINDOW_US {
-            return Err(AuthError::BadWindow { window_us });
+            return Err(AuthError::BadWindow {
+                window_us,
+                max_us: MAX_WINDOW_US,
+            });
         }
         Ok(Self::build(key, window_us))
     }
@@ -368,13 +169,13 @@ impl Authenticator {
     fn build(key: &Key, window_us: u64) -> Self {
         // HMAC takes keys of any length; 32 bytes is the SHA-256 block-friendly size.
         #[allow(clippy::expect_used)]
-        let mac =
-            <HmacSha256 as Mac>::new_from_slice(&key.0).expect("HMAC accepts keys of any length");
+        let mac = <HmacSha256 as Mac>::new_from_slice(key.bytes())
+            .expect("HMAC accepts keys of any length");
         Self {
             mac,
             window_us,
             tx_last: 0,
-            rx_last: [None; MAX_INPUTS],
+            rx_last: [None; BLOCK as usize],
             counts: AuthCounts::default(),
         }
     }
@@ -389,36 +190,68 @@ impl Authenticator {
 
     /// Forget the accepted freshness history (e.g. after a long silence).
     pub fn reset_rx(&mut self) {
-        self.rx_last = [None; MAX_INPUTS];
+        self.rx_last = [None; BLOCK as usize];
     }
 
-    fn tag(&self, id: u32, payload: &[u8], freshness: u64) -> HmacSha256 {
+    fn tag(&self, domain: &[u8; 16], id: u32, signed: &[u8], freshness: u64) -> HmacSha256 {
         let mut m = self.mac.clone();
-        m.update(DOMAIN);
+        m.update(domain);
         m.update(&id.to_le_bytes());
-        m.update(payload);
+        m.update(signed);
         m.update(&freshness.to_le_bytes());
         m
     }
 
-    /// Encode `cmd` as an authenticated FD frame with an explicit freshness
-    /// (no state change; [`sign`](Self::sign) picks the freshness).
+    /// The authenticated FD frame of `msg` (a COMMAND or SENSOR_FD) with an
+    /// explicit freshness (no state change; [`sign_message`](Self::sign_message)
+    /// picks the freshness). The layout is the module's table.
+    pub fn sign_message_with(
+        &self,
+        msg: &Message,
+        map: &IdMap,
+        freshness: u64,
+    ) -> Result<WireFrame, AuthError> {
+        let plain = msg.encode(map)?;
+        let kind = msg.kind();
+        let (domain, content) = signed_layout(kind, plain.data()).ok_or(AuthError::NotSigned {
+            frame: kind.name(),
+            id: plain.raw_id(),
+        })?;
+        let len = signed_len(content);
+        let at = len - TRAILER_LEN;
+        let mut d = [0u8; 64];
+        d[..content].copy_from_slice(&plain.data()[..content]);
+        d[at..at + FRESHNESS_LEN].copy_from_slice(&(freshness as u32).to_le_bytes());
+        let tag = self
+            .tag(domain, id_word(plain.id), &d[..at], freshness)
+            .finalize()
+            .into_bytes();
+        d[at + FRESHNESS_LEN..len].copy_from_slice(&tag[..MAC_LEN]);
+        Ok(WireFrame::new(plain.id, true, &d[..len]))
+    }
+
+    /// Sign `msg` with freshness max(now in µs, last + 1).
+    pub fn sign_message(
+        &mut self,
+        msg: &Message,
+        map: &IdMap,
+        now_ns: i64,
+    ) -> Result<WireFrame, AuthError> {
+        let now_us = u64::try_from(now_ns.div_euclid(1000)).unwrap_or(0);
+        let fv = now_us.max(self.tx_last.saturating_add(1));
+        let f = self.sign_message_with(msg, map, fv)?;
+        self.tx_last = fv;
+        Ok(f)
+    }
+
+    /// Encode `cmd` as an authenticated FD frame with an explicit freshness.
     pub fn sign_with(
         &self,
         cmd: &CommandFrame,
         map: &IdMap,
         freshness: u64,
     ) -> Result<WireFrame, AuthError> {
-        let classic = cmd.encode(map)?;
-        let mut d = [0u8; AUTH_LEN];
-        d[..8].copy_from_slice(classic.data());
-        d[8..12].copy_from_slice(&(freshness as u32).to_le_bytes());
-        let tag = self
-            .tag(id_word(classic.id), &d[..8], freshness)
-            .finalize()
-            .into_bytes();
-        d[12..].copy_from_slice(&tag[..MAC_LEN]);
-        Ok(WireFrame::new(classic.id, true, &d))
+        self.sign_message_with(&Message::Command(*cmd), map, freshness)
     }
 
     /// Encode and sign `cmd` with freshness max(now in µs, last + 1).
@@ -428,100 +261,177 @@ impl Authenticator {
         map: &IdMap,
         now_ns: i64,
     ) -> Result<WireFrame, AuthError> {
-        let now_us = u64::try_from(now_ns.div_euclid(1000)).unwrap_or(0);
-        let fv = now_us.max(self.tx_last.saturating_add(1));
-        let f = self.sign_with(cmd, map, fv)?;
-        self.tx_last = fv;
-        Ok(f)
+        self.sign_message(&Message::Command(*cmd), map, now_ns)
     }
 
-    /// Check a received frame: FD, 20 bytes, a COMMAND ID of `map`, MAC,
-    /// freshness within the window of `now_ns` and newer than the last one
-    /// accepted on that ID, then the strict COMMAND decoding. Counts by kind;
-    /// state changes only when the frame is accepted.
+    /// Encode and sign a sensor sample with freshness max(now in µs, last + 1).
+    pub fn sign_sensor(
+        &mut self,
+        sample: &SensorFdFrame,
+        map: &IdMap,
+        now_ns: i64,
+    ) -> Result<WireFrame, AuthError> {
+        self.sign_message(&Message::SensorFd(*sample), map, now_ns)
+    }
+
+    /// Check a received COMMAND frame ([`verify_message`](Self::verify_message)
+    /// restricted to COMMAND IDs: any other kind is `NotCommand`).
     pub fn verify(
         &mut self,
         frame: &WireFrame,
         map: &IdMap,
         now_ns: i64,
     ) -> Result<Verified, AuthError> {
-        let r = self.check(frame, map, now_ns);
-        let c = &mut self.counts;
-        match &r {
-            Ok(v) => {
-                c.accepted += 1;
-                self.rx_last[usize::from(v.command.index)] = Some(v.freshness);
-            }
-            Err(e) => match e.kind() {
-                "bad_mac" => c.bad_mac += 1,
-                "replay" => c.replay += 1,
-                "stale" => c.stale += 1,
-                "malformed" => c.malformed += 1,
-                _ => c.format += 1,
-            },
+        let r = self.check(frame, map, now_ns, true);
+        match self.count(r)? {
+            VerifiedMessage {
+                message: Message::Command(command),
+                freshness,
+            } => Ok(Verified { command, freshness }),
+            _ => Err(AuthError::NotCommand { id: frame.raw_id() }),
         }
-        r
     }
 
-    fn check(&self, frame: &WireFrame, map: &IdMap, now_ns: i64) -> Result<Verified, AuthError> {
+    /// Check a received frame of a signed kind: FD, the authenticated length
+    /// of its content, MAC, freshness within the window of `now_ns` and newer
+    /// than the last one accepted on that ID, then the strict decoding of the
+    /// plain payload. Counts by kind; state changes only when the frame is
+    /// accepted.
+    pub fn verify_message(
+        &mut self,
+        frame: &WireFrame,
+        map: &IdMap,
+        now_ns: i64,
+    ) -> Result<VerifiedMessage, AuthError> {
+        let r = self.check(frame, map, now_ns, false);
+        self.count(r)
+    }
+
+    fn count(
+        &mut self,
+        r: Result<(VerifiedMessage, usize), AuthError>,
+    ) -> Result<VerifiedMessage, AuthError> {
+        let c = &mut self.counts;
+        match r {
+            Ok((v, slot)) => {
+                c.accepted += 1;
+                self.rx_last[slot] = Some(v.freshness);
+                Ok(v)
+            }
+            Err(e) => {
+                match e.kind() {
+                    "bad_mac" => c.bad_mac += 1,
+                    "replay" => c.replay += 1,
+                    "stale" => c.stale += 1,
+                    "malformed" => c.malformed += 1,
+                    _ => c.format += 1,
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// The verified message and its freshness slot (ID offset).
+    fn check(
+        &self,
+        frame: &WireFrame,
+        map: &IdMap,
+        now_ns: i64,
+        command_only: bool,
+    ) -> Result<(VerifiedMessage, usize), AuthError> {
         let raw = frame.raw_id();
         if frame.rtr {
             return Err(WireError::Remote { id: raw }.into());
         }
-        let index = match map.kind_of(frame.id) {
-            Some(FrameKind::Command(j)) => j,
-            Some(_) => return Err(AuthError::NotCommand { id: raw }),
-            None => {
-                let (id, extended) = split_id(frame.id);
-                return Err(WireError::UnknownId {
-                    id,
-                    extended,
-                    base: map.base(),
-                }
-                .into());
+        let Some(kind) = map.kind_of(frame.id) else {
+            let (id, extended) = split_id(frame.id);
+            return Err(WireError::UnknownId {
+                id,
+                extended,
+                base: map.base(),
             }
+            .into());
         };
-        if !frame.fd {
-            return Err(AuthError::NotFd { id: raw });
+        if command_only && !matches!(kind, FrameKind::Command(_)) {
+            return Err(AuthError::NotCommand { id: raw });
         }
-        let d = frame.data();
-        if d.len() != AUTH_LEN {
-            return Err(AuthError::Length {
+        let name = kind.name();
+        if signed_layout(kind, &[0; 4]).is_none() {
+            return Err(AuthError::NotSigned {
+                frame: name,
                 id: raw,
-                got: d.len(),
             });
         }
+        if !frame.fd {
+            return Err(AuthError::NotFd {
+                frame: name,
+                id: raw,
+            });
+        }
+        let d = frame.data();
+        let layout = d
+            .len()
+            .checked_sub(TRAILER_LEN)
+            .and_then(|at| signed_layout(kind, &d[..at]));
+        let expected = layout.map_or(signed_len(8), |(_, c)| signed_len(c));
+        let (Some((domain, content)), true) = (layout, d.len() == expected) else {
+            return Err(AuthError::Length {
+                frame: name,
+                id: raw,
+                got: d.len(),
+                expected,
+            });
+        };
+        let at = d.len() - TRAILER_LEN;
         let now_us = now_ns.div_euclid(1000);
-        let low = u32::from_le_bytes([d[8], d[9], d[10], d[11]]);
+        let low = u32::from_le_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]]);
         let fv = unwrap_freshness(low, now_us);
-        self.tag(id_word(frame.id), &d[..8], fv as u64)
-            .verify_truncated_left(&d[12..AUTH_LEN])
-            .map_err(|_| AuthError::BadMac { id: raw })?;
+        self.tag(domain, id_word(frame.id), &d[..at], fv as u64)
+            .verify_truncated_left(&d[at + FRESHNESS_LEN..])
+            .map_err(|_| AuthError::BadMac {
+                frame: name,
+                id: raw,
+            })?;
         let offset_us = fv - now_us;
         if offset_us.unsigned_abs() > self.window_us {
             return Err(AuthError::Stale {
+                frame: name,
                 id: raw,
                 offset_us,
                 window_us: self.window_us,
             });
         }
         let fv = fv as u64;
-        if let Some(last) = self.rx_last[usize::from(index)]
+        let slot = kind.offset() as usize;
+        if let Some(last) = self.rx_last[slot]
             && fv <= last
         {
             return Err(AuthError::Replay {
+                frame: name,
                 id: raw,
                 freshness: fv,
                 last,
             });
         }
-        match Message::decode(frame.id, &d[..8], map)? {
-            Message::Command(command) => Ok(Verified {
-                command,
-                freshness: fv,
-            }),
-            _ => Err(AuthError::NotCommand { id: raw }),
+        // Padding between content and trailer must be zero, like the plain
+        // frame's; the plain payload is the content with its own padding.
+        if let Some(pos) = d[content..at].iter().position(|b| *b != 0) {
+            return Err(WireError::Reserved {
+                frame: name,
+                byte: (content + pos) as u8,
+            }
+            .into());
         }
+        let mut plain = [0u8; 64];
+        plain[..content].copy_from_slice(&d[..content]);
+        let message = Message::decode(frame.id, &plain[..fd_len(content)], map)?;
+        Ok((
+            VerifiedMessage {
+                message,
+                freshness: fv,
+            },
+            slot,
+        ))
     }
 }
 

@@ -156,6 +156,14 @@ impl SensorFdFrame {
         fd_len(4 + 4 * usize::from(count))
     }
 
+    /// Bytes of a SENSOR_FD payload `d` that carry the header and the values,
+    /// 4 + 4·count with count read from the header (the rest of a frame is
+    /// padding, or the authenticated mode's trailer); `None` without a header.
+    pub fn content_len(d: &[u8]) -> Option<usize> {
+        let aux = u32::from(*d.get(3)?) >> 4;
+        Some(4 + 4 * usize::from(parse_sample_aux(aux).0))
+    }
+
     pub fn encode(&self, map: &IdMap) -> Result<WireFrame, WireError> {
         range(
             SENSOR_FD,

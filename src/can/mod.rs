@@ -23,6 +23,7 @@
 //! The protocol is documented in docs/protocol.md.
 
 pub mod auth;
+mod auth_key;
 pub mod codec;
 pub mod dump;
 pub mod errframe;

@@ -40,14 +40,14 @@ pub struct Can {
     /// sent at once whenever a daemon's state changes.
     #[serde(default = "default_heartbeat")]
     pub heartbeat: f64,
-    /// Key file of the authenticated command mode (none = off): COMMAND frames
-    /// are CAN FD frames with a truncated MAC and a freshness value
+    /// Key file of the authenticated mode (none = off): COMMAND and SENSOR_FD
+    /// frames are CAN FD frames with a truncated MAC and a freshness value
     /// ([`crate::can::auth`]). Relative to the config file's directory; needs `fd`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub auth_key: Option<String>,
-    /// Freshness window of authenticated commands, seconds: a command is
-    /// accepted only if its freshness (sender's clock) is within ± this of the
-    /// receiver's clock. 1 µs ..= 60 s.
+    /// Freshness window of authenticated frames, seconds: a command or sample
+    /// is accepted only if its freshness (sender's clock) is within ± this of
+    /// the receiver's clock. 1 µs ..= 60 s.
     #[serde(default = "default_auth_window")]
     pub auth_window: f64,
 }

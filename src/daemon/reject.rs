@@ -93,7 +93,7 @@ impl RejectCounts {
             + self.x_jump
             + self.sync_timing
     }
-    /// Count a rejected authenticated COMMAND by its kind.
+    /// Count a rejected authenticated frame (COMMAND or SENSOR_FD) by its kind.
     pub fn record_auth(&mut self, e: &crate::can::auth::AuthError) {
         match e.kind() {
             "bad_mac" => self.auth_bad_mac += 1,
@@ -101,6 +101,13 @@ impl RejectCounts {
             "stale" => self.auth_stale += 1,
             "malformed" => self.auth_malformed += 1,
             _ => self.auth_format += 1,
+        }
+    }
+    /// Count a frame [`decode_received`] rejected.
+    pub fn record_frame(&mut self, e: &FrameRejection) {
+        match e {
+            FrameRejection::Wire(w) => self.record(w),
+            FrameRejection::Auth(a) => self.record_auth(a),
         }
     }
     pub fn total(&self) -> u64 {
@@ -154,5 +161,32 @@ impl RejectCounts {
         } else {
             s.join(" ")
         }
+    }
+}
+
+/// Why a received frame was not accepted: its strict decoding, or (the
+/// authenticated mode) its verification.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameRejection {
+    #[error("{0}")]
+    Wire(#[from] WireError),
+    #[error("{0} ({kind})", kind = .0.kind())]
+    Auth(#[from] crate::can::auth::AuthError),
+}
+
+/// Decode a received frame; with an authenticator, frames of the kinds
+/// `signed` selects are verified first (MAC, freshness: src/can/auth.rs) and
+/// only a verified one is decoded, anything unsigned on those IDs is rejected.
+pub fn decode_received(
+    auth: Option<&mut crate::can::auth::Authenticator>,
+    signed: fn(crate::can::FrameKind) -> bool,
+    rx: &crate::can::Received,
+    map: &crate::can::IdMap,
+) -> Result<crate::can::Message, FrameRejection> {
+    match auth {
+        Some(a) if map.kind_of(rx.frame.id).is_some_and(signed) => {
+            Ok(a.verify_message(&rx.frame, map, rx.t_rx_ns)?.message)
+        }
+        _ => Ok(crate::can::Message::decode_frame(&rx.frame, map)?),
     }
 }

@@ -111,7 +111,8 @@ impl<'a, B: Bus> Controller<'a, B> {
             cfg,
             base,
             "controller",
-            "COMMAND frames are signed 20-byte CAN FD frames",
+            "COMMAND frames are signed 20-byte CAN FD frames; unsigned, forged, replayed and stale sensor \
+                frames are rejected",
         )?;
         let csv_path = opts
             .log_csv
@@ -287,7 +288,9 @@ impl<'a, B: Bus> Controller<'a, B> {
         };
         self.rx_clocks.note(rx.clock);
         self.flush_deadlines(rx.t_rx_ns)?;
-        match Message::decode_frame(&rx.frame, &self.map) {
+        // With auth on, sensor frames are verified (MAC, freshness) before decoding.
+        let sensor = |k| matches!(k, FrameKind::Sensor(_) | FrameKind::SensorFd);
+        match crate::daemon::reject::decode_received(self.auth.as_mut(), sensor, &rx, &self.map) {
             Ok(msg) => {
                 if matches!(msg, Message::Sensor(_) | Message::SensorFd(_)) {
                     let ch = self.health.on_good(rx.t_rx_ns);
@@ -305,7 +308,7 @@ impl<'a, B: Bus> Controller<'a, B> {
                 }
             }
             Err(e) => {
-                self.rejects.record(&e);
+                self.rejects.record_frame(&e);
                 if let Some(s) = self.warn.ready(Instant::now()) {
                     tracing::warn!(
                         "controller: rejected frame {}: {e}; {s} similar warnings suppressed",

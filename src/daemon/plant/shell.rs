@@ -122,7 +122,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             cfg,
             base,
             "plant",
-            "unsigned, forged, replayed and stale COMMAND frames are rejected",
+            "unsigned, forged, replayed and stale COMMAND frames are rejected; SENSOR_FD frames are signed",
         )?;
         tracing::info!(
             "plant: {} on {iface} (base 0x{:03X}, {}), h = {h} s, n = {n}, actuator {:?}, tau_ca from {:?}, hold \
@@ -415,21 +415,23 @@ impl<'a, B: Bus> Plant<'a, B> {
     /// component): (sent, failed).
     fn send_sample(&mut self, seq: u8, t_us: u32, x: &[f64; MAX_STATES]) -> (u64, u64) {
         let n = self.n;
-        let frames: Vec<Result<WireFrame, can::WireError>> = if self.fd {
+        let frames: Vec<Result<WireFrame, crate::can::auth::AuthError>> = if self.fd {
             let mut values = [0f32; MAX_STATES];
             for i in 0..n {
                 values[i] = x[i] as f32;
             }
-            vec![
-                SensorFdFrame {
-                    seq,
-                    count: n as u8,
-                    kind: can::SampleKind::State,
-                    t_us,
-                    values,
-                }
-                .encode(&self.map),
-            ]
+            let s = SensorFdFrame {
+                seq,
+                count: n as u8,
+                kind: can::SampleKind::State,
+                t_us,
+                values,
+            };
+            // Authenticated mode: the sample is signed (src/can/auth.rs).
+            vec![match self.auth.as_mut() {
+                Some(a) => a.sign_sensor(&s, &self.map, can::now_realtime_ns()),
+                None => s.encode(&self.map).map_err(Into::into),
+            }]
         } else {
             (0..n)
                 .map(|i| {
@@ -442,6 +444,7 @@ impl<'a, B: Bus> Plant<'a, B> {
                         value: x[i] as f32,
                     }
                     .encode(&self.map)
+                    .map_err(Into::into)
                 })
                 .collect()
         };
