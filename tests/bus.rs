@@ -32,5 +32,7 @@ mod python;
 mod robustness;
 #[path = "bus/smoke.rs"]
 mod smoke;
+#[path = "bus/txqueue.rs"]
+mod txqueue;
 #[path = "bus/wire.rs"]
 mod wire;

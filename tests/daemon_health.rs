@@ -142,13 +142,22 @@ fn bus_off_makes_both_nodes_safe_sends_nothing_until_the_restart_then_the_loop_r
         .filter(|(t, k)| *t > restart && is_command(k))
         .count();
     assert!(after >= 20, "commands after the restart: {after}");
-    // STATUS: bus-off bit from both nodes during the outage, none at the end
+    // STATUS: one with the bus-off bit from each node at the bus-off, then
+    // none until the restart (docs/hardware.md), none flagged at the end
     for node in [NodeKind::Plant, NodeKind::Controller] {
         let of: Vec<_> = status.iter().filter(|(_, s)| s.node == node).collect();
+        let flagged: Vec<_> = of
+            .iter()
+            .filter(|(_, s)| s.faults & fault::BUS_OFF != 0)
+            .collect();
+        assert_eq!(flagged.len(), 1, "{node:?}: {of:?}");
         assert!(
-            of.iter()
-                .any(|(t, s)| quiet.contains(t) && s.faults & fault::BUS_OFF != 0),
-            "{node:?}: {of:?}"
+            (off..off + 100_000_000).contains(&flagged[0].0),
+            "{node:?}: the bus-off STATUS at once: {of:?}"
+        );
+        assert!(
+            !of.iter().any(|(t, _)| quiet.contains(t)),
+            "{node:?}: STATUS sent while bus-off: {of:?}"
         );
         assert!(
             of.iter()

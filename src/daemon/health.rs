@@ -5,8 +5,9 @@
 //! * error-warning / error-passive: a warning (rate limited), STATUS bit 9 in
 //!   the passive state; the loop keeps running.
 //! * bus-off: the plant applies its safe input, the controller goes
-//!   fail-safe; nothing computed while the bus is off is queued or sent (STATUS
-//!   bit 10).
+//!   fail-safe; nothing computed while the bus is off is queued or sent. One
+//!   STATUS reports it (bit 10), at once; then none until the restart
+//!   ([`HealthWatch::status_due`]).
 //! * restart: good frames (the other node's samples / commands) confirm the
 //!   bus ([`BusHealth::on_good`], 2 of them); then the node's own two-sample
 //!   (two-command) rule ends the fail-safe.
@@ -28,6 +29,8 @@ pub struct HealthWatch {
     /// Warning/passive entries and per-cause error-frame lines: at most one a second.
     warn: RateLimit,
     frames_warn: RateLimit,
+    /// The STATUS reporting the current bus-off has been let out.
+    off_reported: bool,
 }
 
 impl HealthWatch {
@@ -38,6 +41,7 @@ impl HealthWatch {
             health: BusHealth::new(CONFIRM_FRAMES),
             warn: RateLimit::new(Duration::from_secs(1)),
             frames_warn: RateLimit::new(Duration::from_secs(1)),
+            off_reported: false,
         }
     }
 
@@ -50,6 +54,18 @@ impl HealthWatch {
     /// False while the bus is off: nothing may be sent or queued.
     pub fn tx_allowed(&self) -> bool {
         self.health.tx_allowed()
+    }
+    /// Whether to send a STATUS now, given whether the heartbeat is `due`.
+    /// While the bus is off: one at once, the one that reports the bus-off
+    /// (on an adapter it waits in the stopped queue and tells of the outage
+    /// after the restart), then none until the restart (a heartbeat queued
+    /// meanwhile would only go out stale, after it).
+    pub fn status_due(&mut self, due: bool) -> bool {
+        if self.health.state() != Health::BusOff {
+            self.off_reported = false;
+            return due;
+        }
+        !std::mem::replace(&mut self.off_reported, true)
     }
     /// STATUS fault bits of the bus state.
     pub fn status_faults(&self) -> u16 {

@@ -4,7 +4,9 @@
 //! (unsigned) commands sent with `cansend` or a raw socket are rejected,
 //! counted by kind and never applied; a controller without the key or with
 //! another key cannot drive the plant, whose hold → safe fail-safe still
-//! works (issue 7). Counters are read from the plant's final summary line
+//! works (issue 7). SENSOR_FD samples are signed by the plant and verified
+//! by the controller; a recorded sequence replayed with `canplayer` is
+//! rejected (issue 16). Counters are read from the final summary lines
 //! ("rejected frames N (kind=count ...)"); timings are never asserted.
 
 use std::path::{Path, PathBuf};
@@ -215,9 +217,18 @@ fn auth_loop_closes_over_fd_with_signed_commands() {
             .verify(&r.frame, &map, r.t_rx_ns)
             .expect_err("verifies with another key");
         assert!(matches!(e, AuthError::BadMac { .. }), "{e}");
+        // ... and every sample a signed FD frame (issue 16), verified by the controller.
+        let s = capture(&rx, 0x110);
+        assert_eq!(s.frame.data().len(), can::auth::sensor_fd_len(2));
+        mine.verify_message(&s.frame, &map, s.t_rx_ns)
+            .unwrap_or_else(|e| panic!("signed sample does not verify: {e}"));
     }
     let plant_err = plant.stop();
     let ctl_err = ctl.stop();
+    assert!(
+        ctl_err.contains("rejected frames 0 (none)"),
+        "controller rejected genuine samples:\n{ctl_err}"
+    );
     for (who, err) in [("controller", &ctl_err), ("plant", &plant_err)] {
         assert!(
             err.contains("authenticated commands on"),
@@ -466,4 +477,128 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
         "commands signed with another key: {k:?}"
     );
     assert!(plant_err.contains("commands arriving"), "{plant_err}");
+}
+
+/// Sensor frames resist replay (issue 16, item 7). With the key on both
+/// daemons every SENSOR_FD on the bus is a signed 24-byte FD frame (n = 2)
+/// that verifies with the key; `candump` records 10 of them while the loop
+/// runs. The plant is stopped, the controller goes fail-safe, and the
+/// recording is played back with `canplayer` (original spacing h, consecutive
+/// counters: without the MAC's freshness only the stamp check would stand
+/// between it and the two-in-order recovery), together with a sample with a
+/// garbage MAC (`cansend`), one signed 40 s in the past and an unsigned plain
+/// SENSOR_FD. Every one is rejected and counted by kind (`auth_replay` or
+/// `auth_stale` for the recording, by its age against the window),
+/// the controller stays in fail-safe with k advancing one period per row and
+/// never logs "samples back".
+#[test]
+fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
+    let run = auth_run("");
+    let ctl_csv = run.path("ctl.csv");
+    let ctl = run.daemon(
+        "controller",
+        "controller",
+        &["--log-csv", ctl_csv.to_str().expect("utf8")],
+    );
+    let plant = run.daemon("plant", "plant", &[]);
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
+        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
+    });
+    const N: usize = 10;
+    // candump -L with a kernel filter on SENSOR_FD, exiting after N frames.
+    let before = receivers(run.iface());
+    let dump = ChildGuard::spawn(
+        std::process::Command::new("candump")
+            .args(["-L", "-n", &N.to_string()])
+            .arg(format!("{},110:7FF", run.iface()))
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
+    wait_for_receivers(run.iface(), before, "candump");
+    let (out, done) = dump.finish(LIMIT);
+    assert!(done, "candump did not see {N} SENSOR_FD frames");
+    let log_text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let recorded = parse_log(&out.stdout);
+    assert_eq!(recorded.len(), N, "{log_text}");
+    // The loop closes with signed samples: each verifies with the key.
+    let map = IdMap::default();
+    let mut check = Authenticator::new(&key(KEY_HEX));
+    for r in &recorded {
+        assert_eq!(r.data.len(), can::auth::sensor_fd_len(2), "{log_text}");
+        let f = can::WireFrame::new(map.id(can::FrameKind::SensorFd), true, &r.data);
+        let v = check
+            .verify_message(&f, &map, (r.time * 1e9) as i64)
+            .unwrap_or_else(|e| panic!("a sample on the bus does not verify: {e}"));
+        assert!(matches!(v.message, can::Message::SensorFd(s) if s.count == 2));
+    }
+    let log_path = run.path("sensor.log");
+    std::fs::write(&log_path, &log_text).expect("write log");
+    let plant_err = plant.stop();
+    assert!(
+        plant_err.contains("SENSOR_FD frames are signed"),
+        "{plant_err}"
+    );
+    wait_until("fail-safe", LIMIT, &[&ctl], || {
+        csv_rows(&ctl_csv)
+            .iter()
+            .rev()
+            .take(3)
+            .all(|r| r["mode"] == "failsafe")
+    });
+    let n_replay = csv_rows(&ctl_csv).len();
+    run_ok("canplayer", &["-I", log_path.to_str().expect("utf8")]);
+    // A forged sample (garbage MAC), one 40 s old, an unsigned plain one.
+    let body = &recorded[N - 1].data;
+    let head: String = body[..12].iter().map(|b| format!("{b:02X}")).collect();
+    cansend(run.iface(), &format!("110##0{head}{}", "5A".repeat(12)));
+    let tx = fd_socket(run.iface());
+    let last = match can::Message::decode(map.id(can::FrameKind::SensorFd), &body[..12], &map) {
+        Ok(can::Message::SensorFd(s)) => s,
+        other => panic!("recorded sample does not decode: {other:?}"),
+    };
+    let now_us = (can::now_realtime_ns() / 1000) as u64;
+    let old = check
+        .sign_message_with(&can::Message::SensorFd(last), &map, now_us - 40_000_000)
+        .expect("sign");
+    tx.send(&old).expect("inject");
+    tx.send(&last.encode(&map).expect("plain")).expect("inject");
+    std::thread::sleep(Duration::from_millis(300));
+    let rows = csv_rows(&ctl_csv);
+    let err = ctl.stop();
+    let after = &rows[n_replay..];
+    let shown: Vec<String> = after
+        .iter()
+        .map(|r| format!("k={} {}:{}", r["k"], r["kind"], r["mode"]))
+        .collect();
+    assert!(after.len() >= 5, "controller stopped logging: {shown:?}");
+    assert!(
+        after
+            .iter()
+            .all(|r| r["mode"] == "failsafe" && r["kind"] == "failsafe"),
+        "a replayed sample ended the fail-safe: {shown:?}"
+    );
+    let ks: Vec<u64> = rows[n_replay - 1..]
+        .iter()
+        .map(|r| r["k"].parse().expect("k"))
+        .collect();
+    assert!(
+        ks.windows(2).all(|w| w[1] == w[0] + 1),
+        "k moved other than one period per row: {shown:?}"
+    );
+    assert!(!err.contains("samples back"), "{err}");
+    let (total, k) = rejected_by_kind(&err);
+    eprintln!("controller rejected {total}: {k:?}");
+    let replayed = kind(&k, "auth_replay") + kind(&k, "auth_stale");
+    assert!(
+        replayed >= N as u64 + 1,
+        "replayed/stale samples: {k:?}\n{err}"
+    );
+    assert!(kind(&k, "auth_bad_mac") >= 1, "forged: {k:?}");
+    assert!(kind(&k, "auth_format") >= 1, "unsigned: {k:?}");
+    assert!(kind(&k, "auth_stale") >= 1, "40 s old: {k:?}");
+    assert!(
+        err.contains("rejected frame 110##"),
+        "no rejection warning: {err}"
+    );
 }

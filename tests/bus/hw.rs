@@ -657,85 +657,161 @@ fn hw_can_up_on_vcan_sets_what_applies_and_refuses_what_is_not_can() {
 
 /// The plant and controller daemons on vcan; a python raw socket writes a
 /// bus-off error frame while the loop runs and a "restarted" one 0.6 s later.
-/// From a candump capture (STATUS decoded with our codec) and the daemons'
-/// stop summaries: both flag BUS_OFF, neither sends a sample or command
-/// between its bus-off STATUS and the restart, each went fail-safe once by
+/// A loop whose bus reports trouble: `candump -L -e` (error frames too) on
+/// its interface, controller and plant (trace, at most 60 s) running 30
+/// periods, then each error frame of `steps` written by a raw socket
+/// (python) with `rows` more trace rows waited for after it; then both
+/// daemons stopped and the capture decoded.
+struct ErrorRun {
+    /// (time, message) of every loop frame in the capture.
+    decoded: Vec<(f64, Message)>,
+    /// (time, error class) of every error frame in the capture.
+    errors: Vec<(f64, u32)>,
+    plant_err: String,
+    ctl_err: String,
+}
+
+impl ErrorRun {
+    fn new(title: &str, steps: &[(u32, [u8; 8], usize)]) -> ErrorRun {
+        use crate::harness::*;
+        let run = LoopRun::new(&bus_loop(title, &[]));
+        let dump = candump(run.iface(), &["-e"]);
+        let ctl = run.daemon("controller", "controller", &[]);
+        let plant_csv = run.path("plant.csv");
+        let plant = run.daemon(
+            "plant",
+            "plant",
+            &[
+                "--trace",
+                plant_csv.to_str().expect("utf8"),
+                "--duration",
+                "60",
+            ],
+        );
+        wait_until(
+            "30 trace rows",
+            Duration::from_secs(60),
+            &[&ctl, &plant],
+            || csv_rows(&plant_csv).len() >= 30,
+        );
+        for (class, data, rows) in steps {
+            py_write(run.iface(), &[(*class, *data)]);
+            // python starts slowly under TCG: count periods after it is done
+            let mark = csv_rows(&plant_csv).len();
+            wait_until(
+                "trace rows after an error frame",
+                Duration::from_secs(60),
+                &[&ctl, &plant],
+                || csv_rows(&plant_csv).len() >= mark + rows,
+            );
+        }
+        let plant_err = plant.stop();
+        ctl.signal(libc::SIGTERM);
+        let ctl_err = ctl.finish();
+        std::thread::sleep(Duration::from_millis(100));
+        let (out, _) = dump.finish(Duration::from_millis(10));
+        let log = parse_log(&out.stdout);
+        let map = IdMap::default();
+        let errors = log
+            .iter()
+            .filter(|f| f.id & error::CAN_ERR_FLAG != 0)
+            .map(|f| (f.time, f.id & error::CAN_ERR_MASK))
+            .collect();
+        let decoded = log
+            .iter()
+            .filter(|f| f.id & error::CAN_ERR_FLAG == 0)
+            .filter_map(|f| {
+                let id = Id::Standard(StandardId::new(f.id as u16)?);
+                let m = Message::decode_frame(&WireFrame::new(id, f.data.len() > 8, &f.data), &map);
+                m.ok().map(|m| (f.time, m))
+            })
+            .collect();
+        ErrorRun {
+            decoded,
+            errors,
+            plant_err,
+            ctl_err,
+        }
+    }
+
+    fn diag(&self) -> String {
+        format!(
+            "--- plant ---\n{}\n--- controller ---\n{}",
+            self.plant_err, self.ctl_err
+        )
+    }
+
+    /// When the first error frame of `class` was on the bus.
+    fn error_at(&self, class: u32) -> f64 {
+        self.errors
+            .iter()
+            .find(|(_, c)| c & class != 0)
+            .unwrap_or_else(|| panic!("no error frame 0x{class:X} captured\n{}", self.diag()))
+            .0
+    }
+
+    /// STATUS frames of `node` (time, status).
+    fn status_of(&self, node: NodeKind) -> Vec<(f64, Status)> {
+        self.decoded
+            .iter()
+            .filter_map(|(t, m)| match m {
+                Message::Status(s) if s.node == node => Some((*t, *s)),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// From a candump capture (STATUS decoded with our codec, error frames
+/// with `-e`) and the daemons' stop summaries: at the bus-off each daemon
+/// sends exactly one STATUS, flagged BUS_OFF, and then nothing at all (no
+/// sample, command or STATUS) until the restart; each went fail-safe once by
 /// the bus-off, and both are running again, unflagged, at the end.
 #[test]
 fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
-    use crate::harness::*;
-    let run = LoopRun::new(&bus_loop("bus test: bus-off and restart", &[]));
-    let dump = candump(run.iface(), &[]);
-    let ctl = run.daemon("controller", "controller", &[]);
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
+    let r = ErrorRun::new(
+        "bus test: bus-off and restart",
         &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "60",
+            (error::class::BUSOFF, [0; 8], 20),
+            (error::class::RESTARTED, [0; 8], 30),
         ],
     );
-    wait_until(
-        "30 trace rows",
-        Duration::from_secs(60),
-        &[&ctl, &plant],
-        || csv_rows(&plant_csv).len() >= 30,
-    );
-    py_write(run.iface(), &[(error::class::BUSOFF, [0; 8])]);
-    std::thread::sleep(Duration::from_millis(600));
-    py_write(run.iface(), &[(error::class::RESTARTED, [0; 8])]);
-    // python starts slowly under TCG: run on until the loop is back for 30 periods
-    let rows_at_restart = csv_rows(&plant_csv).len();
-    wait_until(
-        "30 trace rows after the restart",
-        Duration::from_secs(60),
-        &[&ctl, &plant],
-        || csv_rows(&plant_csv).len() >= rows_at_restart + 30,
-    );
-    let plant_err = plant.stop();
-    ctl.signal(libc::SIGTERM);
-    let ctl_err = ctl.finish();
-    std::thread::sleep(Duration::from_millis(100));
-    let (out, _) = dump.finish(Duration::from_millis(10));
-    let log = parse_log(&out.stdout);
-    let map = IdMap::default();
-    let decoded: Vec<(f64, Message)> = log
-        .iter()
-        .filter_map(|f| {
-            let id = Id::Standard(StandardId::new(f.id as u16)?);
-            let m = Message::decode_frame(&WireFrame::new(id, f.data.len() > 8, &f.data), &map);
-            m.ok().map(|m| (f.time, m))
-        })
-        .collect();
-    let diag = format!("--- plant ---\n{plant_err}\n--- controller ---\n{ctl_err}");
+    let diag = r.diag();
+    let restart = r.error_at(error::class::RESTARTED);
     for (node, sends) in [
         (NodeKind::Plant, "SENSOR"),
         (NodeKind::Controller, "COMMAND"),
     ] {
-        let flagged: Vec<f64> = decoded
+        let status = r.status_of(node);
+        let flagged: Vec<f64> = status
             .iter()
-            .filter_map(|(t, m)| match m {
-                Message::Status(s) if s.node == node && s.faults & fault::BUS_OFF != 0 => Some(*t),
-                _ => None,
-            })
+            .filter(|(_, s)| s.faults & fault::BUS_OFF != 0)
+            .map(|(t, _)| *t)
             .collect();
-        let (Some(&first), Some(&last)) = (flagged.first(), flagged.last()) else {
-            panic!("{node:?}: no STATUS with BUS_OFF\n{diag}");
-        };
-        let sent_meanwhile = decoded
-            .iter()
-            .filter(|(t, m)| (first..=last).contains(t) && m.kind().name().starts_with(sends))
-            .count();
         assert_eq!(
-            sent_meanwhile, 0,
-            "{node:?} sent {sends} while bus-off\n{diag}"
+            flagged.len(),
+            1,
+            "{node:?}: one STATUS reports the bus-off\n{diag}"
         );
-        let running_after = decoded.iter().any(|(t, m)| {
-            matches!(m, Message::Status(s) if s.node == node && *t > last
-                && s.state == NodeState::Running && s.faults & fault::BUS_OFF == 0)
+        let from = flagged[0];
+        assert!(from < restart, "{node:?}: bus-off STATUS after the restart");
+        let sent_meanwhile: Vec<String> = r
+            .decoded
+            .iter()
+            .filter(|(t, m)| {
+                *t > from
+                    && *t < restart
+                    && (m.kind().name().starts_with(sends)
+                        || matches!(m, Message::Status(s) if s.node == node))
+            })
+            .map(|(t, m)| format!("{t:.6} {m:?}"))
+            .collect();
+        assert!(
+            sent_meanwhile.is_empty(),
+            "{node:?} sent while bus-off: {sent_meanwhile:?}\n{diag}"
+        );
+        let running_after = status.iter().any(|(t, s)| {
+            *t > restart && s.state == NodeState::Running && s.faults & fault::BUS_OFF == 0
         });
         assert!(
             running_after,
@@ -744,7 +820,7 @@ fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
     }
     assert_eq!(
         crate::harness::number_after(
-            &ctl_err,
+            &r.ctl_err,
             "controller: stopped",
             "fail-safe entries by bus-off "
         ),
@@ -752,11 +828,105 @@ fn hw_daemons_on_bus_off_go_safe_send_nothing_until_the_restart_then_resume() {
         "{diag}"
     );
     assert_eq!(
-        crate::harness::number_after(&plant_err, "plant: stopped", "safe entries by bus-off "),
+        crate::harness::number_after(&r.plant_err, "plant: stopped", "safe entries by bus-off "),
         Some(1),
         "{diag}"
     );
-    for l in [&ctl_err, &plant_err] {
+    for l in [&r.ctl_err, &r.plant_err] {
         assert!(l.contains("1 bus-off, 1 restart, 1 recovery"), "{diag}");
     }
+}
+
+/// An error-passive controller state (CAN_ERR_CRTL, RX and TX passive) and
+/// later error-active again, written by a raw socket: both daemons warn
+/// "… is error-passive", flag STATUS bit 9 (decoded from the candump
+/// capture) while the loop keeps running — samples and commands keep going
+/// out, STATUS stays `running`, no fail-safe by the bus — and clear the bit
+/// once error-active again.
+#[test]
+fn hw_daemons_on_error_passive_warn_flag_status_bit_9_and_keep_running() {
+    use dsmc_can::can::error::ctrl;
+    let r = ErrorRun::new(
+        "bus test: error-passive",
+        &[
+            (
+                error::class::CRTL,
+                [0, ctrl::RX_PASSIVE | ctrl::TX_PASSIVE, 0, 0, 0, 0, 0, 0],
+                30,
+            ),
+            (error::class::CRTL, [0, ctrl::ACTIVE, 0, 0, 0, 0, 0, 0], 20),
+        ],
+    );
+    let diag = r.diag();
+    let passive = r.error_at(error::class::CRTL);
+    let active = r
+        .errors
+        .iter()
+        .filter(|(_, c)| c & error::class::CRTL != 0)
+        .nth(1)
+        .expect("second CRTL error frame")
+        .0;
+    for (node, who, sends) in [
+        (NodeKind::Plant, "plant", "SENSOR"),
+        (NodeKind::Controller, "controller", "COMMAND"),
+    ] {
+        let log = if node == NodeKind::Plant {
+            &r.plant_err
+        } else {
+            &r.ctl_err
+        };
+        assert!(
+            log.contains(&format!("{who}: ")) && log.contains("is error-passive"),
+            "{who}: no error-passive warning\n{diag}"
+        );
+        let status = r.status_of(node);
+        let flagged: Vec<&(f64, Status)> = status
+            .iter()
+            .filter(|(_, s)| s.faults & fault::ERROR_PASSIVE != 0)
+            .collect();
+        assert!(
+            flagged.len() >= 3,
+            "{node:?}: STATUS bit 9 while passive\n{diag}"
+        );
+        assert!(
+            flagged
+                .iter()
+                .all(|(t, s)| *t > passive && s.state == NodeState::Running),
+            "{node:?}: flagged STATUS running, after the error frame: {flagged:?}"
+        );
+        let (first, last) = (flagged[0].0, flagged[flagged.len() - 1].0);
+        assert!(
+            last < active + 1.0,
+            "{node:?}: bit 9 kept after error-active"
+        );
+        let sent_while_passive = r
+            .decoded
+            .iter()
+            .filter(|(t, m)| (first..=last).contains(t) && m.kind().name().starts_with(sends))
+            .count();
+        assert!(
+            sent_while_passive >= 10,
+            "{node:?} sent {sent_while_passive} {sends} frames while error-passive\n{diag}"
+        );
+        assert!(
+            status
+                .iter()
+                .any(|(t, s)| *t > active && s.faults & fault::ERROR_PASSIVE == 0),
+            "{node:?}: bit 9 cleared once error-active\n{diag}"
+        );
+    }
+    assert_eq!(
+        crate::harness::number_after(
+            &r.ctl_err,
+            "controller: stopped",
+            "fail-safe entries by bus-off "
+        ),
+        Some(0),
+        "{diag}"
+    );
+    assert_eq!(
+        crate::harness::number_after(&r.plant_err, "plant: stopped", "safe entries by bus-off "),
+        Some(0),
+        "{diag}"
+    );
 }

@@ -550,7 +550,7 @@ impl<'a, B: Bus> Controller<'a, B> {
     fn heartbeat(&mut self) {
         let (core, rejects) = (&self.core, &self.rejects);
         let state = core.mode().node_state();
-        if !self.hb.due(state) {
+        if !self.health.status_due(self.hb.due(state)) {
             return;
         }
         let s = core.stats();

@@ -487,7 +487,7 @@ impl<'a, B: Bus> Plant<'a, B> {
     fn heartbeat(&mut self) {
         let (core, rejects) = (&self.core, &self.rejects);
         let state = core.mode().node_state();
-        if !self.hb.due(state) {
+        if !self.health.status_due(self.hb.due(state)) {
             return;
         }
         let mut faults = 0;
