@@ -519,16 +519,32 @@ fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
     let (out, done) = dump.finish(LIMIT);
     assert!(done, "candump did not see {N} SENSOR_FD frames");
     let log_text = String::from_utf8_lossy(&out.stdout).into_owned();
-    let recorded = parse_log(&out.stdout);
+    // `(time) iface 110##<flags><hex>`: the FD form of candump -L
+    let recorded: Vec<(f64, Vec<u8>)> = log_text
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            let t: f64 = w
+                .next()?
+                .trim_matches(|c| c == '(' || c == ')')
+                .parse()
+                .ok()?;
+            let hex = w.nth(1)?.strip_prefix("110##")?.get(1..)?;
+            let data = (0..hex.len() / 2)
+                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok())
+                .collect::<Option<Vec<u8>>>()?;
+            Some((t, data))
+        })
+        .collect();
     assert_eq!(recorded.len(), N, "{log_text}");
     // The loop closes with signed samples: each verifies with the key.
     let map = IdMap::default();
     let mut check = Authenticator::new(&key(KEY_HEX));
-    for r in &recorded {
-        assert_eq!(r.data.len(), can::auth::sensor_fd_len(2), "{log_text}");
-        let f = can::WireFrame::new(map.id(can::FrameKind::SensorFd), true, &r.data);
+    for (time, data) in &recorded {
+        assert_eq!(data.len(), can::auth::sensor_fd_len(2), "{log_text}");
+        let f = can::WireFrame::new(map.id(can::FrameKind::SensorFd), true, data);
         let v = check
-            .verify_message(&f, &map, (r.time * 1e9) as i64)
+            .verify_message(&f, &map, (time * 1e9) as i64)
             .unwrap_or_else(|e| panic!("a sample on the bus does not verify: {e}"));
         assert!(matches!(v.message, can::Message::SensorFd(s) if s.count == 2));
     }
@@ -549,7 +565,7 @@ fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
     let n_replay = csv_rows(&ctl_csv).len();
     run_ok("canplayer", &["-I", log_path.to_str().expect("utf8")]);
     // A forged sample (garbage MAC), one 40 s old, an unsigned plain one.
-    let body = &recorded[N - 1].data;
+    let body = &recorded[N - 1].1;
     let head: String = body[..12].iter().map(|b| format!("{b:02X}")).collect();
     cansend(run.iface(), &format!("110##0{head}{}", "5A".repeat(12)));
     let tx = fd_socket(run.iface());
