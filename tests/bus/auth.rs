@@ -611,10 +611,7 @@ fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
     let (total, k) = rejected_by_kind(&err);
     eprintln!("controller rejected {total}: {k:?}");
     let replayed = kind(&k, "auth_replay") + kind(&k, "auth_stale");
-    assert!(
-        replayed >= N as u64 + 1,
-        "replayed/stale samples: {k:?}\n{err}"
-    );
+    assert!(replayed > N as u64, "replayed/stale samples: {k:?}\n{err}");
     assert!(kind(&k, "auth_bad_mac") >= 1, "forged: {k:?}");
     assert!(kind(&k, "auth_format") >= 1, "unsigned: {k:?}");
     assert!(kind(&k, "auth_stale") >= 1, "40 s old: {k:?}");
