@@ -370,11 +370,13 @@ fn auth_forged_replayed_stale_and_classic_commands_rejected_by_kind() {
 }
 
 /// The plant has the key; a genuine controller drives it, then is killed.
-/// A controller without `auth_key` (classic commands computed from the real
-/// samples), then one with another key, each run ≥ 30 periods: the plant
-/// rejects every command (auth_format, auth_bad_mac), goes hold → safe and
-/// stays at the safe input with COMMAND_TIMEOUT-style logging; a genuine
-/// controller started again recovers the loop.
+/// A controller without `auth_key`, then one with another key, each run ≥ 30
+/// periods. Since the samples are signed too (issue 16) neither gets a
+/// sample it accepts (the keyless one rejects the signed SENSOR_FD as `dlc`,
+/// the other-key one as `auth_bad_mac`), so neither computes a command; the
+/// plant goes hold → safe and stays at the safe input; a genuine controller
+/// started again recovers the loop. (Commands sent without or with a wrong
+/// key are rejected by the plant: the injection test above.)
 #[test]
 fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     let run = auth_run("");
@@ -402,7 +404,7 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     good.kill9();
     let iface = run.iface().to_string();
     for (name, cfg, want) in [
-        ("no-key controller", &nokey_cfg, "auth_format"),
+        ("no-key controller", &nokey_cfg, "dlc"),
         ("other-key controller", &other_cfg, "auth_bad_mac"),
     ] {
         let csv = dir.join(format!("{want}.csv"));
@@ -415,12 +417,12 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
             &["--log-csv", csv.to_str().expect("utf8")],
             &iface,
         );
-        // It runs its law on the real samples and sends commands every period.
+        // It cannot accept a single signed sample.
         wait_until(
-            "the rogue controller sending commands",
+            "the rogue controller rejecting the samples",
             LIMIT,
             &[&bad, &plant],
-            || count_kind(&csv_rows(&csv), "sample") >= 20,
+            || bad.stderr().contains("rejected frame 110##"),
         );
         wait_until("plant at the safe input", LIMIT, &[&bad, &plant], || {
             plant.stderr().contains("applying the safe input")
@@ -429,16 +431,9 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
                     .is_some_and(|r| r.lost_ca && r.u_a == 0.25)
         });
         let mark = trace_now(&plant_csv).len();
-        let sent = count_kind(&csv_rows(&csv), "sample");
-        wait_until(
-            "30 periods of rogue commands",
-            LIMIT,
-            &[&bad, &plant],
-            || {
-                trace_now(&plant_csv).len() >= mark + 30
-                    && count_kind(&csv_rows(&csv), "sample") >= sent + 30
-            },
-        );
+        wait_until("30 periods of the rogue", LIMIT, &[&bad, &plant], || {
+            trace_now(&plant_csv).len() >= mark + 30
+        });
         let rows = trace_now(&plant_csv);
         let acted: Vec<String> = rows[mark..]
             .iter()
@@ -448,6 +443,13 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
         assert!(acted.is_empty(), "{name} drove the plant: {acted:?}");
         let err = bad.stop();
         assert!(!err.contains("panicked"), "{err}");
+        let (_, k) = rejected_by_kind(&err);
+        assert!(kind(&k, want) >= 30, "{name} rejected samples: {k:?}");
+        assert_eq!(
+            count_kind(&csv_rows(&csv), "sample"),
+            0,
+            "{name} stepped on a sample"
+        );
     }
     // The genuine controller again: the loop recovers.
     let mark = trace_now(&plant_csv).len();
@@ -468,14 +470,6 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     let plant_err = plant.stop();
     let (_, k) = rejected_by_kind(&plant_err);
     eprintln!("plant rejected: {k:?}");
-    assert!(
-        kind(&k, "auth_format") >= 30,
-        "classic commands of the keyless controller: {k:?}"
-    );
-    assert!(
-        kind(&k, "auth_bad_mac") >= 30,
-        "commands signed with another key: {k:?}"
-    );
     assert!(plant_err.contains("commands arriving"), "{plant_err}");
 }
 
