@@ -4,7 +4,9 @@
 //! (unsigned) commands sent with `cansend` or a raw socket are rejected,
 //! counted by kind and never applied; a controller without the key or with
 //! another key cannot drive the plant, whose hold → safe fail-safe still
-//! works (issue 7). Counters are read from the plant's final summary line
+//! works (issue 7). SENSOR_FD samples are signed by the plant and verified
+//! by the controller; a recorded sequence replayed with `canplayer` is
+//! rejected (issue 16). Counters are read from the final summary lines
 //! ("rejected frames N (kind=count ...)"); timings are never asserted.
 
 use std::path::{Path, PathBuf};
@@ -215,9 +217,18 @@ fn auth_loop_closes_over_fd_with_signed_commands() {
             .verify(&r.frame, &map, r.t_rx_ns)
             .expect_err("verifies with another key");
         assert!(matches!(e, AuthError::BadMac { .. }), "{e}");
+        // ... and every sample a signed FD frame (issue 16), verified by the controller.
+        let s = capture(&rx, 0x110);
+        assert_eq!(s.frame.data().len(), can::auth::sensor_fd_len(2));
+        mine.verify_message(&s.frame, &map, s.t_rx_ns)
+            .unwrap_or_else(|e| panic!("signed sample does not verify: {e}"));
     }
     let plant_err = plant.stop();
     let ctl_err = ctl.stop();
+    assert!(
+        ctl_err.contains("rejected frames 0 (none)"),
+        "controller rejected genuine samples:\n{ctl_err}"
+    );
     for (who, err) in [("controller", &ctl_err), ("plant", &plant_err)] {
         assert!(
             err.contains("authenticated commands on"),
@@ -359,11 +370,13 @@ fn auth_forged_replayed_stale_and_classic_commands_rejected_by_kind() {
 }
 
 /// The plant has the key; a genuine controller drives it, then is killed.
-/// A controller without `auth_key` (classic commands computed from the real
-/// samples), then one with another key, each run ≥ 30 periods: the plant
-/// rejects every command (auth_format, auth_bad_mac), goes hold → safe and
-/// stays at the safe input with COMMAND_TIMEOUT-style logging; a genuine
-/// controller started again recovers the loop.
+/// A controller without `auth_key`, then one with another key, each run ≥ 30
+/// periods. Since the samples are signed too (issue 16) neither gets a
+/// sample it accepts (the keyless one rejects the signed SENSOR_FD as `dlc`,
+/// the other-key one as `auth_bad_mac`), so neither computes a command; the
+/// plant goes hold → safe and stays at the safe input; a genuine controller
+/// started again recovers the loop. (Commands sent without or with a wrong
+/// key are rejected by the plant: the injection test above.)
 #[test]
 fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     let run = auth_run("");
@@ -391,7 +404,7 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     good.kill9();
     let iface = run.iface().to_string();
     for (name, cfg, want) in [
-        ("no-key controller", &nokey_cfg, "auth_format"),
+        ("no-key controller", &nokey_cfg, "dlc"),
         ("other-key controller", &other_cfg, "auth_bad_mac"),
     ] {
         let csv = dir.join(format!("{want}.csv"));
@@ -404,12 +417,12 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
             &["--log-csv", csv.to_str().expect("utf8")],
             &iface,
         );
-        // It runs its law on the real samples and sends commands every period.
+        // It cannot accept a single signed sample.
         wait_until(
-            "the rogue controller sending commands",
+            "the rogue controller rejecting the samples",
             LIMIT,
             &[&bad, &plant],
-            || count_kind(&csv_rows(&csv), "sample") >= 20,
+            || bad.stderr().contains("rejected frame 110##"),
         );
         wait_until("plant at the safe input", LIMIT, &[&bad, &plant], || {
             plant.stderr().contains("applying the safe input")
@@ -418,16 +431,9 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
                     .is_some_and(|r| r.lost_ca && r.u_a == 0.25)
         });
         let mark = trace_now(&plant_csv).len();
-        let sent = count_kind(&csv_rows(&csv), "sample");
-        wait_until(
-            "30 periods of rogue commands",
-            LIMIT,
-            &[&bad, &plant],
-            || {
-                trace_now(&plant_csv).len() >= mark + 30
-                    && count_kind(&csv_rows(&csv), "sample") >= sent + 30
-            },
-        );
+        wait_until("30 periods of the rogue", LIMIT, &[&bad, &plant], || {
+            trace_now(&plant_csv).len() >= mark + 30
+        });
         let rows = trace_now(&plant_csv);
         let acted: Vec<String> = rows[mark..]
             .iter()
@@ -437,6 +443,13 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
         assert!(acted.is_empty(), "{name} drove the plant: {acted:?}");
         let err = bad.stop();
         assert!(!err.contains("panicked"), "{err}");
+        let (_, k) = rejected_by_kind(&err);
+        assert!(kind(&k, want) >= 30, "{name} rejected samples: {k:?}");
+        assert_eq!(
+            count_kind(&csv_rows(&csv), "sample"),
+            0,
+            "{name} stepped on a sample"
+        );
     }
     // The genuine controller again: the loop recovers.
     let mark = trace_now(&plant_csv).len();
@@ -457,13 +470,147 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     let plant_err = plant.stop();
     let (_, k) = rejected_by_kind(&plant_err);
     eprintln!("plant rejected: {k:?}");
-    assert!(
-        kind(&k, "auth_format") >= 30,
-        "classic commands of the keyless controller: {k:?}"
-    );
-    assert!(
-        kind(&k, "auth_bad_mac") >= 30,
-        "commands signed with another key: {k:?}"
-    );
     assert!(plant_err.contains("commands arriving"), "{plant_err}");
+}
+
+/// Sensor frames resist replay (issue 16, item 7). With the key on both
+/// daemons every SENSOR_FD on the bus is a signed 24-byte FD frame (n = 2)
+/// that verifies with the key; `candump` records 10 of them while the loop
+/// runs. The plant is stopped, the controller goes fail-safe, and the
+/// recording is played back with `canplayer` (original spacing h, consecutive
+/// counters: without the MAC's freshness only the stamp check would stand
+/// between it and the two-in-order recovery), together with a sample with a
+/// garbage MAC (`cansend`), one signed 40 s in the past and an unsigned plain
+/// SENSOR_FD. Every one is rejected and counted by kind (`auth_replay` or
+/// `auth_stale` for the recording, by its age against the window),
+/// the controller stays in fail-safe with k advancing one period per row and
+/// never logs "samples back".
+#[test]
+fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
+    let run = auth_run("");
+    let ctl_csv = run.path("ctl.csv");
+    let ctl = run.daemon(
+        "controller",
+        "controller",
+        &["--log-csv", ctl_csv.to_str().expect("utf8")],
+    );
+    let plant = run.daemon("plant", "plant", &[]);
+    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
+        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
+    });
+    const N: usize = 10;
+    // candump -L with a kernel filter on SENSOR_FD, exiting after N frames.
+    let before = receivers(run.iface());
+    let dump = ChildGuard::spawn(
+        std::process::Command::new("candump")
+            .args(["-L", "-n", &N.to_string()])
+            .arg(format!("{},110:7FF", run.iface()))
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    );
+    wait_for_receivers(run.iface(), before, "candump");
+    let (out, done) = dump.finish(LIMIT);
+    assert!(done, "candump did not see {N} SENSOR_FD frames");
+    let log_text = String::from_utf8_lossy(&out.stdout).into_owned();
+    // `(time) iface 110##<flags><hex>`: the FD form of candump -L
+    let recorded: Vec<(f64, Vec<u8>)> = log_text
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            let t: f64 = w
+                .next()?
+                .trim_matches(|c| c == '(' || c == ')')
+                .parse()
+                .ok()?;
+            let hex = w.nth(1)?.strip_prefix("110##")?.get(1..)?;
+            let data = (0..hex.len() / 2)
+                .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok())
+                .collect::<Option<Vec<u8>>>()?;
+            Some((t, data))
+        })
+        .collect();
+    assert_eq!(recorded.len(), N, "{log_text}");
+    // The loop closes with signed samples: each verifies with the key.
+    let map = IdMap::default();
+    let mut check = Authenticator::new(&key(KEY_HEX));
+    for (time, data) in &recorded {
+        assert_eq!(data.len(), can::auth::sensor_fd_len(2), "{log_text}");
+        let f = can::WireFrame::new(map.id(can::FrameKind::SensorFd), true, data);
+        let v = check
+            .verify_message(&f, &map, (time * 1e9) as i64)
+            .unwrap_or_else(|e| panic!("a sample on the bus does not verify: {e}"));
+        assert!(matches!(v.message, can::Message::SensorFd(s) if s.count == 2));
+    }
+    let log_path = run.path("sensor.log");
+    std::fs::write(&log_path, &log_text).expect("write log");
+    let plant_err = plant.stop();
+    assert!(
+        plant_err.contains("SENSOR_FD frames are signed"),
+        "{plant_err}"
+    );
+    wait_until("fail-safe", LIMIT, &[&ctl], || {
+        csv_rows(&ctl_csv)
+            .iter()
+            .rev()
+            .take(3)
+            .all(|r| r["mode"] == "failsafe")
+    });
+    let n_replay = csv_rows(&ctl_csv).len();
+    run_ok("canplayer", &["-I", log_path.to_str().expect("utf8")]);
+    // A forged sample (garbage MAC), one 40 s old, an unsigned plain one.
+    let body = &recorded[N - 1].1;
+    let head: String = body[..12].iter().map(|b| format!("{b:02X}")).collect();
+    cansend(run.iface(), &format!("110##0{head}{}", "5A".repeat(12)));
+    let tx = fd_socket(run.iface());
+    let last = match can::Message::decode(map.id(can::FrameKind::SensorFd), &body[..12], &map) {
+        Ok(can::Message::SensorFd(s)) => s,
+        other => panic!("recorded sample does not decode: {other:?}"),
+    };
+    let now_us = (can::now_realtime_ns() / 1000) as u64;
+    let old = check
+        .sign_message_with(&can::Message::SensorFd(last), &map, now_us - 40_000_000)
+        .expect("sign");
+    tx.send(&old).expect("inject");
+    tx.send(&last.encode(&map).expect("plain")).expect("inject");
+    std::thread::sleep(Duration::from_millis(300));
+    let rows = csv_rows(&ctl_csv);
+    let err = ctl.stop();
+    let after = &rows[n_replay..];
+    let shown: Vec<String> = after
+        .iter()
+        .map(|r| format!("k={} {}:{}", r["k"], r["kind"], r["mode"]))
+        .collect();
+    assert!(after.len() >= 5, "controller stopped logging: {shown:?}");
+    assert!(
+        after
+            .iter()
+            .all(|r| r["mode"] == "failsafe" && r["kind"] == "failsafe"),
+        "a replayed sample ended the fail-safe: {shown:?}"
+    );
+    let ks: Vec<u64> = rows[n_replay - 1..]
+        .iter()
+        .map(|r| r["k"].parse().expect("k"))
+        .collect();
+    assert!(
+        ks.windows(2).all(|w| w[1] == w[0] + 1),
+        "k moved other than one period per row: {shown:?}"
+    );
+    // (a fail-safe before the replay, by emulator load, may have recovered)
+    let since_replay = err.find("rejected frame 110##").map_or("", |i| &err[i..]);
+    assert!(
+        !since_replay.contains("samples back"),
+        "recovered on the replay: {err}"
+    );
+    let (total, k) = rejected_by_kind(&err);
+    eprintln!("controller rejected {total}: {k:?}");
+    let replayed = kind(&k, "auth_replay") + kind(&k, "auth_stale");
+    assert!(replayed > N as u64, "replayed/stale samples: {k:?}\n{err}");
+    assert!(kind(&k, "auth_bad_mac") >= 1, "forged: {k:?}");
+    assert!(kind(&k, "auth_format") >= 1, "unsigned: {k:?}");
+    assert!(kind(&k, "auth_stale") >= 1, "40 s old: {k:?}");
+    assert!(
+        err.contains("rejected frame 110##"),
+        "no rejection warning: {err}"
+    );
 }

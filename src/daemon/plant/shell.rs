@@ -119,7 +119,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             cfg,
             base,
             "plant",
-            "unsigned, forged, replayed and stale COMMAND frames are rejected",
+            "unsigned, forged, replayed and stale COMMAND frames are rejected; SENSOR_FD frames are signed",
         )?;
         tracing::info!(
             "plant: {} on {iface} (base 0x{:03X}, {}), h = {h} s, n = {n}, actuator {:?}, tau_ca from {:?}, hold \
@@ -418,38 +418,45 @@ impl<'a, B: Bus> Plant<'a, B> {
     /// component): (sent, failed).
     fn send_sample(&mut self, seq: u8, t_us: u32, x: &[f64; MAX_STATES]) -> (u64, u64) {
         let n = self.n;
-        let frames: Vec<Result<WireFrame, can::WireError>> = if let Some(lambda) = self.lambda {
-            vec![self.output_frame(seq, 0, lambda, t_us, self.core.output_of(&x[..n]))]
-        } else if self.fd {
-            let mut values = [0f32; MAX_STATES];
-            for i in 0..n {
-                values[i] = x[i] as f32;
-            }
-            vec![
-                SensorFdFrame {
+        let frames: Vec<Result<WireFrame, crate::can::auth::AuthError>> =
+            if let Some(lambda) = self.lambda {
+                vec![
+                    self.output_frame(seq, 0, lambda, t_us, self.core.output_of(&x[..n]))
+                        .map_err(Into::into),
+                ]
+            } else if self.fd {
+                let mut values = [0f32; MAX_STATES];
+                for i in 0..n {
+                    values[i] = x[i] as f32;
+                }
+                let s = SensorFdFrame {
                     seq,
                     count: n as u8,
                     kind: can::SampleKind::State,
                     t_us,
                     values,
-                }
-                .encode(&self.map),
-            ]
-        } else {
-            (0..n)
-                .map(|i| {
-                    SensorFrame {
-                        seq,
-                        index: i as u8,
-                        count: n as u8,
-                        kind: can::SampleKind::State,
-                        t_us,
-                        value: x[i] as f32,
-                    }
-                    .encode(&self.map)
-                })
-                .collect()
-        };
+                };
+                // Authenticated mode: the sample is signed (src/can/auth.rs).
+                vec![match self.auth.as_mut() {
+                    Some(a) => a.sign_sensor(&s, &self.map, can::now_realtime_ns()),
+                    None => s.encode(&self.map).map_err(Into::into),
+                }]
+            } else {
+                (0..n)
+                    .map(|i| {
+                        SensorFrame {
+                            seq,
+                            index: i as u8,
+                            count: n as u8,
+                            kind: can::SampleKind::State,
+                            t_us,
+                            value: x[i] as f32,
+                        }
+                        .encode(&self.map)
+                        .map_err(Into::into)
+                    })
+                    .collect()
+            };
         let (mut sent, mut failed) = (0u64, 0u64);
         for f in frames {
             match f.map(|f| (self.bus.send(&f), f)) {
@@ -489,7 +496,7 @@ impl<'a, B: Bus> Plant<'a, B> {
     fn heartbeat(&mut self) {
         let (core, rejects) = (&self.core, &self.rejects);
         let state = core.mode().node_state();
-        if !self.hb.due(state) {
+        if !self.health.status_due(self.hb.due(state)) {
             return;
         }
         let mut faults = 0;
