@@ -84,6 +84,9 @@ pub struct BusStats {
     pub rx_no_timestamp: u64,
     /// Frames that came with a hardware RX stamp.
     pub rx_hw_stamps: u64,
+    /// Frames whose kernel stamp was a sender's SO_TXTIME, not their arrival
+    /// (replaced by the read instant: [`super::rxtime`]).
+    pub rx_txtime_stamps: u64,
     /// Frames the kernel dropped for this socket because its receive queue was
     /// full (SO_RXQ_OVFL / SO_MEMINFO: the count `candump -d` shows).
     pub rx_kernel_drops: u64,

@@ -32,11 +32,13 @@ pub mod frame;
 pub mod health;
 pub mod ids;
 pub mod kernel;
+pub mod rxtime;
 pub mod seq;
 pub mod socket;
 pub mod socket_error;
 pub mod stamp;
 pub mod txq;
+pub mod txtime;
 pub mod wire_error;
 
 pub use error::{CanError, ErrorLevel};

@@ -14,6 +14,10 @@
 //! [`BusOptions::tx_stamps`], every write gets an id and its SCHED/SND stamps
 //! are read from `MSG_ERRQUEUE` ([`CanBus::poll_tx_stamps`]); the queue is also
 //! drained while waiting for frames, so it never fills the receive buffer.
+//!
+//! A kernel RX stamp that is a sender's SO_TXTIME instead of the arrival
+//! (vcan keeps it through the echo) is replaced by the read instant and
+//! counted ([`BusStats::rx_txtime_stamps`], [`super::rxtime`]).
 
 use super::error::CanError;
 pub use super::event::{BusStats, ErrorReport, Received, RxEvent, TxInfo};
@@ -95,6 +99,7 @@ struct Counters {
     rx_error_frames: AtomicU64,
     rx_no_timestamp: AtomicU64,
     rx_hw_stamps: AtomicU64,
+    rx_txtime_stamps: AtomicU64,
     rx_kernel_drops: AtomicU64,
     rx_malformed: AtomicU64,
     tx_frames: AtomicU64,
@@ -309,6 +314,7 @@ impl CanBus {
             rx_error_frames: self.c.rx_error_frames.load(Relaxed),
             rx_no_timestamp: self.c.rx_no_timestamp.load(Relaxed),
             rx_hw_stamps: self.c.rx_hw_stamps.load(Relaxed),
+            rx_txtime_stamps: self.c.rx_txtime_stamps.load(Relaxed),
             rx_kernel_drops: drops,
             rx_malformed: self.c.rx_malformed.load(Relaxed),
             tx_frames: self.c.tx_frames.load(Relaxed),
@@ -445,8 +451,14 @@ impl CanBus {
                 self.c.rx_malformed.fetch_add(1, Relaxed);
                 continue;
             };
-            let (t_rx_ns, clock) = match m.sw_ns {
-                Some(t) => (t, StampClock::Kernel),
+            // a stamp that is a sender's SO_TXTIME, not the arrival: the read instant
+            let checked = m.sw_ns.map(|t| super::rxtime::check(t, now_realtime_ns()));
+            let (t_rx_ns, clock) = match checked {
+                Some(super::rxtime::RxCheck::Kernel(t)) => (t, StampClock::Kernel),
+                Some(super::rxtime::RxCheck::Replaced { t_ns, .. }) => {
+                    self.c.rx_txtime_stamps.fetch_add(1, Relaxed);
+                    (t_ns, StampClock::User)
+                }
                 None => {
                     self.c.rx_no_timestamp.fetch_add(1, Relaxed);
                     (now_realtime_ns(), StampClock::User)
@@ -495,7 +507,12 @@ impl CanBus {
     }
 
     /// One write(2). `Ok(None)`: the queue is full (ENOBUFS/EAGAIN, counted).
-    fn write_once(&self, frame: &CanAnyFrame, retries: u32) -> Result<Option<TxInfo>, SocketError> {
+    fn write_once(
+        &self,
+        frame: &CanAnyFrame,
+        retries: u32,
+        txtime: Option<u64>,
+    ) -> Result<Option<TxInfo>, SocketError> {
         if let (Sock::Classic(_), CanAnyFrame::Fd(_)) = (&self.sock, frame) {
             return Err(SocketError::BadFrame {
                 ifname: self.ifname.clone(),
@@ -506,7 +523,11 @@ impl CanBus {
         // with TX stamps the key count must follow the kernel's: one writer at a time
         let mut book = self.opts.tx_stamps.then(|| self.tx_state());
         let t_tx_ns = now_realtime_ns();
-        let err = match nix::unistd::write(self.as_fd(), &bytes[..n]) {
+        let written = match txtime {
+            None => nix::unistd::write(self.as_fd(), &bytes[..n]),
+            Some(t) => super::txtime::sendmsg_txtime(self.as_raw_fd(), &bytes[..n], t),
+        };
+        let err = match written {
             Ok(w) if w == n => None,
             Ok(_) => Some(io::Error::new(
                 io::ErrorKind::WriteZero,
@@ -548,7 +569,7 @@ impl CanBus {
     /// For latest-wins sending see [`super::txq::LatestTx`].
     pub fn try_send(&self, frame: &WireFrame) -> Result<Option<TxInfo>, SocketError> {
         let any = self.check(frame)?;
-        self.write_once(&any, 0)
+        self.write_once(&any, 0, None)
     }
 
     /// Send a frame; retries a full transmit queue (ENOBUFS/EAGAIN) up to
@@ -572,12 +593,32 @@ impl CanBus {
         Ok((info.stamp_id.unwrap_or(u32::MAX), info))
     }
 
+    /// SO_TXTIME on this socket (for [`send_at`](Self::send_at)); frames sent
+    /// without a txtime still leave at once.
+    pub fn enable_txtime(&self) -> Result<(), SocketError> {
+        super::txtime::enable(self.as_raw_fd())
+            .map_err(|e| map_io("setting SO_TXTIME", &self.ifname, e))
+    }
+
+    /// [`send`](Self::send) with `SCM_TXTIME = txtime_ns` (CLOCK_MONOTONIC;
+    /// [`super::txtime`]): the interface's `fq` qdisc releases the frame then.
+    /// Same retry policy; `TxInfo::t_tx_ns` is the hand-over instant.
+    pub fn send_at(&self, frame: &WireFrame, txtime_ns: u64) -> Result<TxInfo, SocketError> {
+        let any = self.check(frame)?;
+        self.send_can_at(&any, Some(txtime_ns))
+    }
+
     /// Send a socketcan frame (e.g. from a candump log) with the same retry policy.
     pub fn send_can(&self, frame: &CanAnyFrame) -> Result<TxInfo, SocketError> {
+        self.send_can_at(frame, None)
+    }
+
+    /// [`send_can`](Self::send_can) with an optional `SCM_TXTIME` ([`super::txtime`]).
+    fn send_can_at(&self, frame: &CanAnyFrame, txtime: Option<u64>) -> Result<TxInfo, SocketError> {
         let attempts = self.opts.tx_attempts.max(1);
         let mut wait = self.opts.tx_retry_wait;
         for attempt in 0..attempts {
-            if let Some(info) = self.write_once(frame, attempt)? {
+            if let Some(info) = self.write_once(frame, attempt, txtime)? {
                 return Ok(info);
             }
             if attempt + 1 < attempts {

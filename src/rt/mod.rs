@@ -7,9 +7,12 @@
 //! * [`PeriodicTimer`]: ticks at exactly `start + k·h` (no drift), reports overruns.
 //! * [`AbsTimer`]: a timerfd armed with absolute monotonic times, to `poll` on with a socket.
 //! * [`RtRequest`]: the daemons' `--rt` flag, degrading to warnings when not permitted.
+//! * [`release`]: how the gateway releases a delayed frame (timer or SO_TXTIME + fq) and what
+//!   `--release auto` decides (pure; the socket side is `can::txtime`).
 
 mod abstimer;
 mod clock;
+pub mod release;
 mod sched;
 mod timer;
 
