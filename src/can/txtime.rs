@@ -37,9 +37,31 @@ pub fn monotonic_ns() -> u64 {
     (ts.tv_sec as u64) * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Send buffer of a txtime socket: frames held in the qdisc count against
+/// it (about 1 KiB each), so 4 MiB holds some 4,000 in flight (half a second
+/// of a saturated 1 Mbit/s bus) before `sendmsg` says EAGAIN.
+pub const TXTIME_SNDBUF: libc::c_int = 4 << 20;
+
 /// `setsockopt(SO_TXTIME)` with CLOCK_MONOTONIC, no deadline mode, no error
-/// reports (fq sends none).
+/// reports (fq sends none), and a send buffer of [`TXTIME_SNDBUF`]
+/// (SO_SNDBUFFORCE where permitted, else SO_SNDBUF up to net.core.wmem_max).
 pub fn enable(fd: RawFd) -> io::Result<()> {
+    let set_int = |opt, v: libc::c_int| {
+        // SAFETY: valid fd, pointer to a live c_int of the size passed.
+        unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                opt,
+                (&v as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        }
+    };
+    if set_int(libc::SO_SNDBUFFORCE, TXTIME_SNDBUF) != 0 {
+        // best effort: the default buffer still holds a few hundred frames
+        let _ = set_int(libc::SO_SNDBUF, TXTIME_SNDBUF);
+    }
     let v = libc::sock_txtime {
         clockid: libc::CLOCK_MONOTONIC,
         flags: 0,

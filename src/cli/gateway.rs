@@ -116,6 +116,14 @@ pub struct Args {
     /// Stop after this long (default: run until Ctrl-C / SIGTERM).
     #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
     pub duration: Option<String>,
+    /// How delayed frames leave at their due instant: `timer` (the gateway's
+    /// timerfd, then write), `txtime` (handed to the kernel at once with
+    /// SO_TXTIME; the egress interface's `fq` qdisc releases them; the gateway
+    /// sets fq up when it has CAP_NET_ADMIN and the interface has its default
+    /// qdisc, else fails and prints the `tc` line), or `auto` (txtime where fq
+    /// is there or can be set up, else the timer, said in one log line).
+    #[arg(long, value_name = "MECHANISM", default_value = "auto")]
+    pub release: String,
     #[command(flatten)]
     pub rt: RtArgs,
 }
@@ -254,6 +262,7 @@ pub fn settings(args: &Args) -> anyhow::Result<GatewaySettings> {
         s.duration = Some(time_flag("duration", d)?);
     }
     s.rt = args.rt.clone();
+    s.release = args.release.parse().map_err(cfg_err)?;
     for (label, r) in &s.rules {
         r.link.validate(label).map_err(cfg_err)?;
     }

@@ -75,6 +75,18 @@ pub trait Bus: Send + Sync {
     /// `Some(t)` when the alarm fired (it was armed for `t`; it is disarmed
     /// now), `None` otherwise. A signal ends the wait early with `None`.
     fn wait_or_alarm(&self, alarm: &mut Self::Alarm, cap: Duration) -> io::Result<Option<u64>>;
+    /// Set the socket up for [`send_at`](Self::send_at) (SO_TXTIME). A bus
+    /// without a qdisc (in memory) needs nothing.
+    fn enable_txtime(&self) -> Result<(), SocketError> {
+        Ok(())
+    }
+    /// [`send`](Self::send), handing the frame to the kernel with its release
+    /// instant (CLOCK_MONOTONIC ns) for the interface's `fq` qdisc
+    /// (`can::txtime`). A bus without a qdisc sends at once.
+    fn send_at(&self, frame: &WireFrame, txtime_ns: u64) -> Result<TxInfo, SocketError> {
+        let _ = txtime_ns;
+        self.send(frame)
+    }
 }
 
 // ---------------------------------------------------------------- SocketCAN
@@ -116,6 +128,12 @@ impl Bus for SocketBus {
     }
     fn alarm(&self) -> io::Result<AbsTimer> {
         AbsTimer::new()
+    }
+    fn enable_txtime(&self) -> Result<(), SocketError> {
+        self.0.enable_txtime()
+    }
+    fn send_at(&self, frame: &WireFrame, txtime_ns: u64) -> Result<TxInfo, SocketError> {
+        self.0.send_at(frame, txtime_ns)
     }
     fn wait_or_alarm(&self, alarm: &mut AbsTimer, cap: Duration) -> io::Result<Option<u64>> {
         use nix::poll::{PollFd, PollFlags, PollTimeout, poll};

@@ -21,6 +21,7 @@
 
 mod forward;
 mod log;
+pub mod release;
 pub mod shaper;
 pub mod spec;
 pub mod stats;
@@ -33,6 +34,7 @@ use crate::config::daemon::{GatewayRule, Granularity, ReportOn};
 use crate::daemon::common::{RateLimit, RtArgs, StopFlag};
 use crate::daemon::link::LinkWatch;
 use crate::net::{LinkSpec, OrderPolicy, STREAM_CA, STREAM_SC};
+use crate::rt::release::{Mechanism, ReleaseChoice};
 use anyhow::Context;
 use forward::{DirIo, Forwarder};
 use log::{LogRec, LogTx, logger};
@@ -79,6 +81,8 @@ pub struct GatewaySettings {
     /// Stop by itself after this long.
     pub duration: Option<Duration>,
     pub rt: RtArgs,
+    /// How delayed frames leave: `--release timer|txtime|auto` ([`release`]).
+    pub release: ReleaseChoice,
 }
 
 impl Default for GatewaySettings {
@@ -103,6 +107,7 @@ impl Default for GatewaySettings {
             stats_json: None,
             duration: None,
             rt: RtArgs::default(),
+            release: ReleaseChoice::default(),
         }
     }
 }
@@ -146,6 +151,10 @@ pub struct DirSummary {
     pub timer_wakeup: Option<DelayStats>,
     pub lateness_min_ms: Option<f64>,
     pub lanes: Vec<LaneSummary>,
+    /// Release mechanism: `timer`, or `txtime` (then the delay is the txtime
+    /// handed to fq, which never sends early; the true instant is measured
+    /// from outside, `dsmc bench`).
+    pub release: &'static str,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -185,6 +194,7 @@ impl GatewaySummary {
                 d.to,
                 d.counters.line()
             );
+            s += &format!("  {} release: {}\n", d.direction, d.release);
             if let Some(x) = d.delay {
                 s += &format!(
                     "  {} delay ms: n={} min={:.3} p50={:.3} p99={:.3} max={:.3} mean={:.3}\n",
@@ -226,8 +236,15 @@ impl GatewaySummary {
     }
 }
 
-fn dir_summary(sh: &Shaper, label: &'static str, from: &str, to: &str) -> DirSummary {
+fn dir_summary(
+    sh: &Shaper,
+    label: &'static str,
+    from: &str,
+    to: &str,
+    release: Mechanism,
+) -> DirSummary {
     DirSummary {
+        release: release.name(),
         direction: label,
         from: from.into(),
         to: to.into(),
@@ -255,7 +272,21 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     s.rt.apply()?;
     let bus_a = open_bus(&s.a, &BusRole::Gateway)?;
     let bus_b = open_bus(&s.b, &BusRole::Gateway)?;
-    gw.run(&bus_a, &bus_b, stop)
+    // a->b leaves on b, b->a on a
+    let mut mech = [Mechanism::Timer; 2];
+    for (m, (name, bus)) in mech.iter_mut().zip([(&s.b, &bus_b), (&s.a, &bus_a)]) {
+        *m = release::resolve(s.release, name).map_err(|e| DaemonError::config(e))?;
+        if *m == Mechanism::Txtime
+            && let Err(e) = bus.enable_txtime()
+        {
+            if s.release == ReleaseChoice::Txtime {
+                return Err(e.into());
+            }
+            tracing::warn!("release on {name}: SO_TXTIME refused ({e}); falling back to the timer");
+            *m = Mechanism::Timer;
+        }
+    }
+    gw.with_release(mech).run(&bus_a, &bus_b, stop)
 }
 
 /// The gateway before it runs: its settings and one [`Shaper`] (the pure
@@ -266,6 +297,8 @@ pub struct Gateway {
     counters: [Arc<DirCounters>; 2],
     sh_ab: Shaper,
     sh_ba: Shaper,
+    /// Release mechanism of a->b and b->a.
+    release: [Mechanism; 2],
 }
 
 /// The candump log's writer thread and its hand-off.
@@ -313,7 +346,14 @@ impl Gateway {
             counters,
             sh_ab,
             sh_ba,
+            release: [Mechanism::Timer; 2],
         })
+    }
+
+    /// The release mechanisms of a->b and b->a (default: the timer for both).
+    pub fn with_release(mut self, release: [Mechanism; 2]) -> Self {
+        self.release = release;
+        self
     }
 
     /// Forward between `bus_a` (interface a) and `bus_b` until `stop` is set
@@ -349,7 +389,7 @@ impl Gateway {
             s.link_ba
         );
         let down = [AtomicU64::new(0), AtomicU64::new(0)];
-        let dir = |rx, tx, rx_ix, tx_ix, label| DirIo {
+        let dir = |rx, tx, rx_ix: u8, tx_ix, label| DirIo {
             rx,
             tx,
             rx_ix,
@@ -360,6 +400,7 @@ impl Gateway {
             stop,
             label,
             down: &down,
+            release: self.release[usize::from(rx_ix)],
         };
         let mut fwd_ab = Forwarder::new(dir(bus_a, bus_b, 0, 1, "a->b"), &mut self.sh_ab);
         let mut fwd_ba = Forwarder::new(dir(bus_b, bus_a, 1, 0, "b->a"), &mut self.sh_ba);
@@ -438,8 +479,8 @@ impl Gateway {
         let summary = GatewaySummary {
             seed: s.seed,
             runtime_s: self.started.elapsed().as_secs_f64(),
-            ab: dir_summary(&self.sh_ab, "a->b", &s.a, &s.b),
-            ba: dir_summary(&self.sh_ba, "b->a", &s.b, &s.a),
+            ab: dir_summary(&self.sh_ab, "a->b", &s.a, &s.b, self.release[0]),
+            ba: dir_summary(&self.sh_ba, "b->a", &s.b, &s.a, self.release[1]),
             status_sent,
             log_lines,
             log_dropped,

@@ -10,6 +10,7 @@ use super::stats::DirCounters;
 use crate::can::{DelayReport, ErrorReport, IdMap, Received, RxEvent, SocketError, WireFrame};
 use crate::daemon::bus::{Alarm, Bus};
 use crate::daemon::common::{RateLimit, StopFlag};
+use crate::rt::release::Mechanism;
 use crate::rt::{ClockOffset, MonoTime, RealTime, set_timer_slack_1ns};
 use std::io;
 use std::sync::Arc;
@@ -31,6 +32,9 @@ pub(super) struct DirIo<'a, B: Bus> {
     /// ENETDOWN errors seen per interface (0 = a, 1 = b), for the main
     /// thread's [`LinkWatch`](crate::daemon::link::LinkWatch).
     pub down: &'a [AtomicU64; 2],
+    /// How frames leave at their due instant: our timer, or the egress
+    /// interface's fq qdisc (handed over at once with SO_TXTIME).
+    pub release: Mechanism,
 }
 
 impl<B: Bus> DirIo<'_, B> {
@@ -217,17 +221,34 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
         }
     }
 
-    /// Send every frame whose release time has come.
+    /// Timer: send every frame whose release time has come. Txtime: hand
+    /// every queued frame to the kernel at once with its release time; the
+    /// frame counts as sent at that time (or at the hand-over, if later), as
+    /// fq never sends early. Its delay report carries the same txtime, so it
+    /// follows the frame onto the bus.
     fn release_due(&mut self) {
         let now = MonoTime::now().0;
-        while let Some(r) = self.sh.pop_due(now) {
+        let txtime = self.io.release == Mechanism::Txtime;
+        let upto = if txtime { u64::MAX } else { now };
+        while let Some(r) = self.sh.pop_due(upto) {
             let io = &self.io;
-            match io.tx.send(&r.item.frame) {
+            let sent = if txtime {
+                io.tx.send_at(&r.item.frame, r.release)
+            } else {
+                io.tx.send(&r.item.frame)
+            };
+            match sent {
                 Ok(info) => {
-                    let s = self.sh.sent(&r, info.t_tx_ns);
-                    io.log_frame(info.t_tx_ns, io.tx_ix, &r.item.frame);
+                    let t_tx_ns = if txtime {
+                        let due = self.offset.to_real(MonoTime(r.release)).0 as i64;
+                        due.max(info.t_tx_ns)
+                    } else {
+                        info.t_tx_ns
+                    };
+                    let s = self.sh.sent(&r, t_tx_ns);
+                    io.log_frame(t_tx_ns, io.tx_ix, &r.item.frame);
                     if let Some(rep) = s.report {
-                        self.send_report(rep);
+                        self.send_report_at(rep, txtime.then_some(r.release));
                     }
                 }
                 Err(e) => {
@@ -251,6 +272,12 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
     /// A delay report on the egress interface (and the ingress one with
     /// `report_on = both`).
     fn send_report(&self, rep: DelayReport) {
+        self.send_report_at(rep, None);
+    }
+
+    /// [`send_report`](Self::send_report), on the egress interface with this
+    /// txtime (the reported frame's) when given.
+    fn send_report_at(&self, rep: DelayReport, txtime: Option<u64>) {
         let io = &self.io;
         let c = &self.counters;
         let frame = match rep.encode(&io.ids) {
@@ -267,7 +294,11 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
             &[(io.tx, io.tx_ix)]
         };
         for (bus, ix) in targets {
-            match bus.send(&frame) {
+            let r = match txtime {
+                Some(t) if *ix == io.tx_ix => bus.send_at(&frame, t),
+                _ => bus.send(&frame),
+            };
+            match r {
                 Ok(info) => {
                     c.reports.fetch_add(1, Relaxed);
                     io.log_frame(info.t_tx_ns, *ix, &frame);
