@@ -32,5 +32,7 @@ mod python;
 mod robustness;
 #[path = "bus/smoke.rs"]
 mod smoke;
+#[path = "bus/timing.rs"]
+mod timing;
 #[path = "bus/wire.rs"]
 mod wire;

@@ -122,7 +122,11 @@ pub struct Args {
     /// sets fq up when it has CAP_NET_ADMIN and the interface has its default
     /// qdisc, else fails and prints the `tc` line), or `auto` (txtime where fq
     /// is there or can be set up, else the timer, said in one log line).
-    #[arg(long, value_name = "MECHANISM", default_value = "auto")]
+    /// Default timer: with txtime, vcan keeps each frame's txtime
+    /// (CLOCK_MONOTONIC) as its kernel RX stamp on that host, so local
+    /// observers such as candump show 1970 dates; the dsmc daemons detect
+    /// and correct it (docs/gateway.md).
+    #[arg(long, value_name = "MECHANISM", default_value = "timer")]
     pub release: String,
     #[command(flatten)]
     pub rt: RtArgs,

@@ -17,9 +17,11 @@ use std::str::FromStr;
 /// The `--release` choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub enum ReleaseChoice {
+    /// The default: txtime makes the kernel RX stamps of every local
+    /// observer on the egress host (candump too) the txtime.
+    #[default]
     Timer,
     Txtime,
-    #[default]
     Auto,
 }
 
@@ -168,7 +170,7 @@ mod tests {
             let e = bad.parse::<ReleaseChoice>().unwrap_err();
             assert!(e.to_string().contains("expected `timer`"), "{e}");
         }
-        assert_eq!(ReleaseChoice::default(), ReleaseChoice::Auto);
+        assert_eq!(ReleaseChoice::default(), ReleaseChoice::Timer);
     }
 
     #[test]
