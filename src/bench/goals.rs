@@ -141,6 +141,7 @@ pub fn goals(r: &Report) -> Vec<Goal> {
         },
         "needs the delay section (SocketCAN, vcan echo=1) and `dsmc gateway`",
     ));
+    issue13_goals(r, &mut g);
     for label in ["native", "vm"] {
         g.push(goal_row(
             r,
@@ -180,4 +181,98 @@ pub fn goals(r: &Report) -> Vec<Goal> {
         ));
     }
     g
+}
+
+/// Issue 13's goals: delay error per release mechanism against netem,
+/// zero-delay forwarding against cangw, lossless throughput.
+fn issue13_goals(r: &Report, g: &mut Vec<Goal>) {
+    for m in ["timer", "txtime"] {
+        g.push(goal_row(
+            r,
+            &format!(
+                "gateway delay error, --release {m}: p50 ≤ ½ netem's and p99 ≤ netem's at 1, 6.4, 12.8 ms \
+                 and uniform, 0 frames lost by the release mechanism"
+            ),
+            |r| {
+                let s = r.section("delay")?;
+                let prefix = format!("dsmc gateway {m}: ");
+                let mut worst = (0.0f64, 0.0f64);
+                let mut cases = 0;
+                for row in s.rows.iter().filter(|x| x.name.starts_with(&prefix)) {
+                    let case = &row.name[prefix.len()..];
+                    let netem = s
+                        .rows
+                        .iter()
+                        .find(|x| x.name.starts_with("netem") && x.name.ends_with(&format!(": {case}")))?;
+                    let p50 = row.get("p50")? / netem.get("p50")?;
+                    let p99 = row.get("p99")? / netem.get("p99")?;
+                    worst = (worst.0.max(p50), worst.1.max(p99));
+                    cases += 1;
+                }
+                let lost = s
+                    .rows
+                    .iter()
+                    .find(|x| x.name == format!("dsmc gateway {m}: frames lost by the release mechanism"))?
+                    .value?;
+                (cases == 4).then(|| {
+                    (
+                        format!(
+                            "worst ours/netem: p50 {:.2}×, p99 {:.2}×; {lost} frames lost",
+                            worst.0, worst.1
+                        ),
+                        worst.0 <= 0.5 && worst.1 <= 1.0 && lost == 0.0,
+                        s.machine.clone(),
+                    )
+                })
+            },
+            "needs the delay section (SocketCAN, vcan echo=1, vcan2) and `dsmc gateway`",
+        ));
+    }
+    for (row_name, anchor) in [
+        ("dsmc gateway, zero delay", "cangw"),
+        ("dsmc gateway txtime, zero delay", "two cangw hops"),
+    ] {
+        g.push(goal_row(
+            r,
+            &format!("zero-delay forwarding p99 ≤ 3× {anchor}'s ({row_name})"),
+            |r| {
+                let s = r.section("gateway")?;
+                let row = s.rows.iter().find(|x| x.name.starts_with(row_name))?;
+                let ratio = row.ratio?;
+                Some((
+                    format!("{} µs: {ratio:.2}× {anchor}", fmt_num(row.get("p99")?)),
+                    ratio <= 3.0,
+                    s.machine.clone(),
+                ))
+            },
+            "needs the gateway section (SocketCAN)",
+        ));
+    }
+    g.push(goal_row(
+        r,
+        "lossless throughput ≥ 7,400 frames/s and ≥ 0.9× cangw (every dsmc gateway row)",
+        |r| {
+            let s = r.section("throughput")?;
+            let rows: Vec<&Row> = s
+                .rows
+                .iter()
+                .filter(|x| x.name.starts_with("dsmc gateway") && x.unit == "frames/s")
+                .collect();
+            let worst = rows
+                .iter()
+                .min_by(|a, b| a.value.unwrap_or(0.0).total_cmp(&b.value.unwrap_or(0.0)))?;
+            let v = worst.value?;
+            let ratio = worst.ratio?;
+            Some((
+                format!(
+                    "lowest {} frames/s, {ratio:.2}× cangw ({})",
+                    fmt_num(v),
+                    worst.name
+                ),
+                v >= 7400.0 && ratio >= 0.9,
+                s.machine.clone(),
+            ))
+        },
+        "needs the throughput section (SocketCAN)",
+    ));
 }

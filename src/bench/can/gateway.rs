@@ -64,6 +64,54 @@ pub fn gateway_latency(opts: &Options, machine: &Machine) -> Section {
             Row::dist("dsmc gateway, zero delay", "µs", None).note(format!("not measured: {e}")),
         ),
     }
+    // txtime's frames carry their txtime as RX stamp on the egress: measured
+    // through a cangw hop, against two cangw hops
+    let two_hops = Hop::add().and_then(|h| {
+        sh(&["cangw", "-A", "-s", A, "-d", C, "-e"])?;
+        let t = trial(n, gap, 1, Duration::from_millis(200));
+        drop(h);
+        t
+    });
+    let hop_anchor = match two_hops {
+        Ok(t) => {
+            let s = Summary::of(&t.latency_us);
+            sec.rows.push(
+                Row::dist(
+                    format!("cangw {A} → {C}, then cangw {C} → {B} (two hops)"),
+                    "µs",
+                    s,
+                )
+                .note(format!("{} of {} received", t.received_b, t.sent)),
+            );
+            s.map(|x| x.p99)
+        }
+        Err(e) => {
+            sec.notes.push(format!("two-hop cangw trial: {e}"));
+            None
+        }
+    };
+    if gateway_available(opts).is_ok() {
+        let name = format!("dsmc gateway txtime, zero delay, then cangw {C} → {B}");
+        let delay = gateway_delay_args(&GwDelay::Zero);
+        match gateway_via_hop(
+            opts,
+            Release::Txtime,
+            &delay,
+            n,
+            gap,
+            Duration::from_millis(300),
+        ) {
+            Ok((t, counters)) => sec.rows.push(
+                Row::dist(name, "µs", Summary::of(&t.latency_us))
+                    .against("two cangw hops (same run)", hop_anchor, "p99")
+                    .note(format!(
+                        "{} of {} received; {counters}",
+                        t.received_b, t.sent
+                    )),
+            ),
+            Err(e) => sec.rows.push(Row::dist(name, "µs", None).note(e)),
+        }
+    }
     match StandIn::start() {
         Ok(s) => {
             let t = trial(n, gap, 1, Duration::from_millis(200));
@@ -126,6 +174,9 @@ pub fn delay_accuracy(opts: &Options, machine: &Machine) -> Section {
             |actual − requested|. \
          netem anchor: `cangw -A -s {A} -d {B} -e` plus `tc qdisc add dev {B} root netem delay D` (vcan \
              echo=1), so both include one forwarding hop. \
+         dsmc gateway rows: its egress is {C}, then `cangw -A -s {C} -d {B} -e` (the hop clears the skb \
+             timestamp, so --release txtime, whose frames carry their txtime as RX stamp on {C}, cannot fool \
+             the measurement); like netem's, each row includes one cangw hop. \
          Random model: uniform on [1, 12.8] ms (netem `delay 6.9ms 5.9ms`, whose jitter is uniform); the \
              requested delay of each frame is not \
          visible from outside, so the error is the quantile error |x₍ᵢ₎ − F⁻¹((i+½)/N)| of the sorted sample \
@@ -156,6 +207,7 @@ pub fn delay_accuracy(opts: &Options, machine: &Machine) -> Section {
             format!("{}ms", (hi - lo) / 2.0),
         ],
     ));
+    let mut lost_by = [0usize; 2];
     for (name, gd, netem) in cases {
         let errs = |lat: &[f64]| match gd {
             GwDelay::Constant(s) => const_errors(lat, s * 1e3),
@@ -200,35 +252,66 @@ pub fn delay_accuracy(opts: &Options, machine: &Machine) -> Section {
             }
         };
         if gw.is_ok() {
-            match spawn_gateway(opts, &gateway_delay_args(&gd)) {
-                Ok(g) => {
-                    let t = trial(n, gap, 1, settle);
-                    let counters = g.finish();
-                    match t {
-                        Ok(t) => sec.rows.push(
-                            Row::dist(
-                                format!("dsmc gateway: {name}"),
-                                "µs",
-                                Summary::of(&errs(&t.latency_us)),
-                            )
-                            .against("netem (same delay)", netem_p99, "p99")
-                            .note(format!(
-                                "actual p50 {:.0} µs; {} of {} received; {counters}",
-                                Summary::of(&t.latency_us)
-                                    .map(|x| x.p50)
-                                    .unwrap_or(f64::NAN),
-                                t.received_b,
-                                t.sent
-                            )),
-                        ),
-                        Err(e) => sec.notes.push(format!("dsmc gateway {name}: {e}")),
+            for m in Release::ALL {
+                let row = format!("dsmc gateway {}: {name}", m.name());
+                match gateway_via_hop(opts, m, &gateway_delay_args(&gd), n, gap, settle) {
+                    Ok((t, counters)) => {
+                        let lost = t.sent.saturating_sub(t.received_b);
+                        lost_by[m as usize] += lost;
+                        sec.rows.push(
+                            Row::dist(row, "µs", Summary::of(&errs(&t.latency_us)))
+                                .against("netem (same delay)", netem_p99, "p99")
+                                .note(format!(
+                                    "actual p50 {:.0} µs; {} of {} received ({lost} lost); {counters}",
+                                    Summary::of(&t.latency_us)
+                                        .map(|x| x.p50)
+                                        .unwrap_or(f64::NAN),
+                                    t.received_b,
+                                    t.sent
+                                )),
+                        );
                     }
+                    Err(e) => sec.rows.push(Row::dist(row, "µs", None).note(e)),
                 }
-                Err(e) => sec
-                    .rows
-                    .push(Row::dist(format!("dsmc gateway: {name}"), "µs", None).note(e)),
             }
         }
     }
+    if gw.is_ok() {
+        for m in Release::ALL {
+            sec.rows.push(
+                Row::value(
+                    format!(
+                        "dsmc gateway {}: frames lost by the release mechanism",
+                        m.name()
+                    ),
+                    "frames",
+                    lost_by[m as usize] as f64,
+                )
+                .note("sent − received over the four delay rows (no loss model)"),
+            );
+        }
+    }
     sec
+}
+
+/// One trial through `dsmc gateway --release m` (egress vcan2) and the cangw
+/// hop vcan2 → vcan1; the gateway's counter line.
+fn gateway_via_hop(
+    opts: &Options,
+    m: Release,
+    delay: &[String],
+    n: usize,
+    gap: Duration,
+    settle: Duration,
+) -> Result<(Trial, String), String> {
+    let hop = Hop::add()?;
+    let fq = (m == Release::Txtime).then(FqCleanup::new);
+    let mut args = m.args();
+    args.extend(delay.iter().cloned());
+    let g = spawn_gateway_to(opts, C, &args)?;
+    let t = trial(n, gap, 1, settle);
+    let counters = g.finish();
+    drop(fq);
+    drop(hop);
+    Ok((t?, counters))
 }

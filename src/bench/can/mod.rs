@@ -30,6 +30,9 @@ pub use throughput::{RATES, throughput};
 
 pub const A: &str = "vcan0";
 pub const B: &str = "vcan1";
+/// The gateway's egress when its rows go through a cangw hop to `B`
+/// (scripts/bench starts the VM with three vcans).
+pub const C: &str = "vcan2";
 
 // ---------- plumbing ----------
 
@@ -61,6 +64,64 @@ impl Cangw {
 impl Drop for Cangw {
     fn drop(&mut self) {
         let _ = sh(&["cangw", "-F"]);
+    }
+}
+
+/// `cangw -A -s vcan2 -d vcan1 -e`: the hop after a gateway whose egress is
+/// vcan2. cangw clears the skb timestamp, so the RX stamp on vcan1 is the
+/// true delivery instant even for a frame sent with SO_TXTIME (whose stamp
+/// on vcan2 is its txtime). Added beside [`Cangw`] (`-F` would remove it).
+struct Hop;
+impl Hop {
+    fn add() -> Result<Hop, String> {
+        if !std::path::Path::new(&format!("/sys/class/net/{C}")).exists() {
+            return Err(format!("no {C} (scripts/vm-run --vcan 3)"));
+        }
+        let _ = sh(&["cangw", "-F"]);
+        sh(&["cangw", "-A", "-s", C, "-d", B, "-e"])?;
+        Ok(Hop)
+    }
+}
+impl Drop for Hop {
+    fn drop(&mut self) {
+        let _ = sh(&["cangw", "-F"]);
+    }
+}
+
+/// How `dsmc gateway` releases delayed frames in a row (`--release`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Release {
+    Timer,
+    Txtime,
+}
+impl Release {
+    const ALL: [Release; 2] = [Release::Timer, Release::Txtime];
+    fn name(self) -> &'static str {
+        match self {
+            Release::Timer => "timer",
+            Release::Txtime => "txtime",
+        }
+    }
+    fn args(self) -> Vec<String> {
+        vec!["--release".into(), self.name().into()]
+    }
+}
+
+/// Removes the root qdiscs a `--release txtime` gateway set up (fq on its
+/// egress interfaces), so the next row starts from vcan's default.
+struct FqCleanup;
+impl FqCleanup {
+    fn new() -> FqCleanup {
+        // the gateway's tc cannot load the module where autoloading is off
+        let _ = sh(&["modprobe", "sch_fq"]);
+        FqCleanup
+    }
+}
+impl Drop for FqCleanup {
+    fn drop(&mut self) {
+        for dev in [A, B, C] {
+            let _ = sh(&["tc", "qdisc", "del", "dev", dev, "root"]);
+        }
     }
 }
 
@@ -297,9 +358,14 @@ pub fn gateway_available(opts: &Options) -> Result<(), String> {
 }
 
 fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
+    spawn_gateway_to(opts, B, args)
+}
+
+/// [`spawn_gateway`] with interface b = `egress`.
+fn spawn_gateway_to(opts: &Options, egress: &str, args: &[String]) -> Result<Gateway, String> {
     let mut cmd = Command::new(opts.dsmc_exe());
     cmd.arg("gateway")
-        .args(gateway_args())
+        .args(gateway_args(egress))
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -324,12 +390,12 @@ fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
 
 /// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
 /// only the test frames cross (as with cangw).
-fn gateway_args() -> Vec<String> {
+fn gateway_args(b: &str) -> Vec<String> {
     [
         "--a",
         A,
         "--b",
-        B,
+        b,
         "--reports",
         "none",
         "--status-period",

@@ -4,7 +4,8 @@ use super::*;
 // ---------- section 7: throughput ----------
 
 /// Rates tried (frames/s).
-pub const RATES: [u32; 6] = [1_000, 2_000, 5_000, 10_000, 20_000, 40_000];
+/// 7,400/s: a saturated 1 Mbit/s bus of worst-case 8-byte frames (issue 13).
+pub const RATES: [u32; 7] = [1_000, 2_000, 5_000, 7_400, 10_000, 20_000, 40_000];
 
 struct RateResult {
     rate: u32,
@@ -110,14 +111,23 @@ pub fn throughput(opts: &Options, machine: &Machine) -> Section {
     };
     match gateway_available(opts) {
         Ok(()) => {
-            for (name, gd) in [
-                ("dsmc gateway, no delay", GwDelay::Zero),
+            for (name, gd, rel) in [
+                ("dsmc gateway, no delay", GwDelay::Zero, Release::Timer),
                 (
                     "dsmc gateway, constant 12.8 ms delay",
                     GwDelay::Constant(0.0128),
+                    Release::Timer,
+                ),
+                (
+                    "dsmc gateway txtime, constant 12.8 ms delay",
+                    GwDelay::Constant(0.0128),
+                    Release::Txtime,
                 ),
             ] {
-                match spawn_gateway(opts, &gateway_delay_args(&gd)) {
+                let fq = (rel == Release::Txtime).then(FqCleanup::new);
+                let mut args = rel.args();
+                args.extend(gateway_delay_args(&gd));
+                match spawn_gateway(opts, &args) {
                     Ok(g) => {
                         let pid = g.0.id();
                         let before = rss_kb(pid);
@@ -162,6 +172,7 @@ pub fn throughput(opts: &Options, machine: &Machine) -> Section {
                         .rows
                         .push(Row::value(name, "frames/s", f64::NAN).note(e)),
                 }
+                drop(fq);
             }
         }
         Err(e) => sec
