@@ -275,7 +275,7 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     // a->b leaves on b, b->a on a
     let mut mech = [Mechanism::Timer; 2];
     for (m, (name, bus)) in mech.iter_mut().zip([(&s.b, &bus_b), (&s.a, &bus_a)]) {
-        *m = release::resolve(s.release, name).map_err(|e| DaemonError::config(e))?;
+        *m = release::resolve(s.release, name).map_err(DaemonError::config)?;
         if *m == Mechanism::Txtime
             && let Err(e) = bus.enable_txtime()
         {
