@@ -270,12 +270,15 @@ pub fn run(s: &GatewaySettings, stop: &StopFlag) -> anyhow::Result<GatewaySummar
     // Before the sockets exist: mlockall can take long (it faults in every
     // mapping), and frames arriving meanwhile would wait in the socket buffers.
     s.rt.apply()?;
+    // a->b leaves on b, b->a on a. Before the sockets exist: `tc` takes a
+    // while (seconds in the VM), and frames would pile up meanwhile.
+    let mut mech = [Mechanism::Timer; 2];
+    for (m, name) in mech.iter_mut().zip([&s.b, &s.a]) {
+        *m = release::resolve(s.release, name).map_err(DaemonError::config)?;
+    }
     let bus_a = open_bus(&s.a, &BusRole::Gateway)?;
     let bus_b = open_bus(&s.b, &BusRole::Gateway)?;
-    // a->b leaves on b, b->a on a
-    let mut mech = [Mechanism::Timer; 2];
     for (m, (name, bus)) in mech.iter_mut().zip([(&s.b, &bus_b), (&s.a, &bus_a)]) {
-        *m = release::resolve(s.release, name).map_err(DaemonError::config)?;
         if *m == Mechanism::Txtime
             && let Err(e) = bus.enable_txtime()
         {

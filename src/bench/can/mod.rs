@@ -294,7 +294,7 @@ fn terminate(child: &Child) {
     );
 }
 
-struct Gateway(Child);
+struct Gateway(Child, std::path::PathBuf);
 impl Gateway {
     /// Stop it and return its final a->b counter line (rx, fwd, drops, late, ...).
     fn finish(mut self) -> String {
@@ -311,9 +311,8 @@ impl Gateway {
         if let Some(mut o) = self.0.stdout.take() {
             let _ = o.read_to_string(&mut err);
         }
-        if let Some(mut e) = self.0.stderr.take() {
-            let _ = e.read_to_string(&mut err);
-        }
+        err += &std::fs::read_to_string(&self.1).unwrap_or_default();
+        let _ = std::fs::remove_file(&self.1);
         err.lines()
             .find(|l| l.trim_start().starts_with("a->b vcan"))
             .map(|l| format!("gateway: {}", l.trim()))
@@ -322,6 +321,7 @@ impl Gateway {
 }
 impl Drop for Gateway {
     fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.1);
         if let Ok(Some(_)) = self.0.try_wait() {
             return;
         }
@@ -363,29 +363,46 @@ fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
 
 /// [`spawn_gateway`] with interface b = `egress`.
 fn spawn_gateway_to(opts: &Options, egress: &str, args: &[String]) -> Result<Gateway, String> {
+    // stderr to a file, read while starting: the rows begin only after
+    // "forwarding started" (a --release txtime gateway runs `tc` first, which
+    // took over a second in the VM; a fixed wait let frames pile up meanwhile)
+    let err_path = std::env::temp_dir().join(format!("dsmc-bench-gw-{}.err", std::process::id()));
+    let err_file =
+        std::fs::File::create(&err_path).map_err(|e| format!("{}: {e}", err_path.display()))?;
     let mut cmd = Command::new(opts.dsmc_exe());
     cmd.arg("gateway")
         .args(gateway_args(egress))
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+        .stderr(err_file);
     let mut child = cmd
         .spawn()
         .map_err(|e| format!("spawning dsmc gateway: {e}"))?;
-    std::thread::sleep(Duration::from_millis(400));
-    if let Ok(Some(st)) = child.try_wait() {
-        let mut err = String::new();
-        if let Some(mut e) = child.stderr.take() {
-            use std::io::Read;
-            let _ = e.read_to_string(&mut err);
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&err_path).unwrap_or_default();
+        if let Ok(Some(st)) = child.try_wait() {
+            return Err(format!(
+                "dsmc gateway exited at start ({st}): {}",
+                text.trim()
+            ));
         }
-        return Err(format!(
-            "dsmc gateway exited at start ({st}): {}",
-            err.trim()
-        ));
+        if text.contains("forwarding started") {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!(
+                "dsmc gateway did not start in 30 s: {}",
+                text.trim()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
-    Ok(Gateway(child))
+    std::thread::sleep(Duration::from_millis(100));
+    Ok(Gateway(child, err_path))
 }
 
 /// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
