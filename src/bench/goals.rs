@@ -198,7 +198,11 @@ fn issue13_goals(r: &Report, g: &mut Vec<Goal>) {
                 let prefix = format!("dsmc gateway {m}: ");
                 let mut worst = (0.0f64, 0.0f64);
                 let mut cases = 0;
-                for row in s.rows.iter().filter(|x| x.name.starts_with(&prefix)) {
+                for row in s
+                    .rows
+                    .iter()
+                    .filter(|x| x.name.starts_with(&prefix) && x.unit == "µs")
+                {
                     let case = &row.name[prefix.len()..];
                     let netem = s
                         .rows
