@@ -36,6 +36,8 @@ mod python;
 mod robustness;
 #[path = "bus/smoke.rs"]
 mod smoke;
+#[path = "bus/timing.rs"]
+mod timing;
 #[path = "bus/txqueue.rs"]
 mod txqueue;
 #[path = "bus/wire.rs"]

@@ -30,6 +30,9 @@ pub use throughput::{RATES, throughput};
 
 pub const A: &str = "vcan0";
 pub const B: &str = "vcan1";
+/// The gateway's egress when its rows go through a cangw hop to `B`
+/// (scripts/bench starts the VM with three vcans).
+pub const C: &str = "vcan2";
 
 // ---------- plumbing ----------
 
@@ -61,6 +64,64 @@ impl Cangw {
 impl Drop for Cangw {
     fn drop(&mut self) {
         let _ = sh(&["cangw", "-F"]);
+    }
+}
+
+/// `cangw -A -s vcan2 -d vcan1 -e`: the hop after a gateway whose egress is
+/// vcan2. cangw clears the skb timestamp, so the RX stamp on vcan1 is the
+/// true delivery instant even for a frame sent with SO_TXTIME (whose stamp
+/// on vcan2 is its txtime). Added beside [`Cangw`] (`-F` would remove it).
+struct Hop;
+impl Hop {
+    fn add() -> Result<Hop, String> {
+        if !std::path::Path::new(&format!("/sys/class/net/{C}")).exists() {
+            return Err(format!("no {C} (scripts/vm-run --vcan 3)"));
+        }
+        let _ = sh(&["cangw", "-F"]);
+        sh(&["cangw", "-A", "-s", C, "-d", B, "-e"])?;
+        Ok(Hop)
+    }
+}
+impl Drop for Hop {
+    fn drop(&mut self) {
+        let _ = sh(&["cangw", "-F"]);
+    }
+}
+
+/// How `dsmc gateway` releases delayed frames in a row (`--release`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Release {
+    Timer,
+    Txtime,
+}
+impl Release {
+    const ALL: [Release; 2] = [Release::Timer, Release::Txtime];
+    fn name(self) -> &'static str {
+        match self {
+            Release::Timer => "timer",
+            Release::Txtime => "txtime",
+        }
+    }
+    fn args(self) -> Vec<String> {
+        vec!["--release".into(), self.name().into()]
+    }
+}
+
+/// Removes the root qdiscs a `--release txtime` gateway set up (fq on its
+/// egress interfaces), so the next row starts from vcan's default.
+struct FqCleanup;
+impl FqCleanup {
+    fn new() -> FqCleanup {
+        // the gateway's tc cannot load the module where autoloading is off
+        let _ = sh(&["modprobe", "sch_fq"]);
+        FqCleanup
+    }
+}
+impl Drop for FqCleanup {
+    fn drop(&mut self) {
+        for dev in [A, B, C] {
+            let _ = sh(&["tc", "qdisc", "del", "dev", dev, "root"]);
+        }
     }
 }
 
@@ -233,7 +294,7 @@ fn terminate(child: &Child) {
     );
 }
 
-struct Gateway(Child);
+struct Gateway(Child, std::path::PathBuf);
 impl Gateway {
     /// Stop it and return its final a->b counter line (rx, fwd, drops, late, ...).
     fn finish(mut self) -> String {
@@ -250,9 +311,8 @@ impl Gateway {
         if let Some(mut o) = self.0.stdout.take() {
             let _ = o.read_to_string(&mut err);
         }
-        if let Some(mut e) = self.0.stderr.take() {
-            let _ = e.read_to_string(&mut err);
-        }
+        err += &std::fs::read_to_string(&self.1).unwrap_or_default();
+        let _ = std::fs::remove_file(&self.1);
         err.lines()
             .find(|l| l.trim_start().starts_with("a->b vcan"))
             .map(|l| format!("gateway: {}", l.trim()))
@@ -261,6 +321,7 @@ impl Gateway {
 }
 impl Drop for Gateway {
     fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.1);
         if let Ok(Some(_)) = self.0.try_wait() {
             return;
         }
@@ -297,39 +358,61 @@ pub fn gateway_available(opts: &Options) -> Result<(), String> {
 }
 
 fn spawn_gateway(opts: &Options, args: &[String]) -> Result<Gateway, String> {
+    spawn_gateway_to(opts, B, args)
+}
+
+/// [`spawn_gateway`] with interface b = `egress`.
+fn spawn_gateway_to(opts: &Options, egress: &str, args: &[String]) -> Result<Gateway, String> {
+    // stderr to a file, read while starting: the rows begin only after
+    // "forwarding started" (a --release txtime gateway runs `tc` first, which
+    // took over a second in the VM; a fixed wait let frames pile up meanwhile)
+    let err_path = std::env::temp_dir().join(format!("dsmc-bench-gw-{}.err", std::process::id()));
+    let err_file =
+        std::fs::File::create(&err_path).map_err(|e| format!("{}: {e}", err_path.display()))?;
     let mut cmd = Command::new(opts.dsmc_exe());
     cmd.arg("gateway")
-        .args(gateway_args())
+        .args(gateway_args(egress))
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+        .stderr(err_file);
     let mut child = cmd
         .spawn()
         .map_err(|e| format!("spawning dsmc gateway: {e}"))?;
-    std::thread::sleep(Duration::from_millis(400));
-    if let Ok(Some(st)) = child.try_wait() {
-        let mut err = String::new();
-        if let Some(mut e) = child.stderr.take() {
-            use std::io::Read;
-            let _ = e.read_to_string(&mut err);
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&err_path).unwrap_or_default();
+        if let Ok(Some(st)) = child.try_wait() {
+            return Err(format!(
+                "dsmc gateway exited at start ({st}): {}",
+                text.trim()
+            ));
         }
-        return Err(format!(
-            "dsmc gateway exited at start ({st}): {}",
-            err.trim()
-        ));
+        if text.contains("forwarding started") {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(format!(
+                "dsmc gateway did not start in 30 s: {}",
+                text.trim()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
-    Ok(Gateway(child))
+    std::thread::sleep(Duration::from_millis(100));
+    Ok(Gateway(child, err_path))
 }
 
 /// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
 /// only the test frames cross (as with cangw).
-fn gateway_args() -> Vec<String> {
+fn gateway_args(b: &str) -> Vec<String> {
     [
         "--a",
         A,
         "--b",
-        B,
+        b,
         "--reports",
         "none",
         "--status-period",
