@@ -40,5 +40,7 @@ mod smoke;
 mod timing;
 #[path = "bus/txqueue.rs"]
 mod txqueue;
+#[path = "bus/txstamps.rs"]
+mod txstamps;
 #[path = "bus/wire.rs"]
 mod wire;

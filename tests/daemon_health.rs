@@ -39,6 +39,7 @@ fn run_loop(secs: f64, inject: impl FnOnce(&MemNet)) -> (MemNet, PlantStats, Ctl
     let role = BusRole::Loop {
         fd: cfg.can.fd,
         ids: loop_ids(&cfg).unwrap(),
+        tx_stamps: false,
     };
     let (plant_bus, ctl_bus) = (net.open(IFACE, &role), net.open(IFACE, &role));
     let plant_opts = PlantOptions {

@@ -299,6 +299,7 @@ fn configs_the_bus_cannot_carry_are_refused_by_key() {
         let role = BusRole::Loop {
             fd: c.can.fd,
             ids: loop_ids(&c).unwrap(),
+            tx_stamps: false,
         };
         let bus = net.open(&c.can.interface, &role);
         let opts = PlantOptions::default();
@@ -317,7 +318,11 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
     let trace = dir.path().join("trace.csv");
     let net = MemNet::new();
     let ids = loop_ids(&c).unwrap();
-    let role = BusRole::Loop { fd: false, ids };
+    let role = BusRole::Loop {
+        fd: false,
+        ids,
+        tx_stamps: false,
+    };
     let (plant_bus, ctl_bus) = (net.open("memmr", &role), net.open("memmr", &role));
     let plant_opts = PlantOptions {
         duration: Some(Duration::from_secs_f64(1.8)),

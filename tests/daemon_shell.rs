@@ -47,6 +47,7 @@ fn plant_and_controller_shells_close_the_loop_over_the_memory_bus() {
     let role = BusRole::Loop {
         fd: cfg.can.fd,
         ids: loop_ids(&cfg).unwrap(),
+        tx_stamps: false,
     };
     let (plant_bus, ctl_bus) = (net.open("memloop", &role), net.open("memloop", &role));
     let plant_opts = PlantOptions {
@@ -137,6 +138,7 @@ fn controller_shell_goes_fail_safe_when_the_plant_stops() {
     let role = BusRole::Loop {
         fd: cfg.can.fd,
         ids: loop_ids(&cfg).unwrap(),
+        tx_stamps: false,
     };
     let (plant_bus, ctl_bus) = (net.open("memloop", &role), net.open("memloop", &role));
     let plant_opts = PlantOptions {

@@ -50,6 +50,12 @@ pub struct Can {
     /// the receiver's clock. 1 µs ..= 60 s.
     #[serde(default = "default_auth_window")]
     pub auth_window: f64,
+    /// Kernel TX timestamps of every command and sensor frame this daemon
+    /// sends (`SOF_TIMESTAMPING_TX_SOFTWARE`, from the error queue): the stop
+    /// summary gets write → TX and RX/sample → TX percentiles, clock named.
+    /// Off by default: two error-queue reads per frame.
+    #[serde(default)]
+    pub tx_stamps: bool,
 }
 
 fn default_auth_window() -> f64 {
@@ -77,6 +83,7 @@ impl Default for Can {
             heartbeat: default_heartbeat(),
             auth_key: None,
             auth_window: default_auth_window(),
+            tx_stamps: false,
         }
     }
 }

@@ -14,8 +14,8 @@
 //!   frames can be injected; its transmit queue can be made full.
 
 use crate::can::{
-    BusOptions, CanBus, ErrorReport, IdMap, Received, RxEvent, SocketError, TxInfo, WireFrame,
-    now_realtime_ns,
+    BusOptions, CanBus, ErrorReport, IdMap, Received, RxEvent, SocketError, TxInfo, TxStamp,
+    WireFrame, now_realtime_ns,
 };
 use crate::rt::{AbsTimer, MonoTime};
 use std::collections::{HashMap, VecDeque};
@@ -87,6 +87,12 @@ pub trait Bus: Send + Sync {
         let _ = txtime_ns;
         self.send(frame)
     }
+    /// Kernel TX stamps that arrived since the last call, appended to `out`
+    /// (non-blocking). A bus without a kernel (in memory) has none.
+    fn poll_tx_stamps(&self, out: &mut Vec<TxStamp>) -> Result<usize, SocketError> {
+        let _ = out;
+        Ok(0)
+    }
 }
 
 // ---------------------------------------------------------------- SocketCAN
@@ -135,6 +141,9 @@ impl Bus for SocketBus {
     fn send_at(&self, frame: &WireFrame, txtime_ns: u64) -> Result<TxInfo, SocketError> {
         self.0.send_at(frame, txtime_ns)
     }
+    fn poll_tx_stamps(&self, out: &mut Vec<TxStamp>) -> Result<usize, SocketError> {
+        self.0.poll_tx_stamps(out)
+    }
     fn wait_or_alarm(&self, alarm: &mut AbsTimer, cap: Duration) -> io::Result<Option<u64>> {
         use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
         let ms = u16::try_from(cap.as_millis()).unwrap_or(u16::MAX);
@@ -162,8 +171,13 @@ impl Bus for SocketBus {
 #[derive(Clone, Debug)]
 pub enum BusRole {
     /// The plant's or the controller's socket: the loop's ID block only,
-    /// CAN FD as configured, a large receive buffer.
-    Loop { fd: bool, ids: IdMap },
+    /// CAN FD as configured, a large receive buffer, kernel TX stamps when
+    /// `tx_stamps` (`can.tx_stamps`).
+    Loop {
+        fd: bool,
+        ids: IdMap,
+        tx_stamps: bool,
+    },
     /// One of the gateway's two sockets: everything, FD when the
     /// interface's MTU allows it, a very large receive buffer.
     Gateway,
@@ -187,8 +201,9 @@ impl BusRole {
     /// The socket options of this role on interface `iface`.
     pub fn options(&self, iface: &str) -> BusOptions {
         match self {
-            BusRole::Loop { fd, ids } => BusOptions {
+            BusRole::Loop { fd, ids, tx_stamps } => BusOptions {
                 fd: *fd,
+                tx_stamps: *tx_stamps,
                 filters: Some(vec![ids.block_filter()]),
                 // A flood on the loop's IDs while the daemon is descheduled must not
                 // overflow the kernel's default buffer (~200 frames) and drop real
@@ -232,6 +247,7 @@ pub fn open_loop_bus(cfg: &crate::config::LoopConfig) -> Result<SocketBus, Daemo
         &BusRole::Loop {
             fd: cfg.can.fd,
             ids,
+            tx_stamps: cfg.can.tx_stamps,
         },
     )
 }
@@ -585,7 +601,14 @@ mod tests {
         let net = MemNet::new();
         let ids = IdMap::new(0x100).unwrap();
         let a = net.open_filtered("vcanA", None);
-        let b = net.open("vcanA", &BusRole::Loop { fd: false, ids });
+        let b = net.open(
+            "vcanA",
+            &BusRole::Loop {
+                fd: false,
+                ids,
+                tx_stamps: false,
+            },
+        );
         let other = net.open_filtered("vcanB", None);
         a.send(&frame(0x101, 1)).unwrap();
         a.send(&frame(0x300, 2)).unwrap(); // outside the loop's block

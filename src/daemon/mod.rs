@@ -27,3 +27,4 @@ pub mod link;
 pub mod plant;
 pub mod plausibility;
 pub mod reject;
+pub mod txstamps;

@@ -60,6 +60,9 @@ pub struct Controller<'a, B: Bus> {
     /// The command waiting while the transmit queue is full: the newest
     /// replaces it, a bus-off drops it; the loop never blocks on a send.
     tx: LatestSlot<can::WireFrame>,
+    /// Kernel TX stamps (`can.tx_stamps`) against the sample RX time `tx_ref_ns`.
+    txs: crate::daemon::txstamps::TxStampLog,
+    tx_ref_ns: i64,
     tx_queue_full: u64,
     /// RX frames by the clock of their RX time; steps by the source of τsc.
     rx_clocks: RxClocks,
@@ -178,6 +181,8 @@ impl<'a, B: Bus> Controller<'a, B> {
             link: LinkWatch::new("controller"),
             health: HealthWatch::new("controller", &cfg.can.interface),
             tx: LatestSlot::new(),
+            txs: crate::daemon::txstamps::TxStampLog::new("command", "sample RX"),
+            tx_ref_ns: 0,
             tx_queue_full: 0,
             rx_clocks: RxClocks::default(),
             tau_sources: [0; 5],
@@ -219,6 +224,7 @@ impl<'a, B: Bus> Controller<'a, B> {
             }
             self.flush_deadlines(can::now_realtime_ns())?;
             self.pump_tx()?;
+            self.txs.poll(self.bus);
             if self.ticking && MonoTime::now() >= self.timer.deadline(self.timer.next_k()) {
                 self.tick()?;
             }
@@ -356,6 +362,7 @@ impl<'a, B: Bus> Controller<'a, B> {
         match command_frame(&cmd, &self.map, self.auth.as_mut(), t_ns) {
             Ok(f) => {
                 self.tx.offer(f);
+                self.tx_ref_ns = st.rx_ns;
                 if let Some(info) = self.pump_tx()?
                     && st.rx_ns > 0
                 {
@@ -387,6 +394,7 @@ impl<'a, B: Bus> Controller<'a, B> {
         let out = match self.bus.try_send(&f) {
             Ok(Some(info)) => {
                 self.log.tx(info.t_tx_ns, &f);
+                self.txs.note(&info, self.tx_ref_ns);
                 Some(info)
             }
             Ok(None) => {
@@ -660,6 +668,10 @@ impl<'a, B: Bus> Controller<'a, B> {
             tau_summary(&self.tau_sources),
             self.rx_clocks.summary()
         );
+        self.txs.poll(self.bus);
+        if let Some(line) = self.txs.summary("controller") {
+            tracing::info!("{line}");
+        }
         result.map(|_| s)
     }
 }

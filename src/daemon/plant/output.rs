@@ -113,6 +113,7 @@ impl<B: Bus> Plant<'_, B> {
                 match f.map(|f| (self.bus.send(&f), f)) {
                     Ok((Ok(info), f)) => {
                         self.log.tx(info.t_tx_ns, &f);
+                        self.txs.note(&info, t_j_ns);
                         self.core.count_sample_sent(1);
                     }
                     _ => self.tx_failed += 1,

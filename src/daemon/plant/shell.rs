@@ -76,6 +76,8 @@ pub struct Plant<'a, B: Bus> {
     mode_log: [RateLimit; 4],
     pub(super) k: u64,
     pub(super) tx_failed: u64,
+    /// Kernel TX stamps of the samples (`can.tx_stamps`) against k h.
+    pub(super) txs: crate::daemon::txstamps::TxStampLog,
     /// `law.kind = "multirate"`: Λ output samples per period (output.rs).
     pub(super) lambda: Option<usize>,
 }
@@ -179,6 +181,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             mode_log: std::array::from_fn(|_| RateLimit::new(Duration::from_secs(1))),
             k: 0,
             tx_failed: 0,
+            txs: crate::daemon::txstamps::TxStampLog::new("sample", "sampling instant"),
             lambda,
         })
     }
@@ -235,7 +238,7 @@ impl<'a, B: Bus> Plant<'a, B> {
                 // Bus-off: a sample taken now must not go out after the restart.
                 self.core.count_sample_withheld();
             } else if self.on_sync || late < Duration::from_nanos(self.h_ns as u64) {
-                let (_, failed) = self.send_sample(sample_k as u8, can::stamp_us(t_k_ns), &x);
+                let (_, failed) = self.send_sample(sample_k as u8, t_k_ns, &x);
                 self.tx_failed += failed;
                 let frames = match self.lambda {
                     Some(_) => 1,
@@ -416,8 +419,8 @@ impl<'a, B: Bus> Plant<'a, B> {
 
     /// The sample's frames (one FD frame, or one classic frame per
     /// component): (sent, failed).
-    fn send_sample(&mut self, seq: u8, t_us: u32, x: &[f64; MAX_STATES]) -> (u64, u64) {
-        let n = self.n;
+    fn send_sample(&mut self, seq: u8, t_k_ns: i64, x: &[f64; MAX_STATES]) -> (u64, u64) {
+        let (n, t_us) = (self.n, can::stamp_us(t_k_ns));
         let frames: Vec<Result<WireFrame, crate::can::auth::AuthError>> =
             if let Some(lambda) = self.lambda {
                 vec![
@@ -462,11 +465,13 @@ impl<'a, B: Bus> Plant<'a, B> {
             match f.map(|f| (self.bus.send(&f), f)) {
                 Ok((Ok(info), f)) => {
                     self.log.tx(info.t_tx_ns, &f);
+                    self.txs.note(&info, t_k_ns);
                     sent += 1;
                 }
                 _ => failed += 1,
             }
         }
+        self.txs.poll(self.bus);
         (sent, failed)
     }
 
@@ -605,6 +610,10 @@ impl<'a, B: Bus> Plant<'a, B> {
         );
         if let Some(p) = self.core.playout_summary() {
             tracing::info!("plant: {p}");
+        }
+        self.txs.poll(self.bus);
+        if let Some(line) = self.txs.summary("plant") {
+            tracing::info!("{line}");
         }
         result.map(|_| s)
     }
