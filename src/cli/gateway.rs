@@ -51,7 +51,7 @@ pub struct Args {
     /// Interface B (controller side). Default: gateway.b of the config, else vcan1.
     #[arg(long = "b", value_name = "IFACE")]
     pub b: Option<String>,
-    /// Loop config (TOML): [gateway], [network.sc]/[network.ca], [can].base_id, sim.seed.
+    /// Loop config (TOML): `[gateway]`, `[network.sc]`/`[network.ca]`, `[can].base_id`, sim.seed.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Override a config key, e.g. --set gateway.fifo_per_id=false (repeatable).

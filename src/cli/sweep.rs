@@ -64,7 +64,7 @@ pub struct Args {
     /// Grid axis NAME=START:STOP:STEP (inclusive) or NAME=V1,V2,... (repeatable).
     #[arg(long, value_name = "NAME=RANGE")]
     pub grid: Vec<String>,
-    /// Comma-separated laws: KIND[+COMPENSATOR] or LABEL=<TOML table> (commas inside the
+    /// Comma-separated laws: KIND[+COMPENSATOR] or `LABEL=<TOML table>` (commas inside the
     /// table's braces or quotes do not separate); repeatable; default: the config's law.
     #[arg(long)]
     pub laws: Vec<String>,

@@ -1,7 +1,7 @@
 //! `[bus]`: the loop's network is the CAN bus model ([`crate::net::canbus`]) instead of
 //! drawn delays and losses. Several loops can share the bus (`copies`, `[[bus.loops]]`),
 //! with background traffic (`[[bus.sources]]`). The bus, node, error and source tables
-//! are the model's own serde specs, validated with their keys (docs/config.md, "[bus]").
+//! are the model's own serde specs, validated with their keys (docs/config.md, "`[bus]`").
 
 use std::path::{Path, PathBuf};
 

@@ -15,7 +15,7 @@
 //!   ingress kernel RX timestamp (CLOCK_REALTIME). Releases are scheduled from
 //!   the RX timestamp, so the time spent before the gateway read the frame
 //!   counts against the delay, not on top of it.
-//! * The main thread sends the heartbeat (status frame, [`NodeKind::Gateway`])
+//! * The main thread sends the heartbeat (status frame, [`NodeKind::Gateway`](crate::can::NodeKind::Gateway))
 //!   on both interfaces, prints a summary line every few seconds and the final
 //!   summary, and writes the stats JSON.
 

@@ -8,7 +8,7 @@
 //! before t (`Bus::advance_until`, stopping at each instant that produced an event of the
 //! loops' frames, so a delivery at t' < t is acted on at t'); events of the loops at t are
 //! handled before the bus's own events at t, so frames submitted at t take part in an
-//! arbitration at t. Each loop follows [`loopsim`]'s rules (the engine's, with arrivals
+//! arbitration at t. Each loop follows `loopsim`'s rules (the engine's, with arrivals
 //! from the bus). Tags: loop, role, packet and k in the low 63 bits (bit 63 is the bus's
 //! background tag).
 //!

@@ -1,7 +1,7 @@
 //! The event-driven closed-loop simulator.
 //!
 //! Physics (exact between events): the plant dx/dt = A x + B u_a + D_d d is
-//! propagated with [`Propagator`] (exponential of the augmented plant) over
+//! propagated with [`Propagator`](crate::control::discretize::Propagator) (exponential of the augmented plant) over
 //! every interval on which the applied input u_a and the disturbance d are
 //! constant. Per period k:
 //!

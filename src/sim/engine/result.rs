@@ -45,7 +45,7 @@ pub struct SimResult {
     pub cs_rule: String,
     /// CsG, the control gain the laws divide by.
     pub cs_g: f64,
-    /// Steady state per unit reference (x_ref of [`Design`]), length n.
+    /// Steady state per unit reference (x_ref of [`Design`](crate::closedloop::Design)), length n.
     pub x_ref: Vec<f64>,
 }
 

@@ -63,7 +63,7 @@ pub struct StabilityMap {
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Beyond {
     pub maps: Vec<StabilityMap>,
-    /// Per loss of [`CH7_LOSSES`]: (ch.7 law, ch.7 law + PPC).
+    /// Per loss of `CH7_LOSSES`: (ch.7 law, ch.7 law + PPC).
     pub ch7: Vec<(Cell, Cell)>,
 }
 
