@@ -386,12 +386,7 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
     std::fs::write(&nokey_cfg, loop_toml(None, "")).expect("config");
     let other_cfg = dir.join("otherkey.toml");
     std::fs::write(&other_cfg, loop_toml(Some("other.key"), "")).expect("config");
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", plant_csv.to_str().expect("utf8")],
-    );
+    let (plant, plant_csv) = run.plant_traced(&[]);
     let good_csv = run.path("good.csv");
     let good = run.daemon(
         "controller",

@@ -113,17 +113,7 @@ fn loop_closes_and_settles_like_the_simulation() {
         "controller",
         &["--log-csv", ctl_csv.to_str().expect("utf8")],
     );
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "4",
-        ],
-    );
+    let (plant, plant_csv) = run.plant_traced(&["--duration", "4"]);
     // Junk on the loop's IDs once the loop runs: counted by kind, loop unaffected.
     wait_until(
         "40 trace rows",

@@ -66,6 +66,14 @@ impl LoopRun {
     pub fn iface(&self) -> &str {
         &self.iface.name
     }
+    /// `dsmc plant --trace plant.csv <args>` (stderr to `plant.err`) and the
+    /// trace's path.
+    pub fn plant_traced(&self, args: &[&str]) -> (Daemon, PathBuf) {
+        let csv = self.path("plant.csv");
+        let mut all = vec!["--trace", csv.to_str().expect("utf8")];
+        all.extend_from_slice(args);
+        (self.daemon("plant", "plant", &all), csv)
+    }
     /// `dsmc <what> --config loop.toml --can <iface> <args>`, stderr to `<name>.err`.
     pub fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
         self.daemon_on(what, name, self.iface(), args)

@@ -686,17 +686,7 @@ impl ErrorRun {
         );
         let mut errors = Vec::new();
         let ctl = run.daemon("controller", "controller", &[]);
-        let plant_csv = run.path("plant.csv");
-        let plant = run.daemon(
-            "plant",
-            "plant",
-            &[
-                "--trace",
-                plant_csv.to_str().expect("utf8"),
-                "--duration",
-                "60",
-            ],
-        );
+        let (plant, plant_csv) = run.plant_traced(&["--duration", "60"]);
         wait_until(
             "30 trace rows",
             Duration::from_secs(60),

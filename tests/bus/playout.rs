@@ -75,17 +75,7 @@ fn plant_applies_each_command_at_k_h_plus_tau_max() {
         &["[playout]\ntau_max = 0.02\n"],
     ));
     let ctl = run.daemon("controller", "controller", &[]);
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "60",
-        ],
-    );
+    let (plant, plant_csv) = run.plant_traced(&["--duration", "60"]);
     wait_until(
         "60 rows with an applied command",
         Duration::from_secs(90),

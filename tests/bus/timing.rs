@@ -54,17 +54,7 @@ fn run_loop(release: &str) -> (f64, f64, String, String) {
         &b.name,
         &["--log-csv", ctl_csv.to_str().expect("utf8")],
     );
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "4",
-        ],
-    );
+    let (plant, plant_csv) = run.plant_traced(&["--duration", "4"]);
     wait_until(
         "the plant's 4 s run",
         Duration::from_secs(120),

@@ -35,17 +35,7 @@ fn run_loop(stamps: bool) -> (String, String) {
     let layer = format!("[can]\ntx_stamps = {stamps}\n");
     let run = LoopRun::new(&bus_loop("bus test: DC motor, kernel TX stamps", &[&layer]));
     let ctl = run.daemon("controller", "controller", &[]);
-    let plant_csv = run.path("plant.csv");
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "60",
-        ],
-    );
+    let (plant, plant_csv) = run.plant_traced(&["--duration", "60"]);
     wait_until(
         "60 rows with an applied command",
         Duration::from_secs(90),
