@@ -33,8 +33,11 @@ pub struct TxStampLog {
     clock: Option<StampClock>,
     /// Stamps whose frame never left (qdisc drop, interface down).
     dropped: u64,
-    /// Stamps that could not be matched to a frame we noted.
-    unmatched: u64,
+    /// Noted frames whose `SND` stamp never came (a later one did).
+    missing: u64,
+    /// Stamps of frames this log does not track (STATUS, SYNC: the socket
+    /// stamps every write).
+    other: u64,
     buf: Vec<TxStamp>,
 }
 
@@ -48,7 +51,8 @@ impl TxStampLog {
             ref_to_tx: Histogram::new(),
             clock: None,
             dropped: 0,
-            unmatched: 0,
+            missing: 0,
+            other: 0,
             buf: Vec::with_capacity(64),
         }
     }
@@ -59,7 +63,7 @@ impl TxStampLog {
         let Some(id) = info.stamp_id else { return };
         if self.pending.len() == PENDING {
             self.pending.pop_front();
-            self.unmatched += 1;
+            self.missing += 1;
         }
         self.pending.push_back((id, ref_ns));
     }
@@ -87,7 +91,7 @@ impl TxStampLog {
             return; // SCHED: the qdisc's entry, not the wire
         }
         let Some(pos) = self.pending.iter().position(|(id, _)| *id == s.id) else {
-            self.unmatched += 1;
+            self.other += 1;
             return;
         };
         let (_, ref_ns) = self.pending[pos];
@@ -95,7 +99,7 @@ impl TxStampLog {
         for _ in 0..=pos {
             self.pending.pop_front();
         }
-        self.unmatched += pos as u64;
+        self.missing += pos as u64;
         self.clock = Some(s.clock);
         if s.clock == StampClock::Hardware {
             return; // the adapter's clock: not comparable with our CLOCK_REALTIME
@@ -139,7 +143,7 @@ impl TxStampLog {
         Some(format!(
             "{who}: kernel TX stamps ({clock}) of {} {}s: write -> TX p50 {:.0} us, p99 {:.0} us, \
              max {:.0} us; {} -> TX p50 {:.0} us, p99 {:.0} us, max {:.0} us; never sent {}, \
-             unmatched {}",
+             missing {}; stamps of other frames {}",
             self.count(),
             self.what,
             w[0],
@@ -150,7 +154,8 @@ impl TxStampLog {
             r[1],
             r[2],
             self.dropped,
-            self.unmatched
+            self.missing,
+            self.other
         ))
     }
 }
@@ -210,7 +215,12 @@ mod tests {
         log.on_stamp(&d);
         log.on_stamp(&stamp(99, TxStampKind::Sent, 10, 0));
         log.on_stamp(&stamp(2, TxStampKind::Sent, 20, 0));
-        assert_eq!((log.count(), log.dropped, log.unmatched), (1, 1, 1));
+        assert_eq!((log.count(), log.dropped, log.other), (1, 1, 1));
+        // a noted frame passed over by a later stamp is missing
+        log.note(&info(3, 0), 0);
+        log.note(&info(4, 0), 0);
+        log.on_stamp(&stamp(4, TxStampKind::Sent, 30, 0));
+        assert_eq!((log.count(), log.missing), (2, 1));
         assert!(log.pending.is_empty());
     }
 

@@ -65,6 +65,18 @@ fn daemons_report_kernel_tx_stamps_of_every_frame_when_asked() {
             "{who}: write {write} us, reference {reference} us\n{line}"
         );
         assert!(line.contains("never sent 0"), "{who}: {line}");
+        // STATUS frames are stamped too: counted apart, not as our frames
+        let missing: u64 = line[line.find("missing ").expect("missing") + 8..]
+            .split(';')
+            .next()
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert!(
+            missing * 10 <= count,
+            "{who}: {missing} of {count} frames without a stamp\n{line}"
+        );
     }
     assert!(!plant_err.contains("panicked") && !ctl_err.contains("panicked"));
 }
