@@ -17,6 +17,7 @@
 pub mod delay;
 pub mod design;
 pub mod multirate;
+pub mod parts;
 pub mod physics;
 pub mod ppc;
 pub mod signals;
@@ -25,6 +26,7 @@ pub mod tracking;
 
 pub use delay::{MeasuredDelay, check_measured_delay};
 pub use design::{Design, plant_models};
+pub use parts::LoopParts;
 pub use physics::{PlantPhysics, PropagationError, SineHandling};
 pub use signals::{DisturbanceGen, ReferenceGen};
 pub use trace::{FineRow, TraceRow, TraceWriter, read_trace};

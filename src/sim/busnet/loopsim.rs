@@ -18,9 +18,7 @@
 use crate::can::frame::stamp_us;
 use crate::can::ids::IdMap;
 use crate::can::{CommandFrame, SampleKind, SensorFdFrame, SensorFrame};
-use crate::closedloop::{
-    Design, DisturbanceGen, PlantPhysics, ReferenceGen, SineHandling, TraceRow, TrackingLaw,
-};
+use crate::closedloop::{Design, LoopParts, PlantPhysics, ReferenceGen, TraceRow, TrackingLaw};
 use crate::config::{LatePolicy, LoopConfig};
 use crate::control::actuator::ActuatorCompensator;
 use crate::control::law::Observation;
@@ -130,23 +128,13 @@ impl LoopSim {
         let design = Design::new(cfg)?;
         let n = design.plant.n();
         let h = cfg.timing.h;
-        let law = cfg.build_law(&design.law_context())?;
-        let act = cfg
-            .actuator
-            .build(h)
-            .map_err(|e| anyhow::anyhow!("actuator: {e}"))?;
-        let dist = DisturbanceGen::new(&cfg.disturbance, h, cfg.sim.seed, base)?;
-        let reference = ReferenceGen::new(&cfg.reference, base)?;
-        let phys = PlantPhysics::new(
-            &design.sim_plant,
-            h,
-            &cfg.disturbance,
-            dist,
-            SineHandling::Exact,
-        )?;
-        let law = TrackingLaw::new(&design, law);
-        let mut c = [0.0; MAX_STATES];
-        c[..n].copy_from_slice(design.plant.c.as_slice());
+        let LoopParts {
+            law,
+            act,
+            phys,
+            reference,
+            c,
+        } = LoopParts::new(cfg, &design, base)?;
         let fd = cfg.can.fd;
         let packets = cfg.network.packets;
         let frames = if fd { 1 } else { n };

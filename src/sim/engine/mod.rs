@@ -39,11 +39,10 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 use std::path::Path;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 
 use crate::closedloop::{
-    Design, DisturbanceGen, FineRow, PlantPhysics, ReferenceGen, SineHandling, TraceRow,
-    TrackingLaw,
+    Design, FineRow, LoopParts, PlantPhysics, ReferenceGen, TraceRow, TrackingLaw,
 };
 use crate::config::{LatePolicy, LoopConfig};
 use crate::control::actuator::ActuatorCompensator;
@@ -142,8 +141,13 @@ impl Simulation {
     ) -> anyhow::Result<Simulation> {
         let n = design.plant.n();
         let h = cfg.timing.h;
-        let law = cfg.build_law(&design.law_context())?;
-        let act = cfg.actuator.build(h).context("actuator")?;
+        let LoopParts {
+            law,
+            act,
+            phys,
+            reference,
+            c,
+        } = LoopParts::new(cfg, &design, base)?;
         let seed = cfg.sim.seed;
         let resolve_trace = |l: &crate::net::LinkSpec| -> crate::net::LinkSpec {
             let mut l = l.clone();
@@ -164,18 +168,6 @@ impl Simulation {
             )?),
             None => None,
         };
-        let dist = DisturbanceGen::new(&cfg.disturbance, h, seed, base)?;
-        let reference = ReferenceGen::new(&cfg.reference, base)?;
-        let phys = PlantPhysics::new(
-            &design.sim_plant,
-            h,
-            &cfg.disturbance,
-            dist,
-            SineHandling::Exact,
-        )?;
-        let law = TrackingLaw::new(&design, law);
-        let mut c = [0.0; MAX_STATES];
-        c[..n].copy_from_slice(design.plant.c.as_slice());
         let lambda = match &cfg.law {
             LawSpec::Multirate { lambda, .. } => *lambda,
             _ => 0,
