@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod bench;
+pub mod bus;
 pub mod controller;
 pub mod daemon_args;
 pub mod demo;
@@ -42,6 +43,8 @@ pub enum Command {
     Controller(controller::Args),
     /// Gateway daemon: forwards frames between two CAN interfaces with modelled delay and loss.
     Gateway(Box<gateway::Args>),
+    /// The CAN bus emulated live: nodes on their own vcan interfaces, arbitration, bit rate, errors.
+    Bus(Box<bus::Args>),
     /// Closed loop on vcan: plant, gateway and controller together, with summary and plots.
     Demo(demo::Args),
     /// Benchmarks that print figures and write docs/performance.md.
@@ -148,6 +151,7 @@ pub fn main() -> ExitCode {
         Command::Plant(a) => plant::run(a),
         Command::Controller(a) => controller::run(a),
         Command::Gateway(a) => gateway::run(*a),
+        Command::Bus(a) => bus::run(*a),
         Command::Demo(a) => demo::run(a),
         Command::Bench(a) => bench::run(a),
     };

@@ -254,3 +254,74 @@ impl BusSection {
         })
     }
 }
+
+/// A file holding only a `[bus]` table (and a `title`), as `dsmc bus --config` accepts.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BusOnlyFile {
+    #[serde(default)]
+    #[allow(dead_code)]
+    title: String,
+    bus: BusSection,
+}
+
+impl BusSection {
+    /// Check what a live bus uses of the table (keys `bus.*`): the bus spec, the node
+    /// specs, the sources and `load`. The loops (`copies`, `loops`) are the simulator's.
+    pub fn validate_live(&self) -> Result<(), ConfigError> {
+        self.spec()
+            .validate("bus")
+            .map_err(|e| net_error(e, "bus"))?;
+        for (k, n) in [
+            ("bus.plant_node", &self.plant_node),
+            ("bus.controller_node", &self.controller_node),
+            ("bus.background_node", &self.background_node),
+        ] {
+            n.validate(k).map_err(|e| net_error(e, k))?;
+        }
+        if !(self.load.is_finite() && (0.0..=1000.0).contains(&self.load)) {
+            return Err(ConfigError::range("bus.load", self.load, "0 ..= 1000"));
+        }
+        for (i, s) in self.sources.iter().enumerate() {
+            let key = format!("bus.sources[{i}]");
+            s.validate(&key).map_err(|e| net_error(e, &key))?;
+            if s.fd && self.data_bitrate.is_none() {
+                return Err(ConfigError::invalid(
+                    format!("{key}.fd"),
+                    "CAN FD source on a classic bus (set bus.data_bitrate)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The `[bus]` table of `path`, with `key=value` overrides: either a whole loop config
+    /// (validated as such) or a file with only `title` and `[bus]` (validated with
+    /// [`BusSection::validate_live`]). Errors name the file and the key.
+    pub fn load_table(path: &Path, overrides: &[String]) -> Result<BusSection, ConfigError> {
+        let with_file = |mut e: ConfigError| {
+            e.file = Some(path.to_path_buf());
+            e
+        };
+        let src = std::fs::read_to_string(path)
+            .map_err(|e| with_file(ConfigError::invalid("", format!("cannot read config: {e}"))))?;
+        let mut table: toml::Table = src
+            .parse()
+            .map_err(|e: toml::de::Error| with_file(ConfigError::invalid("", e.to_string())))?;
+        let bus_only = table.keys().all(|k| k == "title" || k == "bus");
+        if !bus_only {
+            let cfg = LoopConfig::load(path, overrides)?;
+            return cfg.bus.ok_or_else(|| {
+                with_file(ConfigError::invalid("bus", "the config has no [bus] table"))
+            });
+        }
+        for o in overrides {
+            super::apply_override(&mut table, o).map_err(with_file)?;
+        }
+        let f: BusOnlyFile = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| with_file(ConfigError::invalid("bus", e.to_string())))?;
+        f.bus.validate_live().map_err(with_file)?;
+        Ok(f.bus)
+    }
+}

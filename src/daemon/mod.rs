@@ -3,6 +3,7 @@
 //! * [`plant`]: plant emulator (sensor + actuator + exact real-time physics).
 //! * [`controller`]: reads sensor frames, measures delays, runs the DSMC law, sends commands.
 //! * [`gateway`]: forwards frames between two interfaces with modelled delay and loss.
+//! * [`busemu`]: `dsmc bus`, the CAN bus model live between interfaces.
 //! * [`bus`]: the [`bus::Bus`] trait the shells run over: SocketCAN, and in memory for host tests.
 //! * [`error`]: [`error::DaemonError`], what went wrong (the CLI picks the exit code).
 //! * [`common`]: what every daemon shares (stop flag, `--rt`, periodic summaries).
@@ -15,6 +16,7 @@
 //!   sample index ↔ time, limits, physics envelope), pure.
 
 pub mod bus;
+pub mod busemu;
 pub mod canopen;
 pub mod clocks;
 pub mod common;

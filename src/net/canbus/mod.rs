@@ -14,6 +14,7 @@
 //! | [`traffic`] | periodic, sporadic and replayed background frames; DBC cycle times |
 //! | [`bus`] | the event-driven engine: [`Bus::submit`], [`Bus::next_event_time`], [`Bus::advance_to`] (spec, events, event loop, fault confinement) |
 //! | [`rta`] | worst-case response times (Davis, Burns, Bril & Lukkien 2007) |
+//! | [`summary`] | per-ID and per-node statistics of a run, one layout for the simulator and the live emulator |
 //!
 //! Steady-state operation allocates nothing: queues, the event buffer and the source heap
 //! are sized when nodes and sources are added (the event buffer holds 1024 events; drain
@@ -25,6 +26,7 @@ pub mod frame;
 pub mod inject;
 pub mod queue;
 pub mod rta;
+pub mod summary;
 pub mod timing;
 pub mod traffic;
 
@@ -37,6 +39,7 @@ pub use frame::{Format, Frame, FrameError, Id};
 pub use inject::{Burst, ErrorSpec};
 pub use queue::QueueOrder;
 pub use rta::{RtaMessage, RtaResult, response_times, utilisation};
+pub use summary::{IdStats, NodeSummary};
 pub use timing::{BitTiming, Field, FrameBits, LengthMode};
 pub use traffic::{
     DbcMessage, Payload, Release, SourceSpec, TRAFFIC_TAG, TimedFrame, parse_dbc, traffic_source,

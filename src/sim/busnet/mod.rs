@@ -25,14 +25,15 @@ use std::path::Path;
 use anyhow::Context;
 use serde::Serialize;
 
+pub use crate::net::canbus::IdStats;
 pub use loopsim::LoopBusStats;
 use loopsim::{LoopSim, Next};
-pub use report::{FrameRecord, FrameRole, IdStats, Outcome, Stream, write_frames};
+pub use report::{FrameRecord, FrameRole, Outcome, Stream, write_frames};
 
 use crate::config::LoopConfig;
 use crate::config::bus::BusSection;
 use crate::net::canbus::{
-    Bus, ErrorState, Event, EventKind, Frame, NodeId, NodeStats, TRAFFIC_TAG, traffic_source,
+    Bus, ErrorState, Event, EventKind, Frame, NodeId, NodeSummary, TRAFFIC_TAG, traffic_source,
 };
 use crate::sim::SimResult;
 
@@ -87,18 +88,6 @@ pub struct LoopRun {
     pub cfg: LoopConfig,
     pub result: SimResult,
     pub bus: LoopBusStats,
-}
-
-/// A node's state at the end and its counters.
-#[derive(Debug, Clone, Serialize)]
-pub struct NodeSummary {
-    pub node: u16,
-    /// `loop0.controller`, `loop0.plant`, `background`.
-    pub role: String,
-    pub state: ErrorState,
-    pub tec: u16,
-    pub rec: u16,
-    pub stats: NodeStats,
 }
 
 /// A fault-confinement state change.

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::net::canbus::rta::{RtaMessage, response_times};
 use crate::net::canbus::timing::worst_case_bits;
-use crate::net::canbus::{BitTiming, Frame, Release, SourceSpec};
+use crate::net::canbus::{BitTiming, Frame, IdStats, Release, SourceSpec};
 
 /// Which frame of the run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -143,25 +143,6 @@ impl Stream {
     }
 }
 
-/// Response-time statistics of one ID beside its bound.
-#[derive(Debug, Clone, Serialize)]
-pub struct IdStats {
-    pub id: String,
-    pub name: String,
-    pub delivered: u64,
-    pub dropped: u64,
-    pub refused: u64,
-    /// Response times, µs (queued → end of EOF).
-    pub mean_us: Option<f64>,
-    pub p99_us: Option<f64>,
-    pub max_us: Option<f64>,
-    pub max_queueing_us: Option<f64>,
-    /// Davis et al. (2007) bound on the same instant (R − 3 τ_bit: to the end of EOF), µs;
-    /// None when the analysis found the level overloaded or the ID is not periodic.
-    pub bound_us: Option<f64>,
-    pub within_bound: Option<bool>,
-}
-
 /// Bounds (ns, to the end of EOF) per stream: the revised analysis of Davis, Burns, Bril &
 /// Lukkien (2007), iterated over the commands' jitter (holistic: a command's jitter is its
 /// sample's response bound plus the compute time) until nothing changes.
@@ -260,6 +241,8 @@ pub fn id_stats(
                 max_queueing_us: q.map(|v| v as f64 / 1e3),
                 bound_us: bound.map(|b| b as f64 / 1e3),
                 within_bound: bound.zip(max).map(|(b, m)| m <= b),
+                period_us: None,
+                jitter_us: None,
             }
         })
         .collect()
