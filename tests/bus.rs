@@ -4,6 +4,8 @@
 
 #[path = "bus/auth.rs"]
 mod auth;
+#[path = "bus/busemu.rs"]
+mod busemu;
 #[path = "bus/canopen.rs"]
 mod canopen;
 #[path = "bus/canopen_independent.rs"]
@@ -16,6 +18,8 @@ mod daemons;
 mod e2e;
 #[path = "bus/gateway.rs"]
 mod gateway;
+#[path = "bus/gateway_batch.rs"]
+mod gateway_batch;
 #[path = "bus/gateway_robust.rs"]
 mod gateway_robust;
 #[path = "bus/harness.rs"]

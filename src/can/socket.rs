@@ -27,6 +27,10 @@ use super::kernel::{
     SCM_TSTAMP_SCHED, SCM_TSTAMP_SND, frame_bytes, frame_key_of_bytes, recv_msg, sysfs_u32, ts_info,
 };
 pub use super::socket_error::SocketError;
+pub use batch::{BATCH, BatchTx};
+
+mod batch;
+mod ifflags;
 use super::socket_error::map_io;
 use super::stamp::{StampClock, TsCaps, TxStamp, TxStampBook, TxStampKind, WriteOutcome};
 use nix::errno::Errno;
@@ -439,56 +443,64 @@ impl CanBus {
                 Ok(None) => return Ok(None),
                 Err(e) => return Err(map_io("receiving", &self.ifname, e)),
             };
-            if let Some(d) = m.drops {
-                self.c.rx_kernel_drops.fetch_max(u64::from(d), Relaxed);
+            if let Some(ev) = self.event_of(&m, now_realtime_ns()) {
+                return Ok(Some(ev));
             }
-            let parsed = if m.flags & libc::MSG_TRUNC != 0 {
-                None
-            } else {
-                parse_raw_frame(&m.bytes[..m.n.min(72)])
-            };
-            let Some(raw) = parsed else {
-                self.c.rx_malformed.fetch_add(1, Relaxed);
-                continue;
-            };
-            // a stamp that is a sender's SO_TXTIME, not the arrival: the read instant
-            let checked = m.sw_ns.map(|t| super::rxtime::check(t, now_realtime_ns()));
-            let (t_rx_ns, clock) = match checked {
-                Some(super::rxtime::RxCheck::Kernel(t)) => (t, StampClock::Kernel),
-                Some(super::rxtime::RxCheck::Replaced { t_ns, .. }) => {
-                    self.c.rx_txtime_stamps.fetch_add(1, Relaxed);
-                    (t_ns, StampClock::User)
-                }
-                None => {
-                    self.c.rx_no_timestamp.fetch_add(1, Relaxed);
-                    (now_realtime_ns(), StampClock::User)
-                }
-            };
-            return Ok(Some(match raw {
-                RawFrame::Error { class, data, len } => {
-                    self.c.rx_error_frames.fetch_add(1, Relaxed);
-                    RxEvent::Error(ErrorReport {
-                        class,
-                        data,
-                        t_rx_ns,
-                        error: CanError::decode(class, &data[..usize::from(len.min(8))]),
-                    })
-                }
-                RawFrame::Data(frame) => {
-                    self.c.rx_frames.fetch_add(1, Relaxed);
-                    if m.hw_ns.is_some() {
-                        self.c.rx_hw_stamps.fetch_add(1, Relaxed);
-                    }
-                    RxEvent::Frame(Received {
-                        frame,
-                        t_rx_ns,
-                        clock,
-                        hw_ns: m.hw_ns,
-                        own: m.flags & libc::MSG_CONFIRM != 0,
-                    })
-                }
-            }));
         }
+    }
+
+    /// The event of one received message read at `read_ns` (CLOCK_REALTIME),
+    /// counted; `None` for a malformed one (counted `rx_malformed`).
+    fn event_of(&self, m: &super::kernel::RawMsg, read_ns: i64) -> Option<RxEvent> {
+        if let Some(d) = m.drops {
+            self.c.rx_kernel_drops.fetch_max(u64::from(d), Relaxed);
+        }
+        let parsed = if m.flags & libc::MSG_TRUNC != 0 {
+            None
+        } else {
+            parse_raw_frame(&m.bytes[..m.n.min(72)])
+        };
+        let Some(raw) = parsed else {
+            self.c.rx_malformed.fetch_add(1, Relaxed);
+            return None;
+        };
+        // a stamp that is a sender's SO_TXTIME, not the arrival: the read instant
+        let checked = m.sw_ns.map(|t| super::rxtime::check(t, read_ns));
+        let (t_rx_ns, clock) = match checked {
+            Some(super::rxtime::RxCheck::Kernel(t)) => (t, StampClock::Kernel),
+            Some(super::rxtime::RxCheck::Replaced { t_ns, .. }) => {
+                self.c.rx_txtime_stamps.fetch_add(1, Relaxed);
+                (t_ns, StampClock::User)
+            }
+            None => {
+                self.c.rx_no_timestamp.fetch_add(1, Relaxed);
+                (read_ns, StampClock::User)
+            }
+        };
+        Some(match raw {
+            RawFrame::Error { class, data, len } => {
+                self.c.rx_error_frames.fetch_add(1, Relaxed);
+                RxEvent::Error(ErrorReport {
+                    class,
+                    data,
+                    t_rx_ns,
+                    error: CanError::decode(class, &data[..usize::from(len.min(8))]),
+                })
+            }
+            RawFrame::Data(frame) => {
+                self.c.rx_frames.fetch_add(1, Relaxed);
+                if m.hw_ns.is_some() {
+                    self.c.rx_hw_stamps.fetch_add(1, Relaxed);
+                }
+                RxEvent::Frame(Received {
+                    frame,
+                    t_rx_ns,
+                    clock,
+                    hw_ns: m.hw_ns,
+                    own: m.flags & libc::MSG_CONFIRM != 0,
+                })
+            }
+        })
     }
 
     fn check(&self, frame: &WireFrame) -> Result<CanAnyFrame, SocketError> {

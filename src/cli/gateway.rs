@@ -2,12 +2,12 @@
 //! both ways with modelled delay and loss (see docs/gateway.md).
 
 use crate::can::IdMap;
-use crate::cli::CliError;
+use crate::cli::daemon_args::{cfg_err, time_flag};
 use crate::config::LoopConfig;
 use crate::config::daemon::{Granularity, ReportOn};
 use crate::daemon::common::{RtArgs, StopFlag};
 use crate::daemon::gateway::{
-    self, GatewaySettings, parse_can_id, parse_delay, parse_loss, parse_rule, parse_seconds,
+    self, GatewaySettings, parse_can_id, parse_delay, parse_loss, parse_rule,
 };
 use crate::net::{LinkSpec, OrderPolicy};
 use std::path::PathBuf;
@@ -130,15 +130,6 @@ pub struct Args {
     pub release: String,
     #[command(flatten)]
     pub rt: RtArgs,
-}
-
-fn cfg_err(e: impl std::fmt::Display) -> anyhow::Error {
-    CliError::Config(e.to_string()).into()
-}
-
-fn time_flag(flag: &str, v: &str) -> anyhow::Result<Duration> {
-    let s = parse_seconds(v).map_err(|e| cfg_err(format!("--{flag}: {e}")))?;
-    Duration::try_from_secs_f64(s).map_err(|e| cfg_err(format!("--{flag}: {e}")))
 }
 
 /// Resolve the flags (and the config file) into settings. Flags win over the file.

@@ -13,6 +13,8 @@
 //!   interface set down fails sends and receives with `InterfaceDown`; error
 //!   frames can be injected; its transmit queue can be made full.
 
+use crate::can::socket::BatchTx;
+pub mod batch;
 use crate::can::{
     BusOptions, CanBus, ErrorReport, IdMap, Received, RxEvent, SocketError, TxInfo, TxStamp,
     WireFrame, now_realtime_ns,
@@ -64,6 +66,14 @@ pub trait Bus: Send + Sync {
     /// Non-blocking receive.
     fn try_recv(&self) -> Result<Option<RxEvent>, SocketError> {
         self.recv(Some(Duration::ZERO))
+    }
+    /// At most `max` queued events appended to `out`, without blocking ([`batch`]).
+    fn recv_batch(&self, out: &mut Vec<RxEvent>, max: usize) -> Result<usize, SocketError> {
+        batch::recv_one_by_one(self, out, max)
+    }
+    /// One non-blocking attempt to send a prefix of `frames` ([`batch`]).
+    fn try_send_batch(&self, frames: &[WireFrame]) -> Result<BatchTx, SocketError> {
+        batch::send_one_by_one(self, frames)
     }
     /// Wait until a frame can be read; false on timeout (or a signal).
     fn wait_readable(&self, timeout: Option<Duration>) -> Result<bool, SocketError>;
@@ -126,11 +136,17 @@ impl Bus for SocketBus {
     fn try_recv(&self) -> Result<Option<RxEvent>, SocketError> {
         self.0.try_recv()
     }
+    fn recv_batch(&self, out: &mut Vec<RxEvent>, max: usize) -> Result<usize, SocketError> {
+        self.0.recv_batch(out, max)
+    }
+    fn try_send_batch(&self, frames: &[WireFrame]) -> Result<BatchTx, SocketError> {
+        self.0.try_send_batch(frames)
+    }
     fn wait_readable(&self, timeout: Option<Duration>) -> Result<bool, SocketError> {
         self.0.wait_readable(timeout)
     }
     fn is_up(&self) -> Option<bool> {
-        crate::can::socket::is_up(self.0.ifname())
+        self.0.link_up()
     }
     fn alarm(&self) -> io::Result<AbsTimer> {
         AbsTimer::new()

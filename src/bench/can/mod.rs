@@ -192,15 +192,23 @@ impl Collector {
         let handle = std::thread::spawn(move || {
             let map = IdMap::new(DEFAULT_BASE).expect("default base is valid");
             let mut v = Vec::with_capacity(1 << 16);
+            // batched reads (recvmmsg; each frame keeps its own kernel RX
+            // stamp), so the collectors cost the shared vCPU little
+            let mut evs = Vec::with_capacity(256);
             while !st.load(Ordering::Relaxed) {
-                match bus.recv(Some(Duration::from_millis(20))) {
-                    Ok(Some(RxEvent::Frame(r))) => {
-                        if let Some(c) = test_counter(&r.frame, &map) {
-                            v.push((c, r.t_rx_ns));
-                        }
+                evs.clear();
+                let r = bus
+                    .wait_readable(Some(Duration::from_millis(20)))
+                    .and_then(|_| bus.recv_batch(&mut evs, 256));
+                for ev in &evs {
+                    if let RxEvent::Frame(r) = ev
+                        && let Some(c) = test_counter(&r.frame, &map)
+                    {
+                        v.push((c, r.t_rx_ns));
                     }
-                    Ok(_) => {}
-                    Err(_) => std::thread::sleep(Duration::from_millis(1)),
+                }
+                if r.is_err() {
+                    std::thread::sleep(Duration::from_millis(1));
                 }
             }
             // drain
@@ -252,23 +260,39 @@ fn trial(count: usize, gap: Duration, burst: usize, settle: Duration) -> Result<
     let t0 = Instant::now();
     let start = MonoTime::now();
     let burst = burst.max(1);
-    for i in 0..count {
-        if i % burst == 0 {
-            let _ = sleep_until(start.plus(gap * (i / burst) as u32));
+    let mut frames = Vec::with_capacity(burst);
+    let mut i = 0;
+    while i < count {
+        let _ = sleep_until(start.plus(gap * (i / burst) as u32));
+        // one burst in one sendmmsg (a frame the batch did not take goes
+        // through the one-frame send and its bounded retry)
+        frames.clear();
+        let t_us = stamp_us(crate::can::now_realtime_ns());
+        for k in i..count.min(i + burst) {
+            let f = SensorFrame {
+                seq: k as u8,
+                index: 0,
+                count: 1,
+                kind: SampleKind::State,
+                t_us,
+                value: k as f32,
+            };
+            frames.push(f.encode(&map).map_err(|e| e.to_string())?);
         }
-        let f = SensorFrame {
-            seq: i as u8,
-            index: 0,
-            count: 1,
-            kind: SampleKind::State,
-            t_us: stamp_us(crate::can::now_realtime_ns()),
-            value: i as f32,
-        };
-        let w = f.encode(&map).map_err(|e| e.to_string())?;
-        match tx.send(&w) {
-            Ok(_) => t.sent += 1,
-            Err(_) => t.tx_failed += 1,
+        let mut j = 0;
+        while j < frames.len() {
+            let b = tx.try_send_batch(&frames[j..]).map_or(0, |b| b.sent);
+            t.sent += b;
+            j += b;
+            if let Some(f) = frames.get(j) {
+                match tx.send(f) {
+                    Ok(_) => t.sent += 1,
+                    Err(_) => t.tx_failed += 1,
+                }
+                j += 1;
+            }
         }
+        i += frames.len();
     }
     t.wall = t0.elapsed().as_secs_f64();
     std::thread::sleep(settle);

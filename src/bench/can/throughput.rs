@@ -83,9 +83,10 @@ fn sweep_rows(
 pub fn throughput(opts: &Options, machine: &Machine) -> Section {
     let mut sec = Section::new("throughput", crate::bench::title_of("throughput"), machine);
     sec.notes.push(format!(
-        "Rates {:?} frames/s, sent in one burst per ms, {} s each, stopped at the first step with loss; \
-         \"lossless\" = every frame written on {A} arrived on {B}. The sender itself is the ceiling (row 'no \
-             forwarder').",
+        "Rates {:?} frames/s, sent in one burst per ms (one sendmmsg), {} s each, stopped at the first \
+         step with loss; \"lossless\" = every frame written on {A} arrived on {B} (counted by a receiver \
+         socket on {B}, batched reads). Sender and receivers share the CPU with the forwarder: the cangw \
+         row is the ceiling of this setup.",
         RATES,
         if opts.quick { 0.25 } else { 1.0 }
     ));

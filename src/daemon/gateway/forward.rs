@@ -2,20 +2,29 @@
 //! [`Shaper`]: receive on the ingress socket, hand frames to the shaper, send
 //! what it releases when it is due, send the delay reports it asks for.
 //! Each direction runs in its own thread and waits in one call for a frame
-//! or its release alarm ([`Bus::wait_or_alarm`]).
+//! or its release alarm ([`Bus::wait_or_alarm`]). Frames are read and
+//! written in batches ([`Bus::recv_batch`], [`Bus::try_send_batch`]:
+//! `recvmmsg` / `sendmmsg` on a socket); a frame with no delay is sent in
+//! the wake-up that read it.
 
 use super::log::{LogEv, LogRec, LogTx};
-use super::shaper::{FrameClass, Ingress, Shaper, ShaperConfig, classify};
+use super::shaper::{FrameClass, Ingress, Pending, Shaper, ShaperConfig, classify};
 use super::stats::DirCounters;
+use crate::can::socket::BATCH;
 use crate::can::{DelayReport, ErrorReport, IdMap, Received, RxEvent, SocketError, WireFrame};
 use crate::daemon::bus::{Alarm, Bus};
 use crate::daemon::common::{RateLimit, StopFlag};
+use crate::net::Released;
 use crate::rt::release::Mechanism;
 use crate::rt::{ClockOffset, MonoTime, RealTime, set_timer_slack_1ns};
 use std::io;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
+
+/// Batch rounds per wake-up ([`BATCH`] frames each) before the alarm is
+/// re-armed and the wait polled again.
+const ROUNDS: usize = 4;
 
 /// The sockets and shared state one direction works with.
 pub(super) struct DirIo<'a, B: Bus> {
@@ -61,7 +70,12 @@ pub(super) struct Forwarder<'a, 's, B: Bus> {
     sh: &'s mut Shaper,
     counters: Arc<DirCounters>,
     offset: ClockOffset,
-    offset_at: Instant,
+    /// Monotonic ns the offset was measured at.
+    offset_at: u64,
+    /// Reused buffers of one round (nothing is allocated per frame).
+    rx_buf: Vec<RxEvent>,
+    due: Vec<Released<Pending>>,
+    frames: Vec<WireFrame>,
     warn_tx: RateLimit,
     warn_rx: RateLimit,
     warn_model: RateLimit,
@@ -77,7 +91,10 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
             sh,
             counters,
             offset: ClockOffset::measure(),
-            offset_at: Instant::now(),
+            offset_at: MonoTime::now().0,
+            rx_buf: Vec::with_capacity(BATCH),
+            due: Vec::with_capacity(BATCH),
+            frames: Vec::with_capacity(BATCH),
             warn_tx: RateLimit::new(Duration::from_secs(5)),
             warn_rx: RateLimit::new(Duration::from_secs(5)),
             warn_model: RateLimit::new(Duration::from_secs(5)),
@@ -97,7 +114,7 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
         warm_up(warm, &self.io.ids);
         let mut alarm = self.io.rx.alarm()?;
         self.offset = ClockOffset::measure();
-        self.offset_at = Instant::now();
+        self.offset_at = MonoTime::now().0;
         let mut ready = Some(ready);
         while !self.io.stop.is_stopped() {
             // The 100 ms cap only bounds how long a stop request waits.
@@ -108,14 +125,22 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
             {
                 self.sh.record_wakeup(MonoTime::now().0.saturating_sub(t));
             }
-            if self.offset_at.elapsed() >= Duration::from_secs(1) {
-                self.offset = ClockOffset::measure();
-                self.offset_at = Instant::now();
-            }
-            // Always try (non-blocking): a frame that arrived after the wait
+            // Rounds of one batch read, then every due release: a frame with
+            // no delay leaves in the wake-up that read it, never through the
+            // alarm. Bounded, so a flood cannot hold up the alarm's releases.
+            // Always read (non-blocking): a frame that arrived after the wait
             // ended for the alarm must still be queued before the due releases go out.
-            self.drain_ingress();
-            self.release_due();
+            for _ in 0..ROUNDS {
+                let read = self.drain_ingress();
+                let now = self.release_due();
+                if now.saturating_sub(self.offset_at) >= 1_000_000_000 {
+                    self.offset = ClockOffset::measure();
+                    self.offset_at = now;
+                }
+                if read < BATCH {
+                    break;
+                }
+            }
             alarm.arm(self.sh.next_release())?;
             // After one full pass (receive, release and timer paths touched).
             if let Some(r) = ready.take() {
@@ -132,27 +157,33 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
         Ok(())
     }
 
-    /// Read what is queued (bounded, so a flood cannot hold up due releases)
-    /// before releasing: frames read in one batch then leave in release-time
+    /// Read one batch of what is queued ([`Bus::recv_batch`]: one
+    /// `recvmmsg` on a socket) and hand it to the shaper; returns how many
+    /// events were read. Frames read together then leave in release-time
     /// order even when the thread was descheduled for a while.
-    fn drain_ingress(&mut self) {
-        for _ in 0..64 {
-            match self.io.rx.try_recv() {
-                Ok(Some(RxEvent::Frame(r))) => self.on_frame(r),
-                Ok(Some(RxEvent::Error(e))) => self.on_error_frame(e),
-                Ok(None) => break,
-                Err(e) => {
-                    self.counters.rx_errors.fetch_add(1, Relaxed);
-                    let down = self.io.note_down(self.io.rx_ix, &e);
-                    if !down && let Some(n) = self.warn_rx.ready(Instant::now()) {
-                        tracing::warn!("{}: receive failed: {e} ({n} suppressed)", self.io.label);
-                    }
-                    // e.g. interface down: do not spin.
-                    std::thread::sleep(Duration::from_millis(20));
-                    break;
-                }
+    fn drain_ingress(&mut self) -> usize {
+        let mut evs = std::mem::take(&mut self.rx_buf);
+        evs.clear();
+        let r = self.io.rx.recv_batch(&mut evs, BATCH);
+        let n = evs.len();
+        for ev in evs.drain(..) {
+            match ev {
+                RxEvent::Frame(f) => self.on_frame(f),
+                RxEvent::Error(e) => self.on_error_frame(e),
             }
         }
+        self.rx_buf = evs;
+        if let Err(e) = r {
+            self.counters.rx_errors.fetch_add(1, Relaxed);
+            let down = self.io.note_down(self.io.rx_ix, &e);
+            if !down && let Some(n) = self.warn_rx.ready(Instant::now()) {
+                tracing::warn!("{}: receive failed: {e} ({n} suppressed)", self.io.label);
+            }
+            // e.g. interface down: do not spin.
+            std::thread::sleep(Duration::from_millis(20));
+            return 0;
+        }
+        n
     }
 
     fn on_frame(&mut self, r: Received) {
@@ -221,51 +252,96 @@ impl<'a, 's, B: Bus> Forwarder<'a, 's, B> {
         }
     }
 
-    /// Timer: send every frame whose release time has come. Txtime: hand
-    /// every queued frame to the kernel at once with its release time; the
-    /// frame counts as sent at that time (or at the hand-over, if later), as
-    /// fq never sends early. Its delay report carries the same txtime, so it
-    /// follows the frame onto the bus.
-    fn release_due(&mut self) {
+    /// Timer: send every frame whose release time has come, in batches
+    /// ([`send_due`](Self::send_due)). Txtime: hand every queued frame to the
+    /// kernel at once with its release time; the frame counts as sent at that
+    /// time (or at the hand-over, if later), as fq never sends early. Its
+    /// delay report carries the same txtime, so it follows the frame onto the
+    /// bus. Returns the monotonic instant the due frames were taken at.
+    fn release_due(&mut self) -> u64 {
         let now = MonoTime::now().0;
-        let txtime = self.io.release == Mechanism::Txtime;
-        let upto = if txtime { u64::MAX } else { now };
-        while let Some(r) = self.sh.pop_due(upto) {
-            let io = &self.io;
-            let sent = if txtime {
-                io.tx.send_at(&r.item.frame, r.release)
-            } else {
-                io.tx.send(&r.item.frame)
-            };
-            match sent {
-                Ok(info) => {
-                    let t_tx_ns = if txtime {
-                        let due = self.offset.to_real(MonoTime(r.release)).0 as i64;
-                        due.max(info.t_tx_ns)
-                    } else {
-                        info.t_tx_ns
-                    };
-                    let s = self.sh.sent(&r, t_tx_ns);
-                    io.log_frame(t_tx_ns, io.tx_ix, &r.item.frame);
-                    if let Some(rep) = s.report {
-                        self.send_report_at(rep, txtime.then_some(r.release));
+        if self.io.release != Mechanism::Txtime {
+            loop {
+                let mut due = std::mem::take(&mut self.due);
+                due.clear();
+                while due.len() < BATCH {
+                    match self.sh.pop_due(now) {
+                        Some(r) => due.push(r),
+                        None => break,
                     }
                 }
-                Err(e) => {
-                    // An interface down is logged once by the main thread (LinkWatch).
-                    let down = io.note_down(io.tx_ix, &e);
-                    if !down && let Some(n) = self.warn_tx.ready(Instant::now()) {
-                        tracing::warn!(
-                            "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
-                            io.label,
-                            r.item.frame.candump_body()
-                        );
-                    }
-                    if let Some(rep) = self.sh.send_failed(&r) {
-                        self.send_report(rep);
-                    }
+                let full = due.len() == BATCH;
+                self.send_due(&due);
+                self.due = due;
+                if !full {
+                    return now;
                 }
             }
+        }
+        while let Some(r) = self.sh.pop_due(u64::MAX) {
+            match self.io.tx.send_at(&r.item.frame, r.release) {
+                Ok(info) => {
+                    let due = self.offset.to_real(MonoTime(r.release)).0 as i64;
+                    self.on_sent(&r, due.max(info.t_tx_ns), Some(r.release));
+                }
+                Err(e) => self.on_send_failed(&r, &e),
+            }
+        }
+        now
+    }
+
+    /// Send frames due now in order, a batch per call
+    /// ([`Bus::try_send_batch`]: one `sendmmsg` on a socket). Where a batch
+    /// stops (transmit queue full, an error), that frame goes the one-frame
+    /// way ([`Bus::send`]: bounded ENOBUFS retry), and is sent or counted
+    /// `tx_err` with its warning; then the rest is batched again. No frame is
+    /// skipped and the order holds.
+    fn send_due(&mut self, due: &[Released<Pending>]) {
+        let mut frames = std::mem::take(&mut self.frames);
+        frames.clear();
+        frames.extend(due.iter().map(|r| r.item.frame));
+        let mut i = 0;
+        while i < due.len() {
+            if let Ok(b) = self.io.tx.try_send_batch(&frames[i..]) {
+                for r in &due[i..i + b.sent] {
+                    self.on_sent(r, b.t_tx_ns, None);
+                }
+                i += b.sent;
+            }
+            if let Some(r) = due.get(i) {
+                match self.io.tx.send(&r.item.frame) {
+                    Ok(info) => self.on_sent(r, info.t_tx_ns, None),
+                    Err(e) => self.on_send_failed(r, &e),
+                }
+                i += 1;
+            }
+        }
+        self.frames = frames;
+    }
+
+    /// Book a frame written at `t_tx_ns` (realtime) and send its delay report
+    /// (with the frame's txtime, if it had one).
+    fn on_sent(&mut self, r: &Released<Pending>, t_tx_ns: i64, txtime: Option<u64>) {
+        let s = self.sh.sent(r, t_tx_ns);
+        self.io.log_frame(t_tx_ns, self.io.tx_ix, &r.item.frame);
+        if let Some(rep) = s.report {
+            self.send_report_at(rep, txtime);
+        }
+    }
+
+    fn on_send_failed(&mut self, r: &Released<Pending>, e: &SocketError) {
+        let io = &self.io;
+        // An interface down is logged once by the main thread (LinkWatch).
+        let down = io.note_down(io.tx_ix, e);
+        if !down && let Some(n) = self.warn_tx.ready(Instant::now()) {
+            tracing::warn!(
+                "{}: frame {} not sent: {e} ({n} similar warnings suppressed)",
+                io.label,
+                r.item.frame.candump_body()
+            );
+        }
+        if let Some(rep) = self.sh.send_failed(r) {
+            self.send_report(rep);
         }
     }
 
