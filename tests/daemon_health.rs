@@ -46,6 +46,7 @@ fn run_loop(secs: f64, inject: impl FnOnce(&MemNet)) -> (MemNet, PlantStats, Ctl
         duration: Some(Duration::from_secs_f64(secs)),
         trace: None,
         summary_every: Duration::from_secs(10),
+        ..Default::default()
     };
     let ctl_opts = ControllerOptions {
         duration: None,

@@ -328,6 +328,7 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
         duration: Some(Duration::from_secs_f64(1.8)),
         trace: Some(trace.to_str().unwrap().into()),
         summary_every: Duration::from_secs(10),
+        ..Default::default()
     };
     let ctl_opts = ControllerOptions {
         duration: None,

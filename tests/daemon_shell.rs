@@ -54,6 +54,7 @@ fn plant_and_controller_shells_close_the_loop_over_the_memory_bus() {
         duration: Some(Duration::from_secs_f64(1.8)),
         trace: Some(trace.to_str().unwrap().into()),
         summary_every: Duration::from_secs(10),
+        ..Default::default()
     };
     let ctl_opts = ControllerOptions {
         duration: None,
@@ -145,6 +146,7 @@ fn controller_shell_goes_fail_safe_when_the_plant_stops() {
         duration: Some(Duration::from_secs_f64(0.6)),
         trace: None,
         summary_every: Duration::from_secs(10),
+        ..Default::default()
     };
     let ctl_opts = ControllerOptions {
         duration: None,

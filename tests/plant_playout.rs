@@ -3,7 +3,7 @@
 //! item 12; `daemon/plant/playout.rs`): a command received before k h + τ_max
 //! acts from exactly k h + τ_max, checked against scipy's split-input
 //! matrices for τ = 6.4 ms (tests/data/references.json,
-//! scripts/gen-references.py); a later one is held; `packetized` is refused.
+//! scripts/gen-references.py); a later one is held; `packetized` on classic CAN is refused.
 
 use dsmc_can::can::CommandFrame;
 use dsmc_can::config::LoopConfig;
@@ -126,9 +126,9 @@ fn a_command_after_its_instant_is_held() {
 }
 
 #[test]
-fn the_plant_refuses_packetized_commands() {
+fn the_plant_refuses_packetized_commands_on_classic_can() {
     let e = PlantCore::new(&cfg("[packetized]\nhorizon = 4\n"), None)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("simulator-only"), "{e}");
+    assert!(e.contains("one CAN FD frame of 24 bytes"), "{e}");
 }

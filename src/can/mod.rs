@@ -17,6 +17,7 @@
 //! * [`health`]: the node's bus health state machine ([`BusHealth`]).
 //! * [`stamp`]: timestamp clocks, TX stamp matching ([`TxStamp`]), `ethtool -T` caps.
 //! * [`txq`]: latest-wins transmission for a full TX queue ([`LatestTx`]).
+//! * [`packet`]: the packetized command of `[packetized]` ([`packet::CommandPacket`]).
 //! * [`dump`]: candump `-L` log writer and reader (and its frames for the bus model's
 //!   replay).
 //!
@@ -33,6 +34,7 @@ pub mod frame;
 pub mod health;
 pub mod ids;
 pub mod kernel;
+pub mod packet;
 pub mod rxtime;
 pub mod seq;
 pub mod socket;

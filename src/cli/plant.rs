@@ -28,6 +28,14 @@ pub struct Args {
     /// an existing file is kept as FILE.1 (up to .5).
     #[arg(long, value_name = "FILE")]
     pub trace: Option<String>,
+    /// Sample ahead: wake this long before each sampling instant kh, compute x(kh) and encode
+    /// it, then spin to kh and send, so the frames leave at kh (a command arriving in between
+    /// still acts at its RX time: the state is corrected and re-encoded). `auto` calibrates the
+    /// lead from the measured wake lateness + compute time (95th percentile + 100 us, at most
+    /// h/4; reported at the stop); a number is microseconds. Timer mode only, not with
+    /// `[playout]`. docs/daemons.md, "Sampling on time".
+    #[arg(long, value_name = "off|auto|US", default_value = "off")]
+    pub sample_lead: plant::SampleLead,
     /// CANopen (CiA 402) mode: see docs/canopen.md.
     #[command(flatten, next_help_heading = "CANopen (CiA 402) mode")]
     pub canopen: crate::daemon::canopen::DriveArgs,
@@ -46,6 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         duration: loaded.duration,
         trace: args.trace.clone(),
         summary_every: loaded.summary_every,
+        sample_lead: args.sample_lead,
     };
     plant::run(&loaded.cfg, loaded.base(), &opts, &stop)?;
     Ok(())

@@ -221,16 +221,40 @@ pub fn create_output(path: &std::path::Path, what: &str) -> anyhow::Result<std::
     std::fs::File::create(path).with_context(|| format!("{what}: cannot create {}", path.display()))
 }
 
-/// `[packetized]` is simulator-only: both loop daemons refuse it the same way.
-pub fn refuse_packetized(cfg: &crate::config::LoopConfig) -> Result<(), super::error::DaemonError> {
-    if cfg.packetized.is_some() {
-        return Err(super::error::DaemonError::Config(
-            "packetized = { ... }: packetized predictive control is simulator-only (dsmc sim); \
-             the daemons send one input per command"
-                .into(),
+/// `[packetized]` on the bus: the horizon N (None when off), or a config
+/// error naming what the loop lacks. The horizon is one CAN FD frame
+/// (`can::packet`); we chose not to split it over classic frames, so classic
+/// CAN is refused, as are the combinations the daemons do not implement.
+pub fn packetized_horizon(
+    cfg: &crate::config::LoopConfig,
+) -> Result<Option<usize>, super::error::DaemonError> {
+    let Some(p) = cfg.packetized else {
+        return Ok(None);
+    };
+    let refuse = |why: String| Err(super::error::DaemonError::Config(why));
+    let len = crate::can::packet::CommandPacket::len_for(p.horizon);
+    if !cfg.can.fd {
+        return refuse(format!(
+            "packetized.horizon = {}: the horizon is sent as one CAN FD frame of {len} bytes; set \
+             can.fd = true on an FD-capable interface (vcan: `ip link set DEV mtu 72`); classic CAN \
+             carries one input per command",
+            p.horizon
         ));
     }
-    Ok(())
+    if cfg.can.auth_key.is_some() {
+        return refuse(
+            "packetized = { ... } with can.auth_key: authenticated commands are 20-byte frames of \
+             one input; the daemons do not sign packetized commands"
+                .into(),
+        );
+    }
+    if cfg.playout.is_some() {
+        return refuse(
+            "packetized = { ... } with [playout]: the daemons do not combine them (dsmc sim does)"
+                .into(),
+        );
+    }
+    Ok(Some(p.horizon))
 }
 
 #[cfg(test)]

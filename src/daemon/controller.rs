@@ -66,6 +66,7 @@ use super::reject::RejectCounts;
 mod core;
 mod decide;
 mod multirate;
+mod ppc;
 mod reception;
 mod shell;
 mod steplog;
@@ -321,6 +322,8 @@ pub struct ControllerCore {
     sync_valid: u16,
     /// `law.kind = "multirate"`: the output stacks (multirate.rs).
     multirate: Option<multirate::Multirate>,
+    /// `[packetized]`: the horizon sent with each command (ppc.rs).
+    ppc: Option<ppc::ControllerPpc>,
     stats: CtlStats,
 }
 

@@ -50,11 +50,16 @@ use super::plausibility::timing::{self, SyncClock, SyncStep};
 use super::plausibility::{Bounds, ErrorRun, Implausible, InOrderRun};
 use super::reject::RejectCounts;
 
+mod lead;
 mod output;
 mod playout;
+mod ppc;
 mod reception;
+mod sampling;
 mod shell;
 
+pub use lead::{LeadCalibrator, SampleLead};
+pub use ppc::{LATE_MARGIN, PpcCounts};
 pub use shell::{Plant, PlantOptions, run};
 
 /// What the actuator is doing.
@@ -204,6 +209,10 @@ pub struct PlantCore {
     stats: PlantStats,
     /// `[playout]`: commands held until k h + τ_max (`plant/playout.rs`).
     playout: Option<playout::PlantPlayout>,
+    /// The coming sample computed ahead (`plant/sampling.rs`).
+    ahead: sampling::Ahead,
+    /// `[packetized]`: the newest packet of N inputs (`plant/ppc.rs`).
+    ppc: Option<ppc::PlantPpc>,
 }
 
 impl std::fmt::Debug for PlantCore {
@@ -260,6 +269,8 @@ impl PlantCore {
             sync: SyncClock::new(pd.max_delta(), h_ns),
             stats: PlantStats::default(),
             playout: playout::PlantPlayout::new(cfg)?,
+            ahead: sampling::Ahead::default(),
+            ppc: ppc::PlantPpc::new(cfg)?,
         })
     }
 
@@ -305,6 +316,7 @@ impl PlantCore {
     /// sub-intervals (as the simulator does). Earlier `t`: nothing (counted).
     pub fn advance_to(&mut self, t: f64) -> anyhow::Result<()> {
         self.play_due(t)?;
+        self.play_buffered_due(t)?;
         if t < self.t {
             if self.t - t > 1e-9 {
                 self.stats.events_reordered += 1;
@@ -357,6 +369,7 @@ impl PlantCore {
         t_k: f64,
     ) -> anyhow::Result<(Option<TraceRow>, [f64; MAX_STATES])> {
         self.advance_to(t_k)?;
+        self.ahead.from = None;
         let done = self.close_row();
         let n = self.n;
         // The row is labelled with the ideal instant; x is exact at max(t_k, t)
@@ -476,7 +489,13 @@ impl PlantCore {
         if self.playout.is_some() {
             return self.schedule_command(cmd, lag, t);
         }
-        self.advance_to(t)?;
+        if self.ppc.is_some() {
+            // never sampled ahead (plant/sampling.rs): the state is at most at t
+            return self.accept_packet(lag, t, stamp_delay, safe);
+        }
+        // Sampled ahead: the state is past t already (plant/sampling.rs).
+        let retro = self.reach(t)?;
+        let u_before = self.u_a;
         let recovered = safe;
         if recovered {
             self.stats.recoveries += 1;
@@ -490,6 +509,10 @@ impl PlantCore {
         }
         self.mode = ActuatorMode::Running;
         self.last_cmd_t = self.t;
+        if let Some(at) = retro {
+            self.last_cmd_t = at;
+            self.correct_since(at, u_before)?;
+        }
         self.stats.commands_applied += 1;
         if let Some(row) = self.row.as_mut() {
             if lag == 0 && !self.row_has_cmd {
@@ -519,8 +542,11 @@ impl PlantCore {
         let acting = matches!(self.mode, ActuatorMode::Running | ActuatorMode::Hold);
         let failsafe = acting && self.run.error();
         if failsafe {
-            self.advance_to(t)?;
+            let (retro, u_before) = (self.reach(t)?, self.u_a);
             self.enter_safe();
+            if let Some(at) = retro {
+                self.correct_since(at, u_before)?;
+            }
             self.stats.safe_implausible += 1;
         }
         Ok(CommandOutcome::Implausible { why, failsafe })
@@ -544,8 +570,15 @@ impl PlantCore {
         self.bus_hold = true;
         self.stats.safe_bus_off += 1;
         if self.mode != ActuatorMode::Safe {
-            self.advance_to(t.max(self.t))?;
+            let retro = match self.ahead.from {
+                Some(_) => self.reach(t)?,
+                None => self.advance_to(t.max(self.t)).map(|_| None)?,
+            };
+            let u_before = self.u_a;
             self.enter_safe();
+            if let Some(at) = retro {
+                self.correct_since(at, u_before)?;
+            }
         }
         Ok(())
     }

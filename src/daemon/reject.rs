@@ -48,6 +48,8 @@ pub struct RejectCounts {
     pub sample_ahead: u64,
     /// State component outside ±`limits.x_max`.
     pub x_range: u64,
+    /// Output sample (multirate) outside what a state within ±`limits.x_max` gives.
+    pub y_range: u64,
     /// State outside the physics envelope from the previous sample.
     pub x_jump: u64,
     /// SYNC earlier than its counter step allows.
@@ -78,6 +80,7 @@ impl RejectCounts {
             I::StampPeriod { .. } => self.stamp_period += 1,
             I::SampleAhead { .. } => self.sample_ahead += 1,
             I::StateRange { .. } => self.x_range += 1,
+            I::OutputRange { .. } => self.y_range += 1,
             I::StateJump { .. } => self.x_jump += 1,
             I::SyncTiming { .. } => self.sync_timing += 1,
         }
@@ -90,6 +93,7 @@ impl RejectCounts {
             + self.stamp_period
             + self.sample_ahead
             + self.x_range
+            + self.y_range
             + self.x_jump
             + self.sync_timing
     }
@@ -148,6 +152,7 @@ impl RejectCounts {
             ("stamp_period", self.stamp_period),
             ("sample_ahead", self.sample_ahead),
             ("x_range", self.x_range),
+            ("y_range", self.y_range),
             ("x_jump", self.x_jump),
             ("sync_timing", self.sync_timing),
         ];

@@ -58,7 +58,8 @@ impl TxStampLog {
     }
 
     /// A frame went out with `info`; `ref_ns` (CLOCK_REALTIME) is the instant
-    /// it answers. Without a stamp id (stamps off) nothing is kept.
+    /// it answers (0: none; only its write → TX is measured). Without a stamp
+    /// id (stamps off) nothing is kept.
     pub fn note(&mut self, info: &TxInfo, ref_ns: i64) {
         let Some(id) = info.stamp_id else { return };
         if self.pending.len() == PENDING {
@@ -107,7 +108,11 @@ impl TxStampLog {
         if let Some(w) = s.t_user_ns {
             self.write_to_tx.record((s.t_ns - w).max(0) as u64);
         }
-        self.ref_to_tx.record((s.t_ns - ref_ns).max(0) as u64);
+        // A frame that answers no instant (a deadline or fail-safe command,
+        // noted with 0) has no reference latency.
+        if ref_ns > 0 {
+            self.ref_to_tx.record((s.t_ns - ref_ns).max(0) as u64);
+        }
     }
 
     fn forget(&mut self, id: u32) {
@@ -222,6 +227,22 @@ mod tests {
         log.on_stamp(&stamp(4, TxStampKind::Sent, 30, 0));
         assert_eq!((log.count(), log.missing), (2, 1));
         assert!(log.pending.is_empty());
+    }
+
+    #[test]
+    fn a_frame_answering_no_instant_has_no_reference_latency() {
+        // a deadline step's command (reference 0) beside a sample's
+        let mut log = TxStampLog::new("command", "sample RX");
+        log.note(&info(1, 1_000_000), 0);
+        log.note(&info(2, 2_000_000), 1_900_000);
+        log.on_stamp(&stamp(1, TxStampKind::Sent, 1_040_000, 1_000_000));
+        log.on_stamp(&stamp(2, TxStampKind::Sent, 2_040_000, 2_000_000));
+        assert_eq!((log.count(), log.ref_to_tx.count()), (2, 1));
+        let (_, r) = log.percentiles_us().unwrap();
+        assert!(
+            r[2] > 120.0 && r[2] <= 150.0,
+            "140 us, not the epoch: {r:?}"
+        );
     }
 
     #[test]

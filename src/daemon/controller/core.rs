@@ -6,9 +6,9 @@ use super::*;
 impl ControllerCore {
     /// Build from a validated config (law, design, reference, `[controller]`).
     pub fn new(cfg: &LoopConfig, base: Option<&Path>) -> anyhow::Result<ControllerCore> {
-        crate::daemon::common::refuse_packetized(cfg)?;
-        let multirate = multirate::Multirate::for_config(cfg)?;
         let design = Design::new(cfg)?;
+        let multirate = multirate::Multirate::for_config(cfg, &design)?;
+        let ppc = ppc::ControllerPpc::for_config(cfg, &design)?;
         let n = design.plant.n();
         let h = cfg.timing.h;
         let law = TrackingLaw::new(&design, cfg.build_law(&design.law_context())?);
@@ -92,6 +92,7 @@ impl ControllerCore {
             sync_times: [(0, 0); 16],
             sync_valid: 0,
             multirate,
+            ppc,
             stats: CtlStats::default(),
         })
     }

@@ -172,6 +172,7 @@ impl ControllerCore {
         };
         match self.law.step(&obs, r) {
             Ok(o) => {
+                self.ppc_horizon(&obs, o.u, r);
                 step.u = o.u;
                 step.u_unsat = o.u_unsat;
                 step.s = o.s;

@@ -28,16 +28,25 @@ pub(super) struct Multirate {
     pub(super) stacks: OutputStacks,
     /// Whether the law has stepped on outputs since start / the last reset.
     pub(super) started: bool,
+    /// |y| of a state within ±`limits.x_max` (`Bounds::output_max`): a
+    /// sample beyond it is implausible (`y_range`), never stacked.
+    pub(super) y_max: f64,
 }
 
 impl Multirate {
     /// For the config's law on a bus (None: not multirate), or why not
     /// ([`bus_lambda`]).
-    pub(super) fn for_config(cfg: &LoopConfig) -> anyhow::Result<Option<Multirate>> {
+    pub(super) fn for_config(
+        cfg: &LoopConfig,
+        design: &Design,
+    ) -> anyhow::Result<Option<Multirate>> {
         let lambda = bus_lambda(cfg).map_err(crate::daemon::error::DaemonError::Config)?;
+        let n = design.plant.n();
+        let y_max = Bounds::new(cfg, n).output_max(design.plant.c.as_slice());
         Ok(lambda.map(|lambda| Multirate {
             stacks: OutputStacks::new(lambda, cfg.timing.h),
             started: false,
+            y_max,
         }))
     }
 }
@@ -66,6 +75,12 @@ impl ControllerCore {
         // The grid sees the period's start kh = stamp − jζ; the future and
         // age checks the instant itself.
         let off = output_offset_ns(j, self.h_ns, lambda);
+        let y_max = self.multirate.as_ref().map_or(f64::INFINITY, |m| m.y_max);
+        if let Err(e) = Bounds::check_output(y_max, p.value) {
+            self.stats.packets += 1; // classified: as implausible
+            self.implausible(e, p.seq, rx_ns, rejects);
+            return None;
+        }
         // Outputs of period k serve period k + 1: late only once k + 1 is decided.
         let k = self.classify_for(j, p.seq, (p.t_us, off), rx_ns, &[], 1, rejects)?;
         let t_us = can::stamp_us(can::unwrap_stamp_ns(p.t_us, rx_ns) - off);

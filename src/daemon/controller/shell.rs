@@ -1,5 +1,6 @@
 //! The controller's I/O shell: socket, timer, CSV log, STATUS frames.
 
+use super::ppc::command_frame;
 use super::steplog::tau_summary;
 use super::*;
 use crate::can::LatestSlot;
@@ -359,7 +360,14 @@ impl<'a, B: Bus> Controller<'a, B> {
             u: st.u as f32,
         };
         let mut compute_us = f64::NAN;
-        match command_frame(&cmd, &self.map, self.auth.as_mut(), t_ns) {
+        match command_frame(
+            &mut self.core,
+            Some(st),
+            &cmd,
+            &self.map,
+            self.auth.as_mut(),
+            t_ns,
+        ) {
             Ok(f) => {
                 self.tx.offer(f);
                 self.tx_ref_ns = st.rx_ns;
@@ -602,8 +610,14 @@ impl<'a, B: Bus> Controller<'a, B> {
             t_us: can::stamp_us(t_ns),
             u: safe as f32,
         };
-        if let Ok(f) = command_frame(&safe_cmd, &self.map, self.auth.as_mut(), t_ns)
-            && let Ok(info) = self.bus.send(&f)
+        if let Ok(f) = command_frame(
+            &mut self.core,
+            None,
+            &safe_cmd,
+            &self.map,
+            self.auth.as_mut(),
+            t_ns,
+        ) && let Ok(info) = self.bus.send(&f)
         {
             self.log.tx(info.t_tx_ns, &f);
         }
@@ -668,24 +682,13 @@ impl<'a, B: Bus> Controller<'a, B> {
             tau_summary(&self.tau_sources),
             self.rx_clocks.summary()
         );
+        if let Some(line) = self.core.ppc_summary() {
+            tracing::info!("controller: {line}");
+        }
         self.txs.poll(self.bus);
         if let Some(line) = self.txs.summary("controller") {
             tracing::info!("{line}");
         }
         result.map(|_| s)
-    }
-}
-
-/// The COMMAND frame for `cmd`: classic, or signed CAN FD in the
-/// authenticated mode (`can.auth_key`, src/can/auth.rs).
-fn command_frame(
-    cmd: &CommandFrame,
-    map: &IdMap,
-    auth: Option<&mut crate::can::auth::Authenticator>,
-    t_ns: i64,
-) -> Result<can::WireFrame, crate::can::auth::AuthError> {
-    match auth {
-        Some(a) => a.sign(cmd, map, t_ns),
-        None => cmd.encode(map).map_err(crate::can::auth::AuthError::from),
     }
 }

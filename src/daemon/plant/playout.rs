@@ -33,7 +33,6 @@ pub(super) struct PlantPlayout {
 
 impl PlantPlayout {
     pub(super) fn new(cfg: &LoopConfig) -> anyhow::Result<Option<PlantPlayout>> {
-        crate::daemon::common::refuse_packetized(cfg)?;
         let Some(p) = cfg.playout else {
             return Ok(None);
         };

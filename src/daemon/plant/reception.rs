@@ -36,6 +36,15 @@ impl<B: Bus> Plant<'_, B> {
                     }
                 }
             }
+            // [packetized]: every command is a packet of N inputs (plant/ppc.rs).
+            _ if self.core.packetized()
+                && matches!(self.map.kind_of(rx.frame.id), Some(FrameKind::Command(_))) =>
+            {
+                crate::can::packet::CommandPacket::decode(&rx.frame, &self.map).map(|p| {
+                    self.core.stash_packet(&p);
+                    Message::Command(p.command())
+                })
+            }
             _ => Message::decode_frame(&rx.frame, &self.map),
         };
         match msg {

@@ -16,6 +16,8 @@ pub struct PlantOptions {
     pub trace: Option<String>,
     /// Seconds between summary log lines.
     pub summary_every: Duration,
+    /// Wake before kh and send at kh (`--sample-lead`, plant/sampling.rs).
+    pub sample_lead: super::lead::SampleLead,
 }
 
 /// Run the plant emulator on SocketCAN until `stop` or the duration ends.
@@ -80,6 +82,8 @@ pub struct Plant<'a, B: Bus> {
     pub(super) txs: crate::daemon::txstamps::TxStampLog,
     /// `law.kind = "multirate"`: Λ output samples per period (output.rs).
     pub(super) lambda: Option<usize>,
+    /// Sampling ahead of kh (sampling.rs).
+    pub(super) early: super::lead::Early,
 }
 
 impl<'a, B: Bus> Plant<'a, B> {
@@ -183,6 +187,7 @@ impl<'a, B: Bus> Plant<'a, B> {
             tx_failed: 0,
             txs: crate::daemon::txstamps::TxStampLog::new("sample", "sampling instant"),
             lambda,
+            early: super::lead::Early::new(opts.sample_lead, h_ns),
         })
     }
 
@@ -305,12 +310,15 @@ impl<'a, B: Bus> Plant<'a, B> {
         let deadline = self.timer.deadline(k);
         let t_k_ns = self.t0_real + k as i64 * self.h_ns;
         let t_k = k as f64 * self.h;
+        // Sampling ahead: the frames are computed at `wake` (sampling.rs).
+        let wake = self.wake_for(deadline);
+        self.early.prepared = None;
         loop {
             let now = MonoTime::now();
-            if now >= deadline {
+            if now >= wake {
                 break;
             }
-            let left = deadline.saturating_since(now);
+            let left = wake.saturating_since(now);
             match self
                 .link
                 .recv_on(self.bus, Some(left), left.min(Duration::from_millis(20)))?
@@ -325,6 +333,9 @@ impl<'a, B: Bus> Plant<'a, B> {
                 Some(ev @ RxEvent::Error(_)) => self.on_error_frame(&ev)?,
                 None => {}
             }
+        }
+        if self.samples_ahead() {
+            self.prepare_ahead(wake, deadline, t_k, t_k_ns)?;
         }
         sleep_until(deadline)?;
         Ok((k, t_k, t_k_ns))
@@ -359,7 +370,7 @@ impl<'a, B: Bus> Plant<'a, B> {
     }
 
     /// Hold, then the safe input, when commands stop (logged, rate limited).
-    fn check_timeout(&mut self, t_k: f64) -> anyhow::Result<()> {
+    pub(super) fn check_timeout(&mut self, t_k: f64) -> anyhow::Result<()> {
         let Some(m) = self.core.check_timeout(t_k)? else {
             return Ok(());
         };
@@ -415,64 +426,6 @@ impl<'a, B: Bus> Plant<'a, B> {
             _ => {}
         }
         Ok(())
-    }
-
-    /// The sample's frames (one FD frame, or one classic frame per
-    /// component): (sent, failed).
-    fn send_sample(&mut self, seq: u8, t_k_ns: i64, x: &[f64; MAX_STATES]) -> (u64, u64) {
-        let (n, t_us) = (self.n, can::stamp_us(t_k_ns));
-        let frames: Vec<Result<WireFrame, crate::can::auth::AuthError>> =
-            if let Some(lambda) = self.lambda {
-                vec![
-                    self.output_frame(seq, 0, lambda, t_us, self.core.output_of(&x[..n]))
-                        .map_err(Into::into),
-                ]
-            } else if self.fd {
-                let mut values = [0f32; MAX_STATES];
-                for i in 0..n {
-                    values[i] = x[i] as f32;
-                }
-                let s = SensorFdFrame {
-                    seq,
-                    count: n as u8,
-                    kind: can::SampleKind::State,
-                    t_us,
-                    values,
-                };
-                // Authenticated mode: the sample is signed (src/can/auth.rs).
-                vec![match self.auth.as_mut() {
-                    Some(a) => a.sign_sensor(&s, &self.map, can::now_realtime_ns()),
-                    None => s.encode(&self.map).map_err(Into::into),
-                }]
-            } else {
-                (0..n)
-                    .map(|i| {
-                        SensorFrame {
-                            seq,
-                            index: i as u8,
-                            count: n as u8,
-                            kind: can::SampleKind::State,
-                            t_us,
-                            value: x[i] as f32,
-                        }
-                        .encode(&self.map)
-                        .map_err(Into::into)
-                    })
-                    .collect()
-            };
-        let (mut sent, mut failed) = (0u64, 0u64);
-        for f in frames {
-            match f.map(|f| (self.bus.send(&f), f)) {
-                Ok((Ok(info), f)) => {
-                    self.log.tx(info.t_tx_ns, &f);
-                    self.txs.note(&info, t_k_ns);
-                    sent += 1;
-                }
-                _ => failed += 1,
-            }
-        }
-        self.txs.poll(self.bus);
-        (sent, failed)
     }
 
     fn periodic_summary(&mut self, sample_k: u64, x: &[f64; MAX_STATES]) {
@@ -608,8 +561,11 @@ impl<'a, B: Bus> Plant<'a, B> {
             s.samples_withheld,
             self.rx_clocks.summary()
         );
-        if let Some(p) = self.core.playout_summary() {
+        if let Some(p) = self.core.playout_summary().or(self.core.ppc_summary()) {
             tracing::info!("plant: {p}");
+        }
+        if let Some(line) = self.ahead_summary() {
+            tracing::info!("{line}");
         }
         self.txs.poll(self.bus);
         if let Some(line) = self.txs.summary("plant") {
