@@ -15,6 +15,8 @@
 //! | [`factory`] | the drive's factory object dictionary, as tables                      |
 //! | [`eds`]     | the drive's EDS (CiA 306) written from that dictionary                |
 //! | [`master`]  | the master's cyclic logic: TPDOs → SI state → law → controlword + RPDO |
+//! | [`setup`]   | before the cycle: the drive's configuration writes, the law from `[loop]` |
+//! | [`multirate`] | multirate output feedback: SYNC every h/Λ, the positions' stacks, the loss policy |
 //! | [`config`]  | the `[canopen]` TOML section (node id, mode, scaling, PDOs, heartbeat) |
 //!
 //! Only 11-bit identifiers and classic CAN (8-byte) frames are used, as in CiA 301.
@@ -25,10 +27,12 @@ pub mod drive;
 pub mod eds;
 pub mod factory;
 pub mod master;
+pub mod multirate;
 pub mod nmt;
 pub mod od;
 pub mod pdo;
 pub mod sdo;
+pub mod setup;
 
 /// One classic CAN frame as CANopen sees it: 11-bit COB-ID, 0..=8 data bytes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -8,6 +8,8 @@
 
 mod drive;
 mod master;
+mod multirate;
+mod report;
 
 pub use drive::{DRIVE_ROLE, Drive, DriveSummary, run_drive, run_drive_with};
 pub use master::{

@@ -245,6 +245,10 @@ pub struct LoopSection {
     /// Feed-forward input added to the law's u (the reference's steady-state input), plant units.
     #[serde(default)]
     pub u_ff: f64,
+    /// The state's physical range ±`x_max[i]` (the loop config's `limits.x_max`,
+    /// default 1e6 each): a multirate master rejects a position beyond it.
+    #[serde(default)]
+    pub x_max: Option<Vec<f64>>,
 }
 
 /// `[loop.design]`: the simulator's `[design]` (Cs given, or `method`, `q`, `r`).
@@ -441,6 +445,7 @@ impl CanopenFile {
             reference,
             tau_ca: 0.0,
             u_ff,
+            x_max: lc.limits.x_max.clone(),
         });
         self.validate()
     }

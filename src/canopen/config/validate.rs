@@ -107,6 +107,10 @@ impl CanopenFile {
             return Err(err("canopen.tpdo", "no TPDO maps the statusword (0x6041)"));
         }
         for (i, src) in s.state.iter().enumerate() {
+            // multirate output feedback needs the position only (docs/canopen.md)
+            if *src == StateSource::Velocity && self.multirate_lambda().is_some() {
+                continue;
+            }
             let name = match src {
                 StateSource::Position => "position-actual",
                 StateSource::Velocity => "velocity-actual",
@@ -189,6 +193,12 @@ impl CanopenFile {
                     format!("{} must be >= 0 and < {MAX_DELAY_PERIODS} h", l.tau_ca),
                 ));
             }
+            if let Some(x) = &l.x_max
+                && (x.len() != n || x.iter().any(|v| !(v.is_finite() && *v > 0.0)))
+            {
+                return Err(err("loop.x_max", format!("must be {n} finite numbers > 0")));
+            }
+            crate::canopen::multirate::check_config(self, &plant)?;
             self.sliding_gain(&plant)?;
         }
         Ok(())

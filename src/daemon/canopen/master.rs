@@ -8,11 +8,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 
+use super::report::{log_status, tau_clocks, write_step};
 use super::{MasterArgs, from_wire, load, send};
 use crate::can::{RxEvent, now_realtime_ns};
-use crate::canopen::cia402::{Goal, State, Statusword};
+use crate::canopen::cia402::{Goal, State};
 use crate::canopen::config::CanopenFile;
-use crate::canopen::master::{MasterCore, Step, configuration_writes, law_from_config};
+use crate::canopen::master::{MasterCore, configuration_writes, law_from_config};
 use crate::canopen::nmt::{
     HeartbeatConsumer, HeartbeatEvent, NmtCommand, NmtState, nmt_frame, parse_heartbeat,
 };
@@ -46,6 +47,8 @@ pub struct MasterSummary {
     pub final_x: Vec<f64>,
     pub final_state: Option<State>,
     pub enabled: bool,
+    /// The multirate master's counters (None: state feedback).
+    pub outputs: Option<crate::canopen::multirate::OutputStats>,
 }
 
 /// Run the master until `stop` (or `--canopen-duration`); at the end the
@@ -71,21 +74,10 @@ pub fn run_master(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<()> {
         s.heartbeat_timeouts,
         s.final_x
     );
-    Ok(())
-}
-
-/// Which clock the τ_sc figures came from, for the summary.
-fn tau_clocks(s: &crate::canopen::master::MasterStats) -> String {
-    use crate::can::StampClock;
-    match (s.tau_hw, s.steps) {
-        (0, _) => StampClock::Kernel.name().to_string(),
-        (h, n) if h == n => StampClock::Hardware.name().to_string(),
-        (h, n) => format!(
-            "{h} of {n} periods from the {}, the rest from {}",
-            StampClock::Hardware.name(),
-            StampClock::Kernel.name()
-        ),
+    if let Some(o) = &s.outputs {
+        super::multirate::log_summary(o);
     }
+    Ok(())
 }
 
 /// The master on a bus: its core, the drive's heartbeat, the trace and
@@ -363,9 +355,9 @@ impl<B: Bus> Master<'_, B> {
                     send(self.bus, &out)?;
                 }
             } else if let Some(i) = self.core.tpdo_index(f.cob_id) {
-                if let Some((step, frames, change)) =
-                    self.core.on_tpdo_stamped(i, f.data(), t, r.hw_ns)
-                {
+                let stepped = self.core.on_tpdo_stamped(i, f.data(), t, r.hw_ns);
+                super::multirate::log_rejected(&mut self.core, node, &mut self.bus_warn);
+                if let Some((step, frames, change)) = stepped {
                     for out in &frames {
                         send(self.bus, out)?;
                     }
@@ -473,9 +465,10 @@ pub fn run_master_with(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<Mast
     // our own SYNC comes back with its kernel timestamp: the delay reference
     let bus = open_bus(&iface, &master_role(&core, node))?;
     tracing::info!(
-        "CANopen master: drive node {node} on {iface}, h = {} ms, {:?}",
+        "CANopen master: drive node {node} on {iface}, h = {} ms, {:?}{}",
         h * 1e3,
-        cfg.canopen.mode
+        cfg.canopen.mode,
+        super::multirate::describe(&core)
     );
     run_master_on(&bus, cfg, core, args, stop)
 }
@@ -511,7 +504,6 @@ pub fn run_master_on<B: Bus>(
     stop: StopFlag,
 ) -> anyhow::Result<MasterSummary> {
     let node = cfg.canopen.node_id;
-    let h = cfg.loop_section().map_err(DaemonError::config)?.h;
     let hb_timeout = cfg.canopen.heartbeat_timeout_ms;
     let mut m = Master {
         bus,
@@ -551,7 +543,8 @@ pub fn run_master_on<B: Bus>(
     let sync_stop = AtomicBool::new(false);
     let sync_missed = AtomicU64::new(0);
     let counter = m.cfg.canopen.sync_counter;
-    let period = Duration::from_secs_f64(h);
+    // (SYNC every h, or h/Λ for the multirate law)
+    let period = Duration::from_secs_f64(m.core.sync_period());
     let end = args
         .common
         .duration
@@ -625,42 +618,7 @@ pub fn run_master_on<B: Bus>(
     m.summary.stats = m.core.stats;
     m.summary.sync_missed = sync_missed.load(Ordering::Relaxed);
     m.summary.final_state = m.core.drive_state();
+    m.summary.outputs = m.core.outputs().map(|o| o.stats);
     result?;
     Ok(m.summary)
-}
-
-fn log_status(node: u8, from: Option<State>, to: Option<State>, sw: Statusword) {
-    let name = |s: Option<State>| s.map_or("(undefined)", State::name);
-    if to == Some(State::Fault) || to == Some(State::FaultReactionActive) {
-        tracing::warn!(
-            "drive {node}: {} -> {}: statusword {sw}",
-            name(from),
-            name(to)
-        );
-    } else {
-        tracing::info!(
-            "drive {node}: {} -> {}: statusword {sw}",
-            name(from),
-            name(to)
-        );
-    }
-}
-
-fn write_step(w: &mut impl Write, s: &Step) -> std::io::Result<()> {
-    let xs: Vec<String> = s.x.iter().map(|v| format!("{v:.9e}")).collect();
-    let (sv, alpha) = s.law.map_or((f64::NAN, f64::NAN), |o| (o.s, o.alpha));
-    writeln!(
-        w,
-        "{},{},{:.9},{},{:?},{},{sv:.6e},{alpha:.6},{:.6e},{},{},{}",
-        s.k,
-        s.t_sync_ns,
-        s.tau_sc,
-        s.statusword,
-        s.state,
-        xs.join(","),
-        s.u,
-        s.controlword,
-        s.target,
-        s.tau_clock.short()
-    )
 }

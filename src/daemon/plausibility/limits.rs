@@ -70,6 +70,25 @@ impl Bounds {
         }
     }
 
+    /// The largest |y| = |C x| of a state inside the bounds: Σ |c_i| x_max(i).
+    pub fn output_max(&self, c: &[f64]) -> f64 {
+        c.iter()
+            .take(self.n)
+            .zip(&self.x_max)
+            .map(|(c, x)| c.abs() * x)
+            .sum()
+    }
+
+    /// A received output sample y (multirate, kind = output): inside
+    /// ±`bound` ([`output_max`](Self::output_max)), or implausible.
+    pub fn check_output(bound: f64, y: f32) -> Result<(), Implausible> {
+        if f64::from(y).abs() <= bound {
+            Ok(())
+        } else {
+            Err(Implausible::OutputRange { value: y, bound })
+        }
+    }
+
     /// The first component of the true state `x` (emulated plant) outside its
     /// bound at time `t` (s), as the fault that ends the run.
     pub fn state_fault(&self, x: &[f64], t: f64) -> Option<LimitFault> {

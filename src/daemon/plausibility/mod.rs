@@ -53,6 +53,8 @@ pub enum Implausible {
     SampleAhead { ahead_ns: i64 },
     /// A state component outside its bound.
     StateRange { index: u8, value: f32 },
+    /// An output sample y outside what a state within the bounds gives.
+    OutputRange { value: f32, bound: f64 },
     /// A state component outside the physics envelope around the prediction
     /// from the previous sample.
     StateJump {
@@ -75,6 +77,7 @@ impl Implausible {
             Implausible::StampPeriod { .. } => "stamp_period",
             Implausible::SampleAhead { .. } => "sample_ahead",
             Implausible::StateRange { .. } => "x_range",
+            Implausible::OutputRange { .. } => "y_range",
             Implausible::StateJump { .. } => "x_jump",
             Implausible::SyncTiming { .. } => "sync_timing",
         }
@@ -115,6 +118,10 @@ impl std::fmt::Display for Implausible {
             Implausible::StateRange { index, value } => {
                 write!(f, "x[{index}] = {value} outside ±limits.x_max[{index}]")
             }
+            Implausible::OutputRange { value, bound } => write!(
+                f,
+                "output y = {value} outside ±{bound:e} (C x with |x_i| ≤ limits.x_max[i])"
+            ),
             Implausible::StateJump {
                 index,
                 value,
@@ -246,6 +253,10 @@ mod tests {
                 index: 1,
                 value: 1e9,
             },
+            Implausible::OutputRange {
+                value: 3e7,
+                bound: 1e6,
+            },
             Implausible::StateJump {
                 index: 0,
                 value: 5.0,
@@ -265,6 +276,6 @@ mod tests {
                 .to_string()
                 .contains("older")
         );
-        assert!(all[7].to_string().contains("25.0 ms"), "{}", all[7]);
+        assert!(all[8].to_string().contains("25.0 ms"), "{}", all[8]);
     }
 }
