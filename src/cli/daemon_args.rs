@@ -111,3 +111,16 @@ pub fn duration_arg(flag: &str, s: Option<f64>) -> anyhow::Result<Option<Duratio
         .into()),
     }
 }
+
+/// A config error (exit code 2) with `e`'s message.
+pub fn cfg_err(e: impl std::fmt::Display) -> anyhow::Error {
+    CliError::Config(e.to_string()).into()
+}
+
+/// A time flag of the gateway and the bus emulator: `6.4ms`, `500us`, `0.01s`
+/// or plain seconds (`parse_seconds`); the message names `--flag`.
+pub fn time_flag(flag: &str, v: &str) -> anyhow::Result<Duration> {
+    let s =
+        crate::daemon::gateway::parse_seconds(v).map_err(|e| cfg_err(format!("--{flag}: {e}")))?;
+    Duration::try_from_secs_f64(s).map_err(|e| cfg_err(format!("--{flag}: {e}")))
+}

@@ -145,18 +145,8 @@ fn unauthenticated_fd_rows() -> Vec<TraceRow> {
     run_ok("ip", &["link", "set", "dev", &name, "down"]);
     run_ok("ip", &["link", "set", "dev", &name, "mtu", "72"]);
     run_ok("ip", &["link", "set", "dev", &name, "up"]);
-    let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", plant_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, plant_csv) = run.plant_traced(&[]);
     wait_until("60 samples without auth", LIMIT, &[&ctl, &plant], || {
         count_kind(&csv_rows(&ctl_csv), "sample") >= 60
     });
@@ -181,18 +171,13 @@ fn auth_loop_closes_over_fd_with_signed_commands() {
     );
     let run = auth_run("");
     let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
     let rx = fd_socket(run.iface());
     let ctl = run.daemon(
         "controller",
         "controller",
         &["--log-csv", ctl_csv.to_str().expect("utf8")],
     );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", plant_csv.to_str().expect("utf8")],
-    );
+    let (plant, plant_csv) = run.plant_traced(&[]);
     wait_until(
         "60 samples with signed commands",
         LIMIT,
@@ -273,21 +258,9 @@ fn auth_loop_closes_over_fd_with_signed_commands() {
 #[test]
 fn auth_forged_replayed_stale_and_classic_commands_rejected_by_kind() {
     let run = auth_run("auth_window = 20.0\n");
-    let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", plant_csv.to_str().expect("utf8")],
-    );
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, plant_csv) = run.plant_traced(&[]);
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     let map = IdMap::default();
     let rx = fd_socket(run.iface());
     let tx = fd_socket(run.iface());
@@ -483,16 +456,9 @@ fn auth_controller_without_or_with_another_key_cannot_drive_the_plant() {
 #[test]
 fn auth_recorded_sensor_frames_replayed_with_canplayer_rejected() {
     let run = auth_run("");
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     const N: usize = 10;
     // candump -L with a kernel filter on SENSOR_FD, exiting after N frames.
     let before = receivers(run.iface());

@@ -107,12 +107,7 @@ fn loop_closes_and_settles_like_the_simulation() {
         .expect("steady window");
 
     let dump = candump(run.iface(), &[]);
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let (plant, plant_csv) = run.plant_traced(&["--duration", "4"]);
     // Junk on the loop's IDs once the loop runs: counted by kind, loop unaffected.
     wait_until(
@@ -434,12 +429,7 @@ fn controller_fails_safe_when_the_plant_stops_and_recovers_when_it_restarts() {
         "[controller]\nfailsafe_periods = 2\nsafe_command = \"zero\"\n",
     ));
     let dump = candump(run.iface(), &[]);
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let kinds_now = || -> Vec<String> {
         csv_rows(&ctl_csv)
             .iter()
@@ -550,23 +540,8 @@ fn sync_mode_closes_the_loop_with_sync_relative_delays() {
         "[controller]\nsync_producer = true\ndelay_source = \"sync\"\n[plant_daemon]\n\
             sample_on_sync = true\n",
     ));
-    let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "60",
-        ],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, plant_csv) = run.plant_traced(&["--duration", "60"]);
     wait_until(
         "60 SYNC-timed samples",
         Duration::from_secs(60),
@@ -613,30 +588,8 @@ fn can_fd_loop_closes_with_one_frame_per_sample() {
     run_ok("ip", &["link", "set", "dev", &name, "down"]);
     run_ok("ip", &["link", "set", "dev", &name, "mtu", "72"]);
     run_ok("ip", &["link", "set", "dev", &name, "up"]);
-    let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &[
-            "--set",
-            "can.fd=true",
-            "--log-csv",
-            ctl_csv.to_str().expect("utf8"),
-        ],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &[
-            "--set",
-            "can.fd=true",
-            "--trace",
-            plant_csv.to_str().expect("utf8"),
-            "--duration",
-            "60",
-        ],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&["--set", "can.fd=true"]);
+    let (plant, plant_csv) = run.plant_traced(&["--set", "can.fd=true", "--duration", "60"]);
     wait_until(
         "60 FD samples",
         Duration::from_secs(60),

@@ -74,6 +74,14 @@ impl LoopRun {
         all.extend_from_slice(args);
         (self.daemon("plant", "plant", &all), csv)
     }
+    /// `dsmc controller --log-csv ctl.csv <args>` (stderr to `controller.err`)
+    /// and the CSV's path.
+    pub fn controller_logged(&self, args: &[&str]) -> (Daemon, PathBuf) {
+        let csv = self.path("ctl.csv");
+        let mut all = vec!["--log-csv", csv.to_str().expect("utf8")];
+        all.extend_from_slice(args);
+        (self.daemon("controller", "controller", &all), csv)
+    }
     /// `dsmc <what> --config loop.toml --can <iface> <args>`, stderr to `<name>.err`.
     pub fn daemon(&self, what: &str, name: &str, args: &[&str]) -> Daemon {
         self.daemon_on(what, name, self.iface(), args)
@@ -225,6 +233,14 @@ pub fn wait_until(what: &str, limit: Duration, diag: &[&Daemon], mut cond: impl 
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Wait (at most `limit`) until the controller CSV `ctl_csv` holds `n`
+/// sample rows.
+pub fn wait_samples(ctl_csv: &Path, n: usize, limit: Duration, diag: &[&Daemon]) {
+    wait_until(&format!("{n} sample periods"), limit, diag, || {
+        count_kind(&csv_rows(ctl_csv), "sample") >= n
+    });
 }
 
 /// Rows of a CSV file being written (complete lines only) as column → value maps.

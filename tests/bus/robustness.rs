@@ -69,21 +69,9 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
     // is about (the default of 2 is tested in tests/bus/daemons.rs; this test
     // also passed 3 of 3 runs with 2 on a lightly loaded host).
     let run = LoopRun::new(&loop_toml("[controller]\nfailsafe_periods = 10\n"));
-    let ctl_csv = run.path("ctl.csv");
-    let trace_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", trace_csv.to_str().expect("utf8")],
-    );
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, trace_csv) = run.plant_traced(&[]);
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     let map = IdMap::default();
     let tx = injector(run.iface());
     let rx = injector(run.iface());
@@ -283,16 +271,9 @@ fn robust_hostile_frames_rejected_counted_loop_unchanged() {
 #[test]
 fn robust_flood_of_high_priority_junk() {
     let run = LoopRun::new(&loop_toml(""));
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     let before = count_kind(&csv_rows(&ctl_csv), "sample");
     let out_of_block = ChildGuard::spawn(Command::new("cangen").args([
         run.iface(),
@@ -356,16 +337,9 @@ fn robust_interface_down_up_resume() {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
     let run = LoopRun::new(&loop_toml(""));
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     // STATUS frames with their RX time, from a socket that lives through the bounce.
     let map = IdMap::default();
     let status_rx = CanBus::open(
@@ -562,21 +536,9 @@ fn robust_interface_down_no_panic_no_hang() {
 #[test]
 fn robust_kill9_leaves_complete_trace_rows() {
     let run = LoopRun::new(&loop_toml(""));
-    let ctl_csv = run.path("ctl.csv");
-    let trace_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", trace_csv.to_str().expect("utf8")],
-    );
-    wait_until("40 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 40
-    });
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, trace_csv) = run.plant_traced(&[]);
+    wait_samples(&ctl_csv, 40, LIMIT, &[&ctl, &plant]);
     plant.kill9();
     ctl.kill9();
     for (what, p) in [("plant trace", &trace_csv), ("controller csv", &ctl_csv)] {
@@ -616,11 +578,7 @@ fn robust_kill9_leaves_complete_trace_rows() {
         "controller",
         &["--log-csv", ctl_csv.to_str().expect("utf8")],
     );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", trace_csv.to_str().expect("utf8")],
-    );
+    let (plant, trace_csv) = run.plant_traced(&[]);
     wait_until(
         "10 sample periods after the restart",
         LIMIT,
@@ -727,16 +685,9 @@ fn capture_rx(rx: &CanBus, raw: u32) -> (WireFrame, i64) {
 #[test]
 fn robust_replayed_sample_does_not_end_failsafe() {
     let run = LoopRun::new(&loop_toml(""));
-    let ctl_csv = run.path("ctl.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
     let plant = run.daemon("plant", "plant", &[]);
-    wait_until("30 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 30
-    });
+    wait_samples(&ctl_csv, 30, LIMIT, &[&ctl, &plant]);
     let rx = injector(run.iface());
     let (s0, t0) = capture_rx(&rx, 0x108);
     let (s1, _) = capture_rx(&rx, 0x109);

@@ -100,21 +100,9 @@ fn shape_commands(iface: &str) {
 fn txq_full_command_queue_newest_replaces_pending_loop_keeps_running() {
     let run = LoopRun::new(&bus_loop("bus txq: DC motor", &[]));
     shape_commands(run.iface());
-    let ctl_csv = run.path("ctl.csv");
-    let plant_csv = run.path("plant.csv");
-    let ctl = run.daemon(
-        "controller",
-        "controller",
-        &["--log-csv", ctl_csv.to_str().expect("utf8")],
-    );
-    let plant = run.daemon(
-        "plant",
-        "plant",
-        &["--trace", plant_csv.to_str().expect("utf8")],
-    );
-    wait_until("100 sample periods", LIMIT, &[&ctl, &plant], || {
-        count_kind(&csv_rows(&ctl_csv), "sample") >= 100
-    });
+    let (ctl, ctl_csv) = run.controller_logged(&[]);
+    let (plant, _trace) = run.plant_traced(&[]);
+    wait_samples(&ctl_csv, 100, LIMIT, &[&ctl, &plant]);
     let stats = run_ok("tc", &["-s", "qdisc", "show", "dev", run.iface()]);
     eprintln!("{}", String::from_utf8_lossy(&stats.stdout));
     let plant_err = plant.stop();
