@@ -205,6 +205,21 @@ pub(super) struct RawMsg {
     pub(super) tstamp: Option<(u32, u32)>,
 }
 
+impl RawMsg {
+    /// No bytes, no flags, no stamps: filled by a recv call.
+    pub(super) fn empty() -> Self {
+        RawMsg {
+            bytes: [0; 72],
+            n: 0,
+            flags: 0,
+            sw_ns: None,
+            hw_ns: None,
+            drops: None,
+            tstamp: None,
+        }
+    }
+}
+
 pub(super) fn timespec_ns(t: &libc::timespec) -> Option<i64> {
     let ns = t.tv_sec * 1_000_000_000 + t.tv_nsec;
     (ns != 0).then_some(ns)
@@ -217,15 +232,7 @@ pub(super) const SCM_TSTAMP_SND: u32 = 0;
 pub(super) const SCM_TSTAMP_SCHED: u32 = 1;
 
 pub(super) fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMsg>> {
-    let mut m = RawMsg {
-        bytes: [0; 72],
-        n: 0,
-        flags: 0,
-        sw_ns: None,
-        hw_ns: None,
-        drops: None,
-        tstamp: None,
-    };
+    let mut m = RawMsg::empty();
     let mut cbuf = CmsgBuf([0; 256]);
     let mut iov = libc::iovec {
         iov_base: m.bytes.as_mut_ptr().cast(),
@@ -254,12 +261,20 @@ pub(super) fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMs
     }
     m.n = n as usize;
     m.flags = msg.msg_flags;
-    // SAFETY: CMSG_FIRSTHDR/CMSG_NXTHDR walk only the part of `cbuf` the
-    // kernel filled (msg_controllen) and return null at its end; each header
+    read_cmsgs(&msg, &mut m);
+    Ok(Some(m))
+}
+
+/// The kernel RX stamps (software, hardware), the SO_RXQ_OVFL drop count and a
+/// timestamping error-queue record of one message `msg` that recvmsg or recvmmsg
+/// filled, into `m`.
+pub(super) fn read_cmsgs(msg: &libc::msghdr, m: &mut RawMsg) {
+    // SAFETY: CMSG_FIRSTHDR/CMSG_NXTHDR walk only the part of the control
+    // buffer the kernel filled (msg_controllen) and return null at its end; each header
     // is checked for enough payload (`have`) before its payload is read, and
     // the reads are unaligned copies of plain-data types of exactly that size.
     unsafe {
-        let mut c = libc::CMSG_FIRSTHDR(&msg);
+        let mut c = libc::CMSG_FIRSTHDR(msg);
         while !c.is_null() {
             let (lvl, ty) = ((*c).cmsg_level, (*c).cmsg_type);
             let data = libc::CMSG_DATA(c);
@@ -282,8 +297,7 @@ pub(super) fn recv_msg(fd: RawFd, flags: libc::c_int) -> io::Result<Option<RawMs
                     m.tstamp = Some((ee.ee_info, ee.ee_data));
                 }
             }
-            c = libc::CMSG_NXTHDR(&msg, c);
+            c = libc::CMSG_NXTHDR(msg, c);
         }
     }
-    Ok(Some(m))
 }

@@ -4,10 +4,10 @@
 //! `sendmmsg(2)` writes up to [`BATCH`] frames in one call.
 //!
 //! No heap allocation: every buffer lives on the stack for one call. The
-//! control messages are parsed as in `kernel::recv_msg` (one frame).
+//! control messages are parsed by `kernel::read_cmsgs`, as for one frame.
 
 use super::{CanBus, RxEvent, SocketError, WireFrame, frame_bytes, map_io, now_realtime_ns};
-use crate::can::kernel::{RawMsg, timespec_ns};
+use crate::can::kernel::{RawMsg, read_cmsgs};
 use std::io;
 use std::os::fd::{AsRawFd, RawFd};
 use std::sync::atomic::Ordering::Relaxed;
@@ -166,40 +166,12 @@ fn recv_mmsg(fd: RawFd, max: usize, mut each: impl FnMut(RawMsg, i64)) -> io::Re
             bytes: bytes[i],
             n: hdr[i].msg_len as usize,
             flags: hdr[i].msg_hdr.msg_flags,
-            sw_ns: None,
-            hw_ns: None,
-            drops: None,
-            tstamp: None,
+            ..RawMsg::empty()
         };
-        parse_cmsgs(&hdr[i].msg_hdr, &mut m);
+        read_cmsgs(&hdr[i].msg_hdr, &mut m);
         each(m, now);
     }
     Ok(n)
-}
-
-/// The RX stamps and drop count of one received message (as `kernel::recv_msg`).
-fn parse_cmsgs(msg: &libc::msghdr, m: &mut RawMsg) {
-    // SAFETY: `msg` was filled by recvmmsg; CMSG_* walk its control buffer
-    // within msg_controllen, and every read is unaligned and size-checked.
-    unsafe {
-        let mut c = libc::CMSG_FIRSTHDR(msg);
-        while !c.is_null() {
-            let (lvl, ty) = ((*c).cmsg_level, (*c).cmsg_type);
-            let data = libc::CMSG_DATA(c);
-            let have = ((*c).cmsg_len as usize).saturating_sub(libc::CMSG_LEN(0) as usize);
-            if lvl == libc::SOL_SOCKET && ty == libc::SCM_TIMESTAMPING && have >= 48 {
-                let ts: [libc::timespec; 3] = std::ptr::read_unaligned(data.cast());
-                m.sw_ns = timespec_ns(&ts[0]);
-                m.hw_ns = timespec_ns(&ts[2]);
-            } else if lvl == libc::SOL_SOCKET && ty == libc::SCM_TIMESTAMPNS && have >= 16 {
-                let ts: libc::timespec = std::ptr::read_unaligned(data.cast());
-                m.sw_ns = m.sw_ns.or(timespec_ns(&ts));
-            } else if lvl == libc::SOL_SOCKET && ty == libc::SO_RXQ_OVFL && have >= 4 {
-                m.drops = Some(std::ptr::read_unaligned(data.cast::<u32>()));
-            }
-            c = libc::CMSG_NXTHDR(msg, c);
-        }
-    }
 }
 
 /// Write `frames` (raw bytes and lengths, ≤ [`BATCH`]) in one `sendmmsg`
