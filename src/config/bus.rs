@@ -144,7 +144,8 @@ impl BusSection {
     }
 
     /// Check every value (keys `bus.*`) against the loop config `cfg` that holds the table:
-    /// its drawn network delays must be absent (the bus makes them).
+    /// its drawn network delays must be absent (the bus makes them). Includes
+    /// [`BusSection::validate_live`] (the bus, its nodes, sources and load).
     pub fn validate(&self, cfg: &LoopConfig) -> Result<(), ConfigError> {
         let (base_id, fd_frames) = (cfg.can.base_id, cfg.can.fd);
         let net = &cfg.network;
@@ -168,16 +169,7 @@ impl BusSection {
                 "multirate is not simulated on the bus yet (its output samples are not framed)",
             ));
         }
-        self.spec()
-            .validate("bus")
-            .map_err(|e| net_error(e, "bus"))?;
-        for (k, n) in [
-            ("bus.plant_node", &self.plant_node),
-            ("bus.controller_node", &self.controller_node),
-            ("bus.background_node", &self.background_node),
-        ] {
-            n.validate(k).map_err(|e| net_error(e, k))?;
-        }
+        self.validate_live()?;
         if self.copies == 0 || self.copies + self.loops.len() > MAX_BUS_LOOPS {
             return Err(ConfigError::range(
                 "bus.copies",
@@ -203,19 +195,6 @@ impl BusSection {
                 "bus.data_bitrate",
                 "must be set when can.fd = true (CAN FD frames on a classic bus)",
             ));
-        }
-        if !(self.load.is_finite() && (0.0..=1000.0).contains(&self.load)) {
-            return Err(ConfigError::range("bus.load", self.load, "0 ..= 1000"));
-        }
-        for (i, s) in self.sources.iter().enumerate() {
-            let key = format!("bus.sources[{i}]");
-            s.validate(&key).map_err(|e| net_error(e, &key))?;
-            if s.fd && self.data_bitrate.is_none() {
-                return Err(ConfigError::invalid(
-                    format!("{key}.fd"),
-                    "CAN FD source on a classic bus (set bus.data_bitrate)",
-                ));
-            }
         }
         let nodes = 2 * (self.copies + self.loops.len());
         if let Some(n) = self.sources_node
