@@ -501,37 +501,52 @@ impl PlantCore {
             self.stats.recoveries += 1;
         }
         let tau_ca = self.tau_ca(stamp_delay);
-        let out = self.act.apply(Some(f64::from(cmd.u)), tau_ca);
+        let alpha_p = self.actuate(f64::from(cmd.u), tau_ca);
+        self.last_cmd_t = self.t;
+        if let Some(at) = retro {
+            self.last_cmd_t = at;
+            self.correct_since(at, u_before)?;
+        }
+        if lag == 0 {
+            self.record_command(f64::from(cmd.u), tau_ca, alpha_p);
+        } else if self.row.is_some() {
+            self.stats.commands_late_sample += 1;
+        }
+        Ok(CommandOutcome::Applied {
+            u_a: self.u_a,
+            alpha_p,
+            tau_ca,
+            recovered,
+        })
+    }
+
+    /// `u` through the actuator compensator with τca (3.33 and kin): the clipped
+    /// result is the new u_a (a non-finite one keeps the last) and the actuator
+    /// runs. Every applying path ends here. Returns α′.
+    fn actuate(&mut self, u: f64, tau_ca: f64) -> f64 {
+        let out = self.act.apply(Some(u), tau_ca);
         if out.u_a.is_finite() {
             let (u_a, limited) = self.limits.clip(out.u_a);
             self.stats.inputs_limited += u64::from(limited);
             self.u_a = u_a;
         }
         self.mode = ActuatorMode::Running;
-        self.last_cmd_t = self.t;
-        if let Some(at) = retro {
-            self.last_cmd_t = at;
-            self.correct_since(at, u_before)?;
-        }
         self.stats.commands_applied += 1;
-        if let Some(row) = self.row.as_mut() {
-            if lag == 0 && !self.row_has_cmd {
-                row.u = f64::from(cmd.u);
-                row.u_a = self.u_a;
-                row.tau_ca = tau_ca;
-                row.alpha_p = out.alpha;
-                row.lost_ca = false;
-                self.row_has_cmd = true;
-            } else if lag != 0 {
-                self.stats.commands_late_sample += 1;
-            }
+        out.alpha
+    }
+
+    /// The open trace row takes the first command applied for its own sample.
+    fn record_command(&mut self, u: f64, tau_ca: f64, alpha_p: f64) {
+        if let Some(row) = self.row.as_mut()
+            && !self.row_has_cmd
+        {
+            row.u = u;
+            row.u_a = self.u_a;
+            row.tau_ca = tau_ca;
+            row.alpha_p = alpha_p;
+            row.lost_ca = false;
+            self.row_has_cmd = true;
         }
-        Ok(CommandOutcome::Applied {
-            u_a: self.u_a,
-            alpha_p: out.alpha,
-            tau_ca,
-            recovered,
-        })
     }
 
     /// A well-formed command not believed: counted; `implausible_failsafe` of

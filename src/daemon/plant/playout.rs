@@ -109,24 +109,9 @@ impl PlantCore {
         if self.mode == ActuatorMode::Safe {
             self.stats.recoveries += 1;
         }
-        let out = self.act.apply(Some(u), tau_ca);
-        if out.u_a.is_finite() {
-            let (u_a, limited) = self.limits.clip(out.u_a);
-            self.stats.inputs_limited += u64::from(limited);
-            self.u_a = u_a;
-        }
-        self.mode = ActuatorMode::Running;
-        self.stats.commands_applied += 1;
-        if let Some(row) = self.row.as_mut()
-            && row.k == k
-            && !self.row_has_cmd
-        {
-            row.u = u;
-            row.u_a = self.u_a;
-            row.tau_ca = tau_ca;
-            row.alpha_p = out.alpha;
-            row.lost_ca = false;
-            self.row_has_cmd = true;
+        let alpha_p = self.actuate(u, tau_ca);
+        if self.row.as_ref().is_some_and(|r| r.k == k) {
+            self.record_command(u, tau_ca, alpha_p);
         }
         Ok(())
     }

@@ -155,32 +155,16 @@ impl PlantCore {
             self.stats.recoveries += 1;
         }
         let tau_ca = self.tau_ca(stamp_delay);
-        let out = self.act.apply(Some(u), tau_ca);
-        if out.u_a.is_finite() {
-            let (u_a, limited) = self.limits.clip(out.u_a);
-            self.stats.inputs_limited += u64::from(limited);
-            self.u_a = u_a;
-        }
-        self.mode = ActuatorMode::Running;
+        let alpha_p = self.actuate(u, tau_ca);
         self.last_cmd_t = self.t;
-        self.stats.commands_applied += 1;
-        if lag != 0 {
+        if lag == 0 {
+            self.record_command(u, tau_ca, alpha_p);
+        } else {
             self.stats.commands_late_sample += 1;
-        }
-        if let Some(row) = self.row.as_mut()
-            && lag == 0
-            && !self.row_has_cmd
-        {
-            row.u = u;
-            row.u_a = self.u_a;
-            row.tau_ca = tau_ca;
-            row.alpha_p = out.alpha;
-            row.lost_ca = false;
-            self.row_has_cmd = true;
         }
         Ok(CommandOutcome::Applied {
             u_a: self.u_a,
-            alpha_p: out.alpha,
+            alpha_p,
             tau_ca,
             recovered,
         })
