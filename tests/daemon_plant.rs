@@ -5,76 +5,15 @@
 //! actuator compensator with the measured τca, command classification, the
 //! hold → safe → recover state machine, and the trace format.
 
-use dsmc_can::can::{CommandFrame, SeqClass};
+use dsmc_can::can::SeqClass;
 use dsmc_can::closedloop::trace::{TraceWriter, columns, read_trace};
-use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::plant::{ActuatorMode, CommandOutcome, PlantCore};
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
-
-const H: f64 = 0.03;
-const TAU: f64 = 0.0064;
-
-fn cfg(extra: &str) -> LoopConfig {
-    let src = loop_toml::dc_motor_loop(&format!("[plant]\nx0 = [0.3, -0.2]\n{extra}"));
-    LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
-}
-
-struct Ref {
-    f: [[f64; 2]; 2],
-    g0: [f64; 2],
-    g1: [f64; 2],
-    g: [f64; 2],
-}
-
-/// DC motor c2d and split-input matrices (h = 0.03, τ = 6.4 ms) from scipy.
-fn reference() -> Ref {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/references.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).expect("references.json"))
-            .expect("json");
-    let p = v["plants"]
-        .as_array()
-        .expect("plants")
-        .iter()
-        .find(|p| p["name"] == "dc-motor")
-        .expect("dc-motor");
-    assert_eq!(p["h"].as_f64(), Some(H));
-    assert_eq!(p["split"]["tau"].as_f64(), Some(TAU));
-    let vec2 = |x: &serde_json::Value| [x[0].as_f64().expect("num"), x[1].as_f64().expect("num")];
-    Ref {
-        f: [vec2(&p["c2d"]["f"][0]), vec2(&p["c2d"]["f"][1])],
-        g: vec2(&p["c2d"]["g"]),
-        g0: vec2(&p["split"]["g0"]),
-        g1: vec2(&p["split"]["g1"]),
-    }
-}
-
-/// x⁺ = F x + G0 u_new + G1 u_old (input switched τ after the sample).
-fn step(r: &Ref, x: [f64; 2], u_new: f64, u_old: f64) -> [f64; 2] {
-    let mut o = [0.0; 2];
-    for i in 0..2 {
-        o[i] = r.f[i][0] * x[0] + r.f[i][1] * x[1] + r.g0[i] * u_new + r.g1[i] * u_old;
-    }
-    o
-}
-
-fn cmd(seq: u8, sample: u64, u: f32) -> CommandFrame {
-    CommandFrame {
-        seq,
-        index: 0,
-        sample_ref: (sample as u8) & 0x0F,
-        t_us: 0,
-        u,
-    }
-}
-
-fn close(a: &[f64], b: &[f64], tol: f64) {
-    for (x, y) in a.iter().zip(b) {
-        assert!((x - y).abs() <= tol * (1.0 + y.abs()), "{a:?} vs {b:?}");
-    }
-}
+#[path = "support/plant_core.rs"]
+mod plant_core;
+use plant_core::*;
 
 #[test]
 fn commands_act_at_their_arrival_instant_exactly() {
@@ -90,7 +29,7 @@ fn commands_act_at_their_arrival_instant_exactly() {
             .on_command(&cmd(k as u8, k as u64, u as f32), k as f64 * H + TAU, TAU)
             .expect("cmd");
         assert!(matches!(out, CommandOutcome::Applied { .. }), "{out:?}");
-        x = step(&r, x, u, u_old);
+        x = r.step(x, u, u_old);
         u_old = u;
     }
     // A whole period with a constant input is F x + G u.
@@ -262,7 +201,7 @@ fn holds_then_goes_safe_at_the_timeout_instant_then_recovers() {
     let mut x = [0.3, -0.2];
     p.sample(0, 0.0).expect("s");
     p.on_command(&cmd(0, 0, 1.0), TAU, TAU).expect("c");
-    x = step(&r, x, 1.0, 0.7);
+    x = r.step(x, 1.0, 0.7);
     assert_eq!(p.mode(), ActuatorMode::Running);
     // no more commands: hold at 1.5 h, safe at last + 3 h = 3 h + τ (inside period 3)
     let mut modes = Vec::new();
@@ -274,9 +213,9 @@ fn holds_then_goes_safe_at_the_timeout_instant_then_recovers() {
         let (_, s) = p.sample(k, t).expect("s");
         close(&s[..2], &x, 1e-9);
         x = if k == 3 {
-            step(&r, x, 0.7, 1.0)
+            r.step(x, 0.7, 1.0)
         } else {
-            step(&r, x, 1.0, 1.0)
+            r.step(x, 1.0, 1.0)
         };
         if k < 3 {
             assert_eq!(p.applied_input(), 1.0, "holding the last input");

@@ -5,55 +5,20 @@
 //! matrices for τ = 6.4 ms (tests/data/references.json,
 //! scripts/gen-references.py); a later one is held; `packetized` on classic CAN is refused.
 
-use dsmc_can::can::CommandFrame;
-use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::plant::{CommandOutcome, PlantCore};
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "support/plant_core.rs"]
+mod plant_core;
+use plant_core::*;
 
-const H: f64 = 0.03;
-const TAU_MAX: f64 = 0.0064;
-
-fn cfg(extra: &str) -> LoopConfig {
-    let src = loop_toml::dc_motor_loop(&format!("[plant]\nx0 = [0.3, -0.2]\n{extra}"));
-    LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
-}
-
-/// (F, G0(τ), G1(τ)) of the DC motor at h = 0.03, τ = 6.4 ms, from scipy.
-fn reference() -> ([[f64; 2]; 2], [f64; 2], [f64; 2]) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/references.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).expect("references.json"))
-            .expect("json");
-    let p = v["plants"]
-        .as_array()
-        .expect("plants")
-        .iter()
-        .find(|p| p["name"] == "dc-motor")
-        .expect("dc-motor");
-    assert_eq!(p["split"]["tau"].as_f64(), Some(TAU_MAX));
-    let vec2 = |x: &serde_json::Value| [x[0].as_f64().expect("num"), x[1].as_f64().expect("num")];
-    (
-        [vec2(&p["c2d"]["f"][0]), vec2(&p["c2d"]["f"][1])],
-        vec2(&p["split"]["g0"]),
-        vec2(&p["split"]["g1"]),
-    )
-}
-
-fn cmd(seq: u8, sample: u64, u: f32) -> CommandFrame {
-    CommandFrame {
-        seq,
-        index: 0,
-        sample_ref: (sample as u8) & 0x0F,
-        t_us: 0,
-        u,
-    }
-}
+/// The playout delay: the reference's split τ.
+const TAU_MAX: f64 = TAU;
 
 #[test]
 fn commands_act_from_k_h_plus_tau_max_whenever_they_arrive_before() {
-    let (f, g0, g1) = reference();
+    let Ref { f, g0, g1, .. } = reference();
     let mut p = PlantCore::new(&cfg("[playout]\ntau_max = 0.0064\n"), None).expect("plant");
     let us = [0.5f32, -0.25, 1.5, 0.75, 0.0];
     // arrival offsets after k h: all before τ_max, each different

@@ -7,60 +7,13 @@
 //! sampled the usual way; when the core itself could switch the input in the
 //! window (hold timeout, playout) the sample is not computed ahead.
 
-use dsmc_can::can::CommandFrame;
-use dsmc_can::config::LoopConfig;
 use dsmc_can::daemon::plant::{ActuatorMode, CommandOutcome, PlantCore};
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
-
-const H: f64 = 0.03;
-const TAU: f64 = 0.0064;
-
-fn cfg(extra: &str) -> LoopConfig {
-    let src = loop_toml::dc_motor_loop(&format!("[plant]\nx0 = [0.3, -0.2]\n{extra}"));
-    LoopConfig::from_toml_str(&src).unwrap_or_else(|e| panic!("test config: {e}"))
-}
-
-/// DC motor c2d and split-input matrices (h = 0.03, τ = 6.4 ms) from scipy:
-/// x⁺ = F x + G0 u_new + G1 u_old, the input switched τ after the sample.
-fn split_step(x: [f64; 2], u_new: f64, u_old: f64) -> [f64; 2] {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/references.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).expect("references.json"))
-            .expect("json");
-    let p = v["plants"]
-        .as_array()
-        .expect("plants")
-        .iter()
-        .find(|p| p["name"] == "dc-motor")
-        .expect("dc-motor");
-    assert_eq!(p["h"].as_f64(), Some(H));
-    assert_eq!(p["split"]["tau"].as_f64(), Some(TAU));
-    let m = |x: &serde_json::Value, i: usize| x[i].as_f64().expect("num");
-    let (f, g0, g1) = (&p["c2d"]["f"], &p["split"]["g0"], &p["split"]["g1"]);
-    let mut o = [0.0; 2];
-    for i in 0..2 {
-        o[i] = m(&f[i], 0) * x[0] + m(&f[i], 1) * x[1] + m(g0, i) * u_new + m(g1, i) * u_old;
-    }
-    o
-}
-
-fn cmd(seq: u8, sample: u64, u: f32) -> CommandFrame {
-    CommandFrame {
-        seq,
-        index: 0,
-        sample_ref: (sample as u8) & 0x0F,
-        t_us: 0,
-        u,
-    }
-}
-
-fn close(a: &[f64], b: &[f64], tol: f64) {
-    for (x, y) in a.iter().zip(b) {
-        assert!((x - y).abs() <= tol * (1.0 + y.abs()), "{a:?} vs {b:?}");
-    }
-}
+#[path = "support/plant_core.rs"]
+mod plant_core;
+use plant_core::*;
 
 #[test]
 fn a_command_after_the_sample_was_computed_acts_at_its_rx_time_exactly() {
@@ -72,12 +25,12 @@ fn a_command_after_the_sample_was_computed_acts_at_its_rx_time_exactly() {
         .prepare_sample(H)
         .expect("prepare")
         .expect("computed ahead");
-    close(&ahead[..2], &split_step([0.3, -0.2], 0.0, 0.0), 1e-9);
+    close(&ahead[..2], &reference().step([0.3, -0.2], 0.0, 0.0), 1e-9);
     // The command for sample 0 arrives τ after it: inside the window.
     let out = p.on_command(&cmd(0, 0, 0.75), TAU, TAU).expect("cmd");
     assert!(matches!(out, CommandOutcome::Applied { .. }), "{out:?}");
     let (row0, x1) = p.sample(1, H).expect("sample 1");
-    let want = split_step([0.3, -0.2], 0.75, 0.0);
+    let want = reference().step([0.3, -0.2], 0.75, 0.0);
     close(&x1[..2], &want, 1e-9);
     assert!(
         (x1[0] - ahead[0]).abs() > 1e-4,
