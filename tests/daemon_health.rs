@@ -6,14 +6,17 @@
 use dsmc_can::can::error::{class, ctrl};
 use dsmc_can::can::{FrameKind, Message, NodeKind, Status, fault, now_realtime_ns};
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::bus::{BusRole, MemNet, loop_ids};
+use dsmc_can::daemon::bus::{MemNet, loop_ids};
 use dsmc_can::daemon::common::StopFlag;
-use dsmc_can::daemon::controller::{Controller, ControllerCore, ControllerOptions, CtlStats};
-use dsmc_can::daemon::plant::{Plant, PlantCore, PlantOptions, PlantStats};
+use dsmc_can::daemon::controller::CtlStats;
+use dsmc_can::daemon::plant::PlantStats;
 use std::time::Duration;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "support/memloop.rs"]
+mod memloop;
+use memloop::{ctl_opts, open_pair, plant_opts, shells};
 
 const IFACE: &str = "memhealth";
 
@@ -36,40 +39,10 @@ heartbeat = 0.05
 fn run_loop(secs: f64, inject: impl FnOnce(&MemNet)) -> (MemNet, PlantStats, CtlStats) {
     let cfg = config();
     let net = MemNet::new();
-    let role = BusRole::Loop {
-        fd: cfg.can.fd,
-        ids: loop_ids(&cfg).unwrap(),
-        tx_stamps: false,
-    };
-    let (plant_bus, ctl_bus) = (net.open(IFACE, &role), net.open(IFACE, &role));
-    let plant_opts = PlantOptions {
-        duration: Some(Duration::from_secs_f64(secs)),
-        trace: None,
-        summary_every: Duration::from_secs(10),
-        ..Default::default()
-    };
-    let ctl_opts = ControllerOptions {
-        duration: None,
-        log_csv: None,
-        summary_every: Duration::from_secs(10),
-    };
-    let controller = Controller::new(
-        &ctl_bus,
-        ControllerCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &ctl_opts,
-    )
-    .unwrap();
-    let plant = Plant::new(
-        &plant_bus,
-        PlantCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &plant_opts,
-    )
-    .unwrap();
+    let (plant_bus, ctl_bus) = open_pair(&net, IFACE, &cfg);
+    let (plant_opts, ctl_opts) = (plant_opts(secs, None), ctl_opts(None));
     let ctl_stop = StopFlag::new();
+    let (plant, controller) = shells((&plant_bus, &ctl_bus), &cfg, &plant_opts, &ctl_opts);
     let (p, c) = std::thread::scope(|s| {
         let ctl = s.spawn(|| controller.run(&ctl_stop));
         let plant = s.spawn(|| plant.run(&StopFlag::new()));

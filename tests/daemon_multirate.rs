@@ -13,13 +13,15 @@ use dsmc_can::config::LoopConfig;
 use dsmc_can::control::law::Observation;
 use dsmc_can::daemon::bus::{BusRole, MemNet, loop_ids};
 use dsmc_can::daemon::common::StopFlag;
-use dsmc_can::daemon::controller::{Controller, ControllerCore, ControllerOptions, Step, StepKind};
+use dsmc_can::daemon::controller::{ControllerCore, Step, StepKind};
 use dsmc_can::daemon::plant::{Plant, PlantCore, PlantOptions};
 use dsmc_can::daemon::reject::RejectCounts;
-use std::time::Duration;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "support/memloop.rs"]
+mod memloop;
+use memloop::{ctl_opts, open_pair, plant_opts, shells};
 
 const H_NS: i64 = 30_000_000;
 const ZETA_NS: i64 = 10_000_000;
@@ -318,40 +320,10 @@ fn plant_and_controller_shells_close_the_multirate_loop_over_the_memory_bus() {
     let trace = dir.path().join("trace.csv");
     let net = MemNet::new();
     let ids = loop_ids(&c).unwrap();
-    let role = BusRole::Loop {
-        fd: false,
-        ids,
-        tx_stamps: false,
-    };
-    let (plant_bus, ctl_bus) = (net.open("memmr", &role), net.open("memmr", &role));
-    let plant_opts = PlantOptions {
-        duration: Some(Duration::from_secs_f64(1.8)),
-        trace: Some(trace.to_str().unwrap().into()),
-        summary_every: Duration::from_secs(10),
-        ..Default::default()
-    };
-    let ctl_opts = ControllerOptions {
-        duration: None,
-        log_csv: None,
-        summary_every: Duration::from_secs(10),
-    };
+    let (plant_bus, ctl_bus) = open_pair(&net, "memmr", &c);
+    let (plant_opts, ctl_opts) = (plant_opts(1.8, Some(&trace)), ctl_opts(None));
     let ctl_stop = StopFlag::new();
-    let controller = Controller::new(
-        &ctl_bus,
-        ControllerCore::new(&c, None).unwrap(),
-        &c,
-        None,
-        &ctl_opts,
-    )
-    .unwrap();
-    let plant = Plant::new(
-        &plant_bus,
-        PlantCore::new(&c, None).unwrap(),
-        &c,
-        None,
-        &plant_opts,
-    )
-    .unwrap();
+    let (plant, controller) = shells((&plant_bus, &ctl_bus), &c, &plant_opts, &ctl_opts);
     let (p, s) = std::thread::scope(|sc| {
         let ctl = sc.spawn(|| controller.run(&ctl_stop));
         let p = plant.run(&StopFlag::new());

@@ -6,15 +6,18 @@
 use dsmc_can::can::packet::CommandPacket;
 use dsmc_can::can::{IdMap, Message, WireError, WireFrame};
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::bus::{Bus, BusRole, MemNet, loop_ids};
+use dsmc_can::daemon::bus::{Bus, MemNet, loop_ids};
 use dsmc_can::daemon::common::StopFlag;
-use dsmc_can::daemon::controller::{Controller, ControllerCore, ControllerOptions};
-use dsmc_can::daemon::plant::{CommandOutcome, Plant, PlantCore, PlantOptions, PpcCounts};
+use dsmc_can::daemon::controller::ControllerCore;
+use dsmc_can::daemon::plant::{CommandOutcome, PlantCore, PpcCounts};
 use socketcan::{Id, StandardId};
 use std::time::Duration;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "support/memloop.rs"]
+mod memloop;
+use memloop::{ctl_opts, loop_role, open_pair, plant_opts, shells};
 
 const H: f64 = 0.03;
 
@@ -312,44 +315,11 @@ fn shells_close_the_packetized_loop_and_reject_malformed_packets() {
     let trace = dir.path().join("trace.csv");
     let net = MemNet::new();
     let ids = loop_ids(&cfg).unwrap();
-    let role = BusRole::Loop {
-        fd: true,
-        ids,
-        tx_stamps: false,
-    };
-    let (plant_bus, ctl_bus, peer) = (
-        net.open("memloop", &role),
-        net.open("memloop", &role),
-        net.open("memloop", &role),
-    );
-    let plant_opts = PlantOptions {
-        duration: Some(Duration::from_secs_f64(1.8)),
-        trace: Some(trace.to_str().unwrap().into()),
-        summary_every: Duration::from_secs(10),
-        ..Default::default()
-    };
-    let ctl_opts = ControllerOptions {
-        duration: None,
-        log_csv: None,
-        summary_every: Duration::from_secs(10),
-    };
+    let (plant_bus, ctl_bus) = open_pair(&net, "memloop", &cfg);
+    let peer = net.open("memloop", &loop_role(&cfg));
+    let (plant_opts, ctl_opts) = (plant_opts(1.8, Some(&trace)), ctl_opts(None));
     let ctl_stop = StopFlag::new();
-    let controller = Controller::new(
-        &ctl_bus,
-        ControllerCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &ctl_opts,
-    )
-    .unwrap();
-    let plant = Plant::new(
-        &plant_bus,
-        PlantCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &plant_opts,
-    )
-    .unwrap();
+    let (plant, controller) = shells((&plant_bus, &ctl_bus), &cfg, &plant_opts, &ctl_opts);
     // a peer forges malformed packets meanwhile: counted rejections, no panic
     let mut bad = payload(5);
     bad[4] = 4;

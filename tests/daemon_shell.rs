@@ -5,14 +5,15 @@
 
 use dsmc_can::can::{Message, NodeKind, NodeState, fault};
 use dsmc_can::config::LoopConfig;
-use dsmc_can::daemon::bus::{Bus, BusRole, MemNet, loop_ids};
+use dsmc_can::daemon::bus::{Bus, MemNet, loop_ids};
 use dsmc_can::daemon::common::StopFlag;
-use dsmc_can::daemon::controller::{Controller, ControllerCore, ControllerOptions};
-use dsmc_can::daemon::plant::{Plant, PlantCore, PlantOptions};
 use std::time::Duration;
 
 #[path = "support/loop_toml.rs"]
 mod loop_toml;
+#[path = "support/memloop.rs"]
+mod memloop;
+use memloop::{ctl_opts, open_pair, plant_opts, shells};
 
 fn config() -> LoopConfig {
     let src = loop_toml::dc_motor_loop(
@@ -44,40 +45,10 @@ fn plant_and_controller_shells_close_the_loop_over_the_memory_bus() {
     let trace = dir.path().join("trace.csv");
     let ctl_csv = dir.path().join("ctl.csv");
     let net = MemNet::new();
-    let role = BusRole::Loop {
-        fd: cfg.can.fd,
-        ids: loop_ids(&cfg).unwrap(),
-        tx_stamps: false,
-    };
-    let (plant_bus, ctl_bus) = (net.open("memloop", &role), net.open("memloop", &role));
-    let plant_opts = PlantOptions {
-        duration: Some(Duration::from_secs_f64(1.8)),
-        trace: Some(trace.to_str().unwrap().into()),
-        summary_every: Duration::from_secs(10),
-        ..Default::default()
-    };
-    let ctl_opts = ControllerOptions {
-        duration: None,
-        log_csv: Some(ctl_csv.to_str().unwrap().into()),
-        summary_every: Duration::from_secs(10),
-    };
+    let (plant_bus, ctl_bus) = open_pair(&net, "memloop", &cfg);
+    let (plant_opts, ctl_opts) = (plant_opts(1.8, Some(&trace)), ctl_opts(Some(&ctl_csv)));
     let ctl_stop = StopFlag::new();
-    let controller = Controller::new(
-        &ctl_bus,
-        ControllerCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &ctl_opts,
-    )
-    .unwrap();
-    let plant = Plant::new(
-        &plant_bus,
-        PlantCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &plant_opts,
-    )
-    .unwrap();
+    let (plant, controller) = shells((&plant_bus, &ctl_bus), &cfg, &plant_opts, &ctl_opts);
     let (p, c) = std::thread::scope(|s| {
         let ctl = s.spawn(|| controller.run(&ctl_stop));
         let p = plant.run(&StopFlag::new());
@@ -136,40 +107,10 @@ fn plant_and_controller_shells_close_the_loop_over_the_memory_bus() {
 fn controller_shell_goes_fail_safe_when_the_plant_stops() {
     let cfg = config();
     let net = MemNet::new();
-    let role = BusRole::Loop {
-        fd: cfg.can.fd,
-        ids: loop_ids(&cfg).unwrap(),
-        tx_stamps: false,
-    };
-    let (plant_bus, ctl_bus) = (net.open("memloop", &role), net.open("memloop", &role));
-    let plant_opts = PlantOptions {
-        duration: Some(Duration::from_secs_f64(0.6)),
-        trace: None,
-        summary_every: Duration::from_secs(10),
-        ..Default::default()
-    };
-    let ctl_opts = ControllerOptions {
-        duration: None,
-        log_csv: None,
-        summary_every: Duration::from_secs(10),
-    };
+    let (plant_bus, ctl_bus) = open_pair(&net, "memloop", &cfg);
+    let (plant_opts, ctl_opts) = (plant_opts(0.6, None), ctl_opts(None));
     let ctl_stop = StopFlag::new();
-    let controller = Controller::new(
-        &ctl_bus,
-        ControllerCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &ctl_opts,
-    )
-    .unwrap();
-    let plant = Plant::new(
-        &plant_bus,
-        PlantCore::new(&cfg, None).unwrap(),
-        &cfg,
-        None,
-        &plant_opts,
-    )
-    .unwrap();
+    let (plant, controller) = shells((&plant_bus, &ctl_bus), &cfg, &plant_opts, &ctl_opts);
     let c = std::thread::scope(|s| {
         let ctl = s.spawn(|| controller.run(&ctl_stop));
         plant.run(&StopFlag::new()).unwrap();
