@@ -56,6 +56,39 @@ pub struct SensorFdFrame {
     pub values: [f32; MAX_STATES],
 }
 
+impl SensorFrame {
+    /// The state `x` (n ≤ 8 components, f32 on the wire) of sample `seq`, one
+    /// classic frame per component.
+    pub fn state(seq: u8, t_us: u32, x: &[f64]) -> impl Iterator<Item = SensorFrame> + '_ {
+        x.iter().enumerate().map(move |(i, v)| SensorFrame {
+            seq,
+            index: i as u8,
+            count: x.len() as u8,
+            kind: SampleKind::State,
+            t_us,
+            value: *v as f32,
+        })
+    }
+}
+
+impl SensorFdFrame {
+    /// The state `x` (n ≤ [`MAX_STATES`] components, f32 on the wire) of sample
+    /// `seq` in one CAN FD frame.
+    pub fn state(seq: u8, t_us: u32, x: &[f64]) -> Self {
+        let mut values = [0f32; MAX_STATES];
+        for (v, x) in values.iter_mut().zip(x) {
+            *v = *x as f32;
+        }
+        SensorFdFrame {
+            seq,
+            count: x.len() as u8,
+            kind: SampleKind::State,
+            t_us,
+            values,
+        }
+    }
+}
+
 /// Control command packet `index` (input `index`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CommandFrame {

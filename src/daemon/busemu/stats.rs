@@ -18,6 +18,7 @@ use crate::net::canbus::rta::{RtaMessage, response_times};
 use crate::net::canbus::timing::worst_case_bits;
 use crate::net::canbus::{
     BitTiming, Bus, BusSpec, ErrorState, Frame, Id, IdStats, NodeId, NodeSummary, QueueOrder,
+    StateChange,
 };
 
 /// Response-time samples kept per ID for the p99 (the mean and max count every frame).
@@ -56,16 +57,6 @@ impl IdAcc {
             min_gap: u64::MAX,
         }
     }
-}
-
-/// A fault-confinement state change (bus time, ns).
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
-pub struct StateChange {
-    pub t_ns: u64,
-    pub node: u16,
-    pub state: ErrorState,
-    pub tec: u16,
-    pub rec: u16,
 }
 
 /// Accumulates the live bus's statistics.

@@ -197,36 +197,15 @@ impl<B: Bus> Plant<'_, B> {
                     .map_err(Into::into),
             ]
         } else if self.fd {
-            let mut values = [0f32; MAX_STATES];
-            for i in 0..n {
-                values[i] = x[i] as f32;
-            }
-            let s = SensorFdFrame {
-                seq,
-                count: n as u8,
-                kind: can::SampleKind::State,
-                t_us,
-                values,
-            };
+            let s = SensorFdFrame::state(seq, t_us, &x[..n]);
             // Authenticated mode: the sample is signed (src/can/auth.rs).
             vec![match self.auth.as_mut() {
                 Some(a) => a.sign_sensor(&s, &self.map, can::now_realtime_ns()),
                 None => s.encode(&self.map).map_err(Into::into),
             }]
         } else {
-            (0..n)
-                .map(|i| {
-                    SensorFrame {
-                        seq,
-                        index: i as u8,
-                        count: n as u8,
-                        kind: can::SampleKind::State,
-                        t_us,
-                        value: x[i] as f32,
-                    }
-                    .encode(&self.map)
-                    .map_err(Into::into)
-                })
+            SensorFrame::state(seq, t_us, &x[..n])
+                .map(|f| f.encode(&self.map).map_err(Into::into))
                 .collect()
         }
     }

@@ -39,7 +39,7 @@ pub use frame::{Format, Frame, FrameError, Id};
 pub use inject::{Burst, ErrorSpec};
 pub use queue::QueueOrder;
 pub use rta::{RtaMessage, RtaResult, response_times, utilisation};
-pub use summary::{IdStats, NodeSummary};
+pub use summary::{IdStats, NodeSummary, StateChange};
 pub use timing::{BitTiming, Field, FrameBits, LengthMode};
 pub use traffic::{
     DbcMessage, Payload, Release, SourceSpec, TRAFFIC_TAG, TimedFrame, parse_dbc, traffic_source,

@@ -43,3 +43,14 @@ pub struct NodeSummary {
     pub rec: u16,
     pub stats: NodeStats,
 }
+
+/// A node's fault-confinement state change at bus time `t_ns`, with its error
+/// counters after it.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct StateChange {
+    pub t_ns: u64,
+    pub node: u16,
+    pub state: ErrorState,
+    pub tec: u16,
+    pub rec: u16,
+}

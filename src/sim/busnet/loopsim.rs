@@ -17,7 +17,7 @@
 
 use crate::can::frame::stamp_us;
 use crate::can::ids::IdMap;
-use crate::can::{CommandFrame, SampleKind, SensorFdFrame, SensorFrame};
+use crate::can::{CommandFrame, SensorFdFrame, SensorFrame};
 use crate::closedloop::{Design, LoopParts, PlantPhysics, ReferenceGen, TraceRow, TrackingLaw};
 use crate::config::{LatePolicy, LoopConfig};
 use crate::control::actuator::ActuatorCompensator;
@@ -248,33 +248,10 @@ impl LoopSim {
         let t_us = stamp_us(t_ns as i64);
         let n = self.n;
         let wire = if self.fd {
-            let mut values = [0f32; MAX_STATES];
-            for i in 0..n {
-                values[i] = x[i] as f32;
-            }
-            vec![
-                SensorFdFrame {
-                    seq,
-                    count: n as u8,
-                    kind: SampleKind::State,
-                    t_us,
-                    values,
-                }
-                .encode(&self.map)?,
-            ]
+            vec![SensorFdFrame::state(seq, t_us, &x[..n]).encode(&self.map)?]
         } else {
-            (0..n)
-                .map(|i| {
-                    SensorFrame {
-                        seq,
-                        index: i as u8,
-                        count: n as u8,
-                        kind: SampleKind::State,
-                        t_us,
-                        value: x[i] as f32,
-                    }
-                    .encode(&self.map)
-                })
+            SensorFrame::state(seq, t_us, &x[..n])
+                .map(|f| f.encode(&self.map))
                 .collect::<Result<Vec<_>, _>>()?
         };
         Ok(wire

@@ -33,7 +33,8 @@ pub use report::{FrameRecord, FrameRole, Outcome, Stream, write_frames};
 use crate::config::LoopConfig;
 use crate::config::bus::BusSection;
 use crate::net::canbus::{
-    Bus, ErrorState, Event, EventKind, Frame, NodeId, NodeSummary, TRAFFIC_TAG, traffic_source,
+    Bus, ErrorState, Event, EventKind, Frame, NodeId, NodeSummary, StateChange, TRAFFIC_TAG,
+    traffic_source,
 };
 use crate::sim::SimResult;
 
@@ -88,16 +89,6 @@ pub struct LoopRun {
     pub cfg: LoopConfig,
     pub result: SimResult,
     pub bus: LoopBusStats,
-}
-
-/// A fault-confinement state change.
-#[derive(Debug, Clone, Copy, Serialize)]
-pub struct StateChange {
-    pub t_ns: u64,
-    pub node: u16,
-    pub state: ErrorState,
-    pub tec: u16,
-    pub rec: u16,
 }
 
 /// bus.json: the bus side of a run.
