@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use dsmc_can::net::canbus::timing::{INTERMISSION_BITS, exact_bits};
 use dsmc_can::net::canbus::{Bus, BusSpec, EventKind, Frame, Id, NodeId, NodeSpec};
 use socketcan::{CanFrame, EmbeddedFrame, Socket, StandardId};
 
@@ -355,4 +356,255 @@ fn busemu_an_error_burst_gives_error_frames_and_bus_off_takes_the_node_off() {
     assert_eq!(plant["stats"]["bus_offs"], 1);
     assert_eq!(stats["emulator"]["refused_bus_off"], 1);
     assert_eq!(stats["error_frames"], 32);
+}
+
+/// The trace's complete rows.
+fn trace_rows(p: &Path) -> Vec<dsmc_can::closedloop::trace::TraceRow> {
+    let text = std::fs::read_to_string(p).unwrap_or_default();
+    let end = text.rfind('\n').map_or(0, |i| i + 1);
+    dsmc_can::closedloop::trace::read_trace(&text.as_bytes()[..end])
+        .map(|t| t.1)
+        .unwrap_or_default()
+}
+
+/// SIGTERM to a candump started by [`candump`], then its frames.
+fn stop_candump(g: ChildGuard) -> Vec<LogFrame> {
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(g.pid() as i32, libc::SIGTERM) };
+    let (out, _) = g.finish(PATIENCE);
+    parse_log(&out.stdout)
+}
+
+/// `loops` DC-motor loops (`dsmc plant`, `dsmc controller`; loop i at base ID
+/// 0x100 + 0x20·i) closed through one `dsmc bus` at 125 kbit/s, each daemon on its own
+/// interface, against `dsmc sim` of the same `[bus]` (`copies = loops`). Checked by
+/// behaviour, per loop:
+/// * no sensor or command frame reaches the other side before the end of its frame on
+///   the bus: every hop (candump on the writer's interface → candump on the reader's) is
+///   at least the frame's exact stuffed length to the end of EOF at the bit rate (on
+///   plain vcan it would be microseconds), less 50 µs for the two clocks' mapping;
+/// * none is lost: the reader's side gets every loop frame the writer's side carried
+///   (but the last few in flight at the stop), and the emulator refused none;
+/// * the loop settles into the 2 % band; its settling after the loop closed is within
+///   the simulation's + 0.15 s when at least 90 % of the periods got their command within
+///   h (the thesis's Assumption 1), else within 2 s more, as
+///   `daemons::loop_closes_and_settles_like_the_simulation` states it: the emulator's
+///   wake-ups in the emulated VM are late by up to tens of ms under host load
+///   (docs/can-bus.md), delays the model does not have.
+fn loops_through_the_emulated_bus(loops: usize) {
+    let _g = crate::e2e::lock();
+    const BITRATE: u32 = 125_000;
+    let run = crate::harness::LoopRun::new(&crate::harness::bus_loop(
+        "dc motors through dsmc bus",
+        &[&format!("[bus]\nbitrate = {BITRATE}\ncopies = {loops}\n")],
+    ));
+    let cfg = dsmc_can::config::LoopConfig::from_file(&run.config).expect("config");
+    let sim = dsmc_can::sim::busnet::simulate_bus(&cfg, None).expect("dsmc sim of [bus]");
+    let band = 0.02;
+    // (plant's, controller's) interface per loop; nodes in the simulator's order
+    let ifs: Vec<(TempVcan, TempVcan)> = (0..loops)
+        .map(|_| (TempVcan::new(), TempVcan::new()))
+        .collect();
+    let names: Vec<(String, String)> = (0..loops)
+        .map(|i| (format!("ctrl{i}"), format!("plant{i}")))
+        .collect();
+    let mut nodes: Vec<(&str, &str)> = Vec::new();
+    for ((c, p), (pi, ci)) in names.iter().zip(&ifs) {
+        nodes.push((c, &ci.name));
+        nodes.push((p, &pi.name));
+    }
+    let emu = Emulator::start(
+        run.dir.path(),
+        &nodes,
+        &["--config", run.config.to_str().unwrap(), "--rt"],
+    );
+    let dumps: Vec<(ChildGuard, ChildGuard)> = ifs
+        .iter()
+        .map(|(pi, ci)| (candump(&pi.name, &[]), candump(&ci.name, &[])))
+        .collect();
+    let mut daemons = Vec::new();
+    for (i, (pi, ci)) in ifs.iter().enumerate() {
+        let base = format!("can.base_id={}", 0x100 + 0x20 * i);
+        let csv = run.path(&format!("plant{i}.csv"));
+        let ctl = run.daemon_on(
+            "controller",
+            &format!("controller{i}"),
+            &ci.name,
+            &["--rt", "--set", &base],
+        );
+        let plant = run.daemon_on(
+            "plant",
+            &format!("plant{i}"),
+            &pi.name,
+            &[
+                "--rt",
+                "--set",
+                &base,
+                "--trace",
+                csv.to_str().unwrap(),
+                "--duration",
+                "4",
+            ],
+        );
+        daemons.push((ctl, plant, csv));
+    }
+    let mut ended = Vec::new();
+    for (ctl, plant, csv) in daemons {
+        let plant_err = plant.finish();
+        ctl.signal(libc::SIGTERM);
+        ended.push((ctl.finish(), plant_err, csv));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let logs: Vec<(Vec<LogFrame>, Vec<LogFrame>)> = dumps
+        .into_iter()
+        .map(|(p, c)| (stop_candump(p), stop_candump(c)))
+        .collect();
+    let stats = emu.stop();
+    eprintln!(
+        "release late {}; load live {}, simulated {:.4}",
+        stats["release_late"], stats["load"], sim.summary.load
+    );
+    assert_eq!(
+        stats["emulator"]["refused_bus_off"].as_u64().unwrap_or(0)
+            + stats["emulator"]["refused_queue_full"]
+                .as_u64()
+                .unwrap_or(0),
+        0,
+        "refused frames\n{}",
+        emu_text(&stats)
+    );
+    // Live and simulated response times per ID, side by side (information).
+    for id in stats["ids"].as_array().into_iter().flatten() {
+        let s = sim.summary.ids.iter().find(|s| s.id == id["id"]);
+        eprintln!(
+            "{}: live mean {} µs p99 {} µs, simulated mean {:?} µs p99 {:?} µs",
+            id["id"],
+            id["mean_us"],
+            id["p99_us"],
+            s.and_then(|s| s.mean_us),
+            s.and_then(|s| s.p99_us)
+        );
+    }
+
+    for (i, ((on_p, on_c), (ctl_err, plant_err, csv))) in logs.iter().zip(&ended).enumerate() {
+        let base = 0x100 + 0x20 * i as u32;
+        // Hops, matched by ID and payload (each carries a counter and a µs stamp).
+        let first_seen = |log: &[LogFrame]| {
+            let mut m: BTreeMap<(u32, Vec<u8>), f64> = BTreeMap::new();
+            for f in log
+                .iter()
+                .filter(|f| !f.extended && (base + 4..=base + 0xF).contains(&f.id))
+            {
+                m.entry((f.id, f.data.clone())).or_insert(f.time);
+            }
+            m
+        };
+        let (seen_p, seen_c) = (first_seen(on_p), first_seen(on_c));
+        let (mut hops, mut short, mut lost) = (0usize, Vec::new(), Vec::new());
+        let mut per_id: BTreeMap<u32, Vec<f64>> = BTreeMap::new();
+        // sensor frames plant → controller, commands controller → plant
+        for (from, to, sensor) in [(&seen_p, &seen_c, true), (&seen_c, &seen_p, false)] {
+            for ((id, data), t_w) in from
+                .iter()
+                .filter(|((id, _), _)| (*id >= base + 8) == sensor)
+            {
+                let Some(t_r) = to.get(&(*id, data.clone())) else {
+                    lost.push(*id);
+                    continue;
+                };
+                hops += 1;
+                per_id.entry(*id).or_default().push(t_r - t_w);
+                let frame = Frame::data(Id::standard(*id).unwrap(), data).unwrap();
+                let bits = exact_bits(&frame, false).total() - INTERMISSION_BITS;
+                let wire = f64::from(bits) / f64::from(BITRATE);
+                if t_r - t_w < wire - 50e-6 {
+                    short.push((*id, t_r - t_w, wire));
+                }
+            }
+        }
+        eprintln!("loop {i}: {hops} frames crossed the emulated bus");
+        // The hop as candump sees it (kernel RX stamps on both sides): the bus's
+        // response time plus the emulator's release lateness (information).
+        for (id, mut v) in per_id {
+            v.sort_by(f64::total_cmp);
+            let sim_mean = sim
+                .summary
+                .ids
+                .iter()
+                .find(|s| s.id == format!("{id:#x}"))
+                .and_then(|s| s.mean_us);
+            eprintln!(
+                "loop {i} {id:#x}: candump hop p50 {:.0} µs, p90 {:.0} µs; simulated response \
+                 mean {sim_mean:?} µs",
+                v[v.len() / 2] * 1e6,
+                v[v.len() * 9 / 10] * 1e6
+            );
+        }
+        assert!(
+            hops >= 200,
+            "loop {i}: only {hops} frames crossed\n{}",
+            emu_text(&stats)
+        );
+        assert!(
+            short.is_empty(),
+            "loop {i}: frames delivered before their end of frame (id, hop s, wire s): {short:?}"
+        );
+        assert!(
+            lost.len() <= 3,
+            "loop {i}: frames lost on the emulated bus: {lost:x?}"
+        );
+
+        let (st, se): (Vec<f64>, Vec<f64>) =
+            sim.loops[i].result.rows.iter().map(|r| (r.t, r.e)).unzip();
+        let ts_sim = dsmc_can::sim::metrics::settling_time(&st, &se, band)
+            .expect("metric")
+            .expect("the simulation settles");
+        let rows = trace_rows(csv);
+        assert!(
+            rows.len() >= 100,
+            "loop {i}: {} rows\n{plant_err}",
+            rows.len()
+        );
+        let t_closed = rows
+            .iter()
+            .find(|r| !r.lost_ca)
+            .map(|r| r.t)
+            .unwrap_or_else(|| panic!("loop {i}: no command applied\n{plant_err}\n{ctl_err}"));
+        let (t, e): (Vec<f64>, Vec<f64>) = rows.iter().map(|r| (r.t, r.e)).unzip();
+        let ts_bus = dsmc_can::sim::metrics::settling_time(&t, &e, band)
+            .expect("metric")
+            .unwrap_or_else(|| {
+                panic!("loop {i}: never settled into ±{band}\n{plant_err}\n{ctl_err}")
+            });
+        let in_time = rows.iter().filter(|r| !r.lost_ca).count() as f64 / rows.len() as f64;
+        let slack = if in_time >= 0.9 { 0.15 } else { 2.0 };
+        eprintln!(
+            "loop {i}: settling (2 %) simulated {ts_sim:.3} s, live {:.3} s after the loop \
+             closed at {t_closed:.3} s; {:.0} % of the periods had their command in time",
+            ts_bus - t_closed,
+            100.0 * in_time
+        );
+        assert!(
+            ts_bus - t_closed <= ts_sim + slack,
+            "loop {i} settles {:.3} s after closing, simulated {ts_sim:.3} s (+{slack} s)\n{ctl_err}",
+            ts_bus - t_closed
+        );
+        for (who, err) in [("controller", ctl_err), ("plant", plant_err)] {
+            assert!(!err.contains("panicked"), "loop {i} {who}: {err}");
+        }
+    }
+}
+
+#[test]
+fn busemu_a_loop_closes_through_the_emulated_bus_like_the_simulation() {
+    loops_through_the_emulated_bus(1);
+}
+
+#[test]
+fn busemu_two_loops_share_the_emulated_bus_like_the_simulation() {
+    loops_through_the_emulated_bus(2);
+}
+
+fn emu_text(stats: &serde_json::Value) -> String {
+    serde_json::to_string_pretty(stats).unwrap_or_default()
 }
