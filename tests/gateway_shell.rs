@@ -109,6 +109,18 @@ fn gateway_shell_delays_sensor_frames_drops_commands_and_reports_both() {
         stop.stop();
         (h.join().unwrap().unwrap(), at_b, at_a, sent_at)
     });
+    // no kernel behind the memory bus: no drop count, and no line for it
+    assert_eq!(summary.ab.rx_kernel_drops, None);
+    assert!(!summary.text().contains("dropped by the kernel"));
+    let mut with_drops = summary.clone();
+    with_drops.ab.rx_kernel_drops = Some(7);
+    assert!(
+        with_drops
+            .text()
+            .contains("a->b 7 frames dropped by the kernel on memA before the gateway read them"),
+        "{}",
+        with_drops.text()
+    );
     // a->b: every sample, in order, never before its delay
     let samples: Vec<(i64, u8)> = at_b
         .iter()

@@ -97,6 +97,12 @@ pub trait Bus: Send + Sync {
         let _ = txtime_ns;
         self.send(frame)
     }
+    /// Frames the kernel dropped for this socket's receive queue so far
+    /// (SO_RXQ_OVFL / SO_MEMINFO): lost before the daemon could read them.
+    /// `None`: not known (a bus without a kernel).
+    fn rx_kernel_drops(&self) -> Option<u64> {
+        None
+    }
     /// Kernel TX stamps that arrived since the last call, appended to `out`
     /// (non-blocking). A bus without a kernel (in memory) has none.
     fn poll_tx_stamps(&self, out: &mut Vec<TxStamp>) -> Result<usize, SocketError> {
@@ -123,6 +129,9 @@ impl Bus for SocketBus {
 
     fn ifname(&self) -> &str {
         self.0.ifname()
+    }
+    fn rx_kernel_drops(&self) -> Option<u64> {
+        Some(self.0.stats().rx_kernel_drops)
     }
     fn send(&self, frame: &WireFrame) -> Result<TxInfo, SocketError> {
         self.0.send(frame)

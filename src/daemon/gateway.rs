@@ -155,6 +155,9 @@ pub struct DirSummary {
     /// handed to fq, which never sends early; the true instant is measured
     /// from outside, `dsmc bench`).
     pub release: &'static str,
+    /// Frames the kernel dropped on `from`'s socket before the gateway read
+    /// them (its receive queue was full); `None` where no kernel says.
+    pub rx_kernel_drops: Option<u64>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -195,6 +198,13 @@ impl GatewaySummary {
                 d.counters.line()
             );
             s += &format!("  {} release: {}\n", d.direction, d.release);
+            if let Some(n) = d.rx_kernel_drops.filter(|n| *n > 0) {
+                s += &format!(
+                    "  {} {n} frames dropped by the kernel on {} before the gateway read them \
+                     (receive queue full: the gateway fell behind)\n",
+                    d.direction, d.from
+                );
+            }
             if let Some(x) = d.delay {
                 s += &format!(
                     "  {} delay ms: n={} min={:.3} p50={:.3} p99={:.3} max={:.3} mean={:.3}\n",
@@ -239,11 +249,12 @@ impl GatewaySummary {
 fn dir_summary(
     sh: &Shaper,
     label: &'static str,
-    from: &str,
-    to: &str,
+    (from, to): (&str, &str),
     release: Mechanism,
+    rx_kernel_drops: Option<u64>,
 ) -> DirSummary {
     DirSummary {
+        rx_kernel_drops,
         release: release.name(),
         direction: label,
         from: from.into(),
@@ -482,8 +493,20 @@ impl Gateway {
         let summary = GatewaySummary {
             seed: s.seed,
             runtime_s: self.started.elapsed().as_secs_f64(),
-            ab: dir_summary(&self.sh_ab, "a->b", &s.a, &s.b, self.release[0]),
-            ba: dir_summary(&self.sh_ba, "b->a", &s.b, &s.a, self.release[1]),
+            ab: dir_summary(
+                &self.sh_ab,
+                "a->b",
+                (&s.a, &s.b),
+                self.release[0],
+                bus_a.rx_kernel_drops(),
+            ),
+            ba: dir_summary(
+                &self.sh_ba,
+                "b->a",
+                (&s.b, &s.a),
+                self.release[1],
+                bus_b.rx_kernel_drops(),
+            ),
             status_sent,
             log_lines,
             log_dropped,

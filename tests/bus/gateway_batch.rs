@@ -154,3 +154,83 @@ fn flood_once(n: u32) {
 fn gateway_batch_forwards_a_full_rate_flood_without_loss_in_order_per_id() {
     flood_once(6000);
 }
+
+/// A gateway that cannot read (SIGSTOP) while a flood arrives loses frames in
+/// the kernel, its receive queue full: the loss is counted, never silent.
+/// After SIGCONT the stop summary (`--stats-json`) reports the kernel's drops
+/// on interface a, and received + dropped by the kernel = sent, exactly; every
+/// frame it received crossed to b.
+#[test]
+fn gateway_reports_the_frames_the_kernel_dropped_while_it_could_not_read() {
+    let n: u32 = 20_000; // GATEWAY_RCVBUF holds about 5000 classic frames
+    let run = LoopRun::new(&bus_loop("gateway kernel drops", &[]));
+    let b = TempVcan::new();
+    let stats = run.path("stats.json");
+    let stats_arg = stats.to_string_lossy().into_owned();
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = receiver(&b.name, Arc::clone(&stop));
+    let gw = run.gateway(
+        "gateway",
+        &b.name,
+        &[
+            "--delay-ab",
+            "0",
+            "--reports",
+            "none",
+            "--status-period",
+            "0",
+            "--stats-json",
+            &stats_arg,
+        ],
+    );
+    gw.signal(libc::SIGSTOP);
+    let tx = CanBus::open(
+        run.iface(),
+        BusOptions {
+            error_frames: false,
+            tx_attempts: 100_000,
+            ..BusOptions::default()
+        },
+    )
+    .expect("writer socket");
+    for k in 0..n {
+        tx.send(&frame(k)).expect("writer: frame not sent");
+    }
+    assert_eq!(
+        tx.stats().tx_frames,
+        u64::from(n),
+        "the writer sent them all"
+    );
+    gw.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_secs(3));
+    let err = gw.stop();
+    stop.store(true, Ordering::Relaxed);
+    let got = rx.join().expect("receiver");
+    let st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).expect("stats JSON")).unwrap();
+    let received = st["ab"]["counters"]["received"].as_u64().unwrap();
+    let drops = st["ab"]["rx_kernel_drops"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no rx_kernel_drops: {}", st["ab"]));
+    eprintln!("{n} sent while stopped: gateway received {received}, kernel dropped {drops}");
+    assert!(
+        drops > 0,
+        "nothing dropped: the flood fit the buffer\n{err}"
+    );
+    assert_eq!(
+        received + drops,
+        u64::from(n),
+        "received + dropped = sent\n{err}"
+    );
+    assert_eq!(
+        got.len() as u64,
+        received,
+        "every frame received crossed to b"
+    );
+    assert_eq!(
+        st["ba"]["rx_kernel_drops"].as_u64(),
+        Some(0),
+        "{}",
+        st["ba"]
+    );
+}
