@@ -162,7 +162,7 @@ fn gateway_batch_forwards_a_full_rate_flood_without_loss_in_order_per_id() {
 /// frame it received crossed to b.
 #[test]
 fn gateway_reports_the_frames_the_kernel_dropped_while_it_could_not_read() {
-    let n: u32 = 20_000; // GATEWAY_RCVBUF holds about 5000 classic frames
+    let n: u32 = 20_000; // GATEWAY_RCVBUF held 10 923 classic frames in the VM
     let run = LoopRun::new(&bus_loop("gateway kernel drops", &[]));
     let b = TempVcan::new();
     let stats = run.path("stats.json");
