@@ -277,6 +277,37 @@ fn plant_rejects_a_packet_with_any_entry_beyond_u_max() {
     assert_eq!(counts(&p).packets, 0);
 }
 
+/// A packet rejected for an entry beyond u_max does not become the counter's
+/// reference: the real packets with the counters it skipped still act (the
+/// bus test tests/bus/ppc.rs forges such packets ahead of the real ones).
+#[test]
+fn a_packet_rejected_for_its_entries_leaves_the_counter_alone() {
+    let cfg = config_n(3, true, "[limits]\nu_max = 10.0\n");
+    let mut p = PlantCore::new(&cfg, None).unwrap();
+    p.sample(0, 0.0).unwrap();
+    let out = p.on_packet(&packet(0, 0, &[1.0, 1.0, 1.0]), 0.005, 0.005);
+    assert!(matches!(out, Ok(CommandOutcome::Applied { .. })), "{out:?}");
+    p.sample(1, H).unwrap();
+    // forged: counter 3 ahead, u(k) fine, a later entry beyond u_max
+    let out = p.on_packet(&packet(3, 1, &[1.0, 2.0, 30.0]), H + 0.002, 0.002);
+    assert!(
+        matches!(out, Ok(CommandOutcome::Implausible { .. })),
+        "{out:?}"
+    );
+    let out = p.on_packet(&packet(1, 1, &[2.0, 2.0, 2.0]), H + 0.005, 0.005);
+    assert!(matches!(out, Ok(CommandOutcome::Applied { .. })), "{out:?}");
+    assert_eq!(p.applied_input(), 2.0);
+    let s = p.stats();
+    assert_eq!(
+        (
+            s.commands_out_of_order,
+            s.commands_lost,
+            s.commands_implausible
+        ),
+        (0, 0, 1)
+    );
+}
+
 #[test]
 fn a_late_packet_still_acts_after_its_period_played_the_buffer() {
     let cfg = config_n(3, true, "");

@@ -473,6 +473,9 @@ impl PlantCore {
         if let Err(e) = self.limits.check_command(cmd.u) {
             return self.implausible(e, t);
         }
+        if let Err(e) = self.check_packet_entries() {
+            return self.implausible(e, t);
+        }
         if safe {
             if !self.confirm.push(cmd.seq) {
                 self.stats.commands_unconfirmed += 1;

@@ -107,6 +107,19 @@ impl PlantCore {
         self.on_command(&packet.command(), t, stamp_delay)
     }
 
+    /// Every entry of the packet being checked within ±u_max: part of the
+    /// command checks, before its counter becomes the reference (a packet
+    /// rejected after that would make the next real packets look old).
+    pub(super) fn check_packet_entries(&self) -> Result<(), Implausible> {
+        let Some(inputs) = self.ppc.as_ref().and_then(|p| p.incoming.as_ref()) else {
+            return Ok(());
+        };
+        let n = self.ppc.as_ref().map_or(1, |p| p.buf.horizon());
+        inputs[..n]
+            .iter()
+            .try_for_each(|u| self.limits.check_command(*u as f32))
+    }
+
     /// A packet that passed the command checks, for sample newest − `lag`:
     /// into the buffer, and its entry for the current period acts now.
     pub(super) fn accept_packet(
@@ -120,12 +133,6 @@ impl PlantCore {
             anyhow::bail!("internal: a command without its packet under [packetized]");
         };
         let n = self.ppc.as_ref().map_or(1, |p| p.buf.horizon());
-        if let Some(e) = inputs[..n]
-            .iter()
-            .find_map(|u| self.limits.check_command(*u as f32).err())
-        {
-            return self.implausible(e, t);
-        }
         // a period whose deadline passed before this packet came has played the buffer
         self.play_buffered_due(t)?;
         let now = self.newest_sample.unwrap_or(0);
