@@ -34,6 +34,8 @@ mod multirate;
 mod plausibility;
 #[path = "bus/playout.rs"]
 mod playout;
+#[path = "bus/ppc.rs"]
+mod ppc;
 #[path = "support/python.rs"]
 mod python;
 #[path = "bus/robustness.rs"]
