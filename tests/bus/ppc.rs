@@ -21,8 +21,8 @@
 //!   more under load in the VM; at the step, where u is largest, the law's
 //!   delay compensation then gives a different u(k) (1490–1800 against 1886
 //!   simulated in the runs measured), and a packet later than its deadline
-//!   acts later still. Measured over 25 runs (bus − sim): IAE −0.001 …
-//!   +0.047 (≤ 1.6 periods), settling −0.043 … +0.088 s, |Δy| ≤ 1.08 × 0.235.
+//!   acts later still. Measured over 31 runs (bus − sim): IAE −0.001 …
+//!   +0.047 (≤ 1.6 periods), settling −0.048 … +0.088 s, |Δy| ≤ 1.08 × 0.235.
 //!   The step comes at 0.3 s, after the buffer has packets: a loss before the
 //!   first packet cannot be bridged by anything;
 //! * lost packets were bridged: the plant's stop summary plays buffered
