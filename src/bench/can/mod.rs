@@ -429,6 +429,86 @@ fn spawn_gateway_to(opts: &Options, egress: &str, args: &[String]) -> Result<Gat
     Ok(Gateway(child, err_path))
 }
 
+/// A running `dsmc bus` between vcan0 (the writer's node) and vcan1 (the
+/// reader's), and where it writes its `--stats-json`.
+struct BusEmu(Child, std::path::PathBuf, std::path::PathBuf);
+
+impl BusEmu {
+    /// `dsmc bus` at `bitrate` with priority TX queues of `depth` frames, once it
+    /// says it is ready.
+    fn spawn(opts: &Options, bitrate: u32, depth: usize) -> Result<BusEmu, String> {
+        let tag = format!("dsmc-bench-bus-{}", std::process::id());
+        let (err_path, json) = (
+            std::env::temp_dir().join(format!("{tag}.err")),
+            std::env::temp_dir().join(format!("{tag}.json")),
+        );
+        let err_file =
+            std::fs::File::create(&err_path).map_err(|e| format!("{}: {e}", err_path.display()))?;
+        let mut child = Command::new(opts.dsmc_exe())
+            .arg("bus")
+            .args([
+                "--node",
+                &format!("writer={A}"),
+                "--node",
+                &format!("reader={B}"),
+            ])
+            .args(["--bitrate", &bitrate.to_string(), "--queue", "priority"])
+            .args(["--depth", &depth.to_string(), "--summary-every", "0"])
+            .arg("--stats-json")
+            .arg(&json)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(err_file)
+            .spawn()
+            .map_err(|e| format!("spawning dsmc bus: {e}"))?;
+        let t0 = Instant::now();
+        loop {
+            let text = std::fs::read_to_string(&err_path).unwrap_or_default();
+            if let Ok(Some(st)) = child.try_wait() {
+                return Err(format!("dsmc bus exited at start ({st}): {}", text.trim()));
+            }
+            if text.contains("(ready)") {
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(30) {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(format!("dsmc bus did not start in 30 s: {}", text.trim()));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        Ok(BusEmu(child, err_path, json))
+    }
+
+    /// SIGTERM, then its statistics (`Null` when it wrote none).
+    fn finish(mut self) -> serde_json::Value {
+        terminate(&self.0);
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::fs::read_to_string(&self.2)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null)
+    }
+}
+
+impl Drop for BusEmu {
+    fn drop(&mut self) {
+        if !matches!(self.0.try_wait(), Ok(Some(_))) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+        let _ = std::fs::remove_file(&self.1);
+        let _ = std::fs::remove_file(&self.2);
+    }
+}
+
 /// Interface arguments of `dsmc gateway`: no delay reports and no heartbeat, so
 /// only the test frames cross (as with cangw).
 fn gateway_args(b: &str) -> Vec<String> {

@@ -7,6 +7,11 @@ use super::*;
 /// 7,400/s: a saturated 1 Mbit/s bus of worst-case 8-byte frames (issue 13).
 pub const RATES: [u32; 7] = [1_000, 2_000, 5_000, 7_400, 10_000, 20_000, 40_000];
 
+/// TX queue depth of the emulated bus's nodes: deep enough for the sender's
+/// catch-up bursts when it falls behind its schedule, so a refusal means the
+/// bus itself was over its capacity for long.
+const BUSEMU_DEPTH: usize = 256;
+
 struct RateResult {
     rate: u32,
     achieved: f64,
@@ -179,6 +184,46 @@ pub fn throughput(opts: &Options, machine: &Machine) -> Section {
         Err(e) => sec
             .notes
             .push(format!("dsmc gateway rows not measured: {e}")),
+    }
+    // The live bus emulator (issue 14 item 6): at 1 Mbit/s the test frames
+    // (SENSOR_0, 8 bytes) take about 125 bits, so the bus carries about 8,000
+    // of them a second; the 7,400/s step is the saturated bus, faster steps
+    // overflow the writer's TX queue in the model (refused), as on a real bus.
+    match BusEmu::spawn(opts, 1_000_000, BUSEMU_DEPTH) {
+        Ok(emu) => {
+            let r = sweep(opts, Duration::from_millis(400), || {});
+            let st = emu.finish();
+            sweep_rows(
+                &mut sec,
+                &format!("dsmc bus (live emulator), 1 Mbit/s, priority queue depth {BUSEMU_DEPTH}"),
+                &r,
+                None,
+            );
+            let late = &st["release_late"];
+            // the emulator's lateness histogram ends at 100 ms
+            let top = |v: &serde_json::Value| match v.as_f64() {
+                Some(us) if us >= 100_000.0 => "≥ 100000".to_string(),
+                Some(us) => format!("{us:.0}"),
+                None => "–".into(),
+            };
+            let em = &st["emulator"];
+            if let Some(last) = sec.rows.last_mut() {
+                last.note = Some(format!(
+                    "{}; bus load {:.3} over the emulator's run; frames delivered {}, refused \
+                     (queue full) {}, arrivals clamped {}; release late (its own clock) p50 {} µs, \
+                     p99 {} µs, max {} µs",
+                    last.note.clone().unwrap_or_default(),
+                    st["load"].as_f64().unwrap_or(f64::NAN),
+                    st["frames"],
+                    em["refused_queue_full"],
+                    em["clamped"],
+                    top(&late["p50_us"]),
+                    top(&late["p99_us"]),
+                    late["max_us"],
+                ));
+            }
+        }
+        Err(e) => sec.notes.push(format!("dsmc bus rows not measured: {e}")),
     }
     match StandIn::start() {
         Ok(s) => {
