@@ -10,6 +10,8 @@ mod busemu;
 mod canopen;
 #[path = "bus/canopen_independent.rs"]
 mod canopen_independent;
+#[path = "bus/canopen_multirate.rs"]
+mod canopen_multirate;
 #[path = "bus/common.rs"]
 mod common;
 #[path = "bus/daemons.rs"]
