@@ -358,9 +358,14 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
     // --- losses (counted by the master) and SYNCs on the grid
     let lost = number_after(&master_err, "master: multirate:", "duplicate; ")
         .unwrap_or_else(|| panic!("no multirate summary\n{logs}"));
+    // (a SYNC the master's timer skipped shifts its period phase by zeta:
+    // docs/canopen.md, "Limits"; reported for the messages below)
+    let skipped = number_after(&master_err, "master: multirate:", "missing); ")
+        .unwrap_or_else(|| panic!("no SYNC overrun count\n{logs}"));
     let missing = count - periods.len();
     eprintln!(
-        "{count} periods from k0 = {k0}: {} stepped ({lost} on an incomplete stack), {missing} without a step",
+        "{count} periods from k0 = {k0}: {} stepped ({lost} on an incomplete stack), {missing} without a \
+         step; {skipped} SYNCs skipped by timer overruns",
         periods.len()
     );
     assert!(
@@ -493,7 +498,7 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
     );
     assert!(
         worst <= tol,
-        "max |theta_bus - y_sim| = {worst} rad at k0+{at} > {tol}\n{logs}"
+        "max |theta_bus - y_sim| = {worst} rad at k0+{at} > {tol} ({skipped} SYNCs skipped)\n{logs}"
     );
     assert!(
         shifted > 3.0 * worst,

@@ -75,7 +75,7 @@ pub fn run_master(args: &MasterArgs, stop: StopFlag) -> anyhow::Result<()> {
         s.final_x
     );
     if let Some(o) = &s.outputs {
-        super::multirate::log_summary(o);
+        super::multirate::log_summary(o, s.sync_missed);
     }
     Ok(())
 }
@@ -545,6 +545,7 @@ pub fn run_master_on<B: Bus>(
     let counter = m.cfg.canopen.sync_counter;
     // (SYNC every h, or h/Λ for the multirate law)
     let period = Duration::from_secs_f64(m.core.sync_period());
+    let multirate = m.core.sync_period_lambda().is_some();
     let end = args
         .common
         .duration
@@ -555,9 +556,13 @@ pub fn run_master_on<B: Bus>(
         let sync = s.spawn(|| -> anyhow::Result<()> {
             let mut timer = PeriodicTimer::new(period)?;
             let mut c = (counter > 0).then(|| SyncCounter::new(counter));
+            let mut warn = RateLimit::new(Duration::from_secs(1));
             while !sync_stop.load(Ordering::SeqCst) {
                 let tick = timer.wait()?;
                 sync_missed.fetch_add(tick.missed_periods, Ordering::Relaxed);
+                if multirate && tick.missed_periods > 0 {
+                    super::multirate::log_overrun(tick.missed_periods, &mut warn);
+                }
                 send(bus, &sync_frame(c.as_mut().map(SyncCounter::next_value)))?;
             }
             Ok(())

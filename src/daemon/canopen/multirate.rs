@@ -39,11 +39,25 @@ pub(super) fn describe(core: &MasterCore) -> String {
     }
 }
 
-/// The multirate counters for the stop summary.
-pub(super) fn log_summary(o: &OutputStats) {
+/// The SYNC thread woke more than ζ late and skipped `missed` SYNCs: the
+/// master counts the SYNCs it sees, so its period phase is off by that many
+/// ζ from now on (one warning a second at most).
+pub(super) fn log_overrun(missed: u64, rate: &mut RateLimit) {
+    if let Some(n) = rate.ready(Instant::now()) {
+        tracing::warn!(
+            "master: the SYNC timer overran {missed} SYNC period(s): the multirate periods now start \
+             {missed} SYNC(s) off the k h grid; {n} similar warnings suppressed"
+        );
+    }
+}
+
+/// The multirate counters for the stop summary (`sync_missed`: SYNCs the
+/// timer skipped, see [`log_overrun`]).
+pub(super) fn log_summary(o: &OutputStats, sync_missed: u64) {
     tracing::info!(
         "master: multirate: {} SYNCs, {} positions stored, {} rejected (beyond loop.x_max), {} \
-         duplicate; {} periods stepped with lost = true ({} outputs missing)",
+         duplicate; {} periods stepped with lost = true ({} outputs missing); {sync_missed} SYNCs \
+         skipped by timer overruns",
         o.syncs,
         o.outputs,
         o.outputs_rejected,
