@@ -21,8 +21,9 @@
 //!
 //! Checks:
 //! * alignment: the master's position at t_sync(k) is the drive's true one in
-//!   that row within one encoder count, and the TPDOs on the wire, decoded by
-//!   python `canopen` with our EDS, carry the master's positions;
+//!   that row within one encoder count (unless the previous SYNC was answered
+//!   only after this one, ≤ 10 % of the periods), and the TPDOs on the wire,
+//!   decoded by python `canopen` with our EDS, carry the master's positions;
 //! * losses: ≤ 10 % of the periods stepped on an incomplete stack or not at
 //!   all, ≥ 90 % of the SYNCs within ζ/4 of the grid k h + j ζ;
 //! * trajectory: the simulation replays each period's delays as the bus had
@@ -38,7 +39,13 @@
 //!   SYNC (ζ) later must fit at least three times worse (they are ω ζ ≈
 //!   0.15 rad off in the transient);
 //! * settling (2 % band) within 3 h of the simulation's, and the bus inside
-//!   the band from the simulation's settling + 3 h on (as tests/bus/e2e.rs).
+//!   the band from the simulation's settling + 3 h on (as tests/bus/e2e.rs);
+//! * SYNCs the master's timer skipped (its thread woke more than ζ late) are
+//!   counted as the wire shows them (within one). A skip shifts the master's
+//!   periods off the k h grid for the rest of the run (docs/canopen.md,
+//!   "Limits"): then the master must have warned, and the run is not
+//!   compared with the simulation (the grid, trajectory and settling checks
+//!   are left out and the test says so).
 //!
 //! `DSMC_MR_KEEP=DIR` keeps both traces, the configs, the candump log and the
 //! daemons' logs in DIR (the target directory is shared with the VM).
@@ -309,8 +316,30 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
     }
     let count = periods.last().map_or(0, |p| p.n + 1);
     assert!(count >= 30, "{count} periods with the law\n{logs}");
-    // the master's position is the drive's true one at the same SYNC (1 count)
-    for p in &periods {
+    // --- the wire: SYNC -> RPDO of each period, the TPDOs decoded by python canopen
+    let syncs: Vec<i64> = frames.iter().filter(|f| f.id == 0x080).map(t_ns).collect();
+    let tpdos: Vec<&LogFrame> = frames.iter().filter(|f| f.id == 0x185).collect();
+    let rpdos: Vec<i64> = frames.iter().filter(|f| f.id == 0x205).map(t_ns).collect();
+    let h_ns = (H * 1e9) as i64;
+    let mut late_answers = 0;
+    for p in &mut periods {
+        // (candump's stamp of the same SYNC, a few us from the master's)
+        let i = (0..syncs.len())
+            .min_by_key(|i| (syncs[*i] - p.t_sync).abs())
+            .expect("SYNC on the wire");
+        let s = syncs[i];
+        if let Some(r) = rpdos.iter().copied().find(|r| *r > s && *r < s + h_ns) {
+            p.tot = (r - s) as f64 * 1e-9;
+        }
+        // the master's position is the drive's true one at the same SYNC (1
+        // count), unless the previous SYNC was answered only after this one:
+        // then the first TPDO after it is the previous SYNC's (the master
+        // counts a duplicate and distrusts the stack; its x1 is that TPDO's)
+        let prev_answered = i == 0 || tpdos.iter().any(|f| t_ns(f) > syncs[i - 1] && t_ns(f) < s);
+        if !prev_answered {
+            late_answers += 1;
+            continue;
+        }
         assert!(
             ((p.x1 - p.theta) * COUNTS_PER_RAD).abs() <= 1.0,
             "period k0+{}: master theta {} vs drive {} at its SYNC row",
@@ -319,23 +348,11 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
             p.theta
         );
     }
-
-    // --- the wire: SYNC -> RPDO of each period, the TPDOs decoded by python canopen
-    let syncs: Vec<i64> = frames.iter().filter(|f| f.id == 0x080).map(t_ns).collect();
-    let tpdos: Vec<&LogFrame> = frames.iter().filter(|f| f.id == 0x185).collect();
-    let rpdos: Vec<i64> = frames.iter().filter(|f| f.id == 0x205).map(t_ns).collect();
-    let h_ns = (H * 1e9) as i64;
-    for p in &mut periods {
-        // (candump's stamp of the same SYNC, a few us from the master's)
-        let s = syncs
-            .iter()
-            .copied()
-            .min_by_key(|s| (s - p.t_sync).abs())
-            .expect("SYNC on the wire");
-        if let Some(r) = rpdos.iter().copied().find(|r| *r > s && *r < s + h_ns) {
-            p.tot = (r - s) as f64 * 1e-9;
-        }
-    }
+    assert!(
+        late_answers * 10 <= periods.len(),
+        "{late_answers} of {} period-start SYNCs came before the previous SYNC's TPDO",
+        periods.len()
+    );
     let decoded = canopen_decode(&tpdos);
     assert_eq!(decoded.len(), tpdos.len());
     let mut matched = 0;
@@ -372,6 +389,29 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
         (lost as usize + missing) * 10 <= count,
         "{lost} periods stepped lost, {missing} not stepped, of {count}\n{logs}"
     );
+    // the SYNCs the master's timer skipped (it woke more than zeta late):
+    // counted as the wire shows them (the SYNCs missing from the span of the
+    // candump's SYNCs, within one)
+    let span = (syncs[syncs.len() - 1] - syncs[0]) as f64 / (ZETA * 1e9);
+    let wire_skips = span.round() as i64 - (syncs.len() as i64 - 1);
+    assert!(
+        (wire_skips - skipped as i64).abs() <= 1,
+        "the wire misses {wire_skips} SYNCs, the master counted {skipped} skipped\n{logs}"
+    );
+    if skipped > 0 {
+        // a known limit (docs/canopen.md, "Limits"): the master's periods are
+        // off the k h grid from the skip on, which the comparison below
+        // assumes; the master must have said so
+        assert!(
+            master_err.contains("the SYNC timer overran"),
+            "{skipped} SYNCs skipped without a warning\n{logs}"
+        );
+        eprintln!(
+            "not compared with dsmc sim: the master's SYNC timer skipped {skipped} SYNCs (the VM stalled \
+             for more than zeta)"
+        );
+        return;
+    }
     // the grid k h + j zeta the SYNCs should be on: its earliest phase (a SYNC is never early)
     let grid0 = periods
         .iter()
