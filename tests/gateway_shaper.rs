@@ -582,3 +582,33 @@ fn histogram_quantiles_are_within_one_sub_bucket() {
         (Some(3), Some(5), Some(100))
     );
 }
+
+/// A packetized command (`[packetized]`, CAN FD, docs/protocol.md) is a command
+/// to the gateway, with its counter; a CAN FD frame on a COMMAND ID that is not
+/// a valid packet stays malformed, and so does a classic COMMAND of the wrong
+/// length.
+#[test]
+fn packetized_commands_classify_as_commands() {
+    use dsmc_can::can::packet::CommandPacket;
+    use dsmc_can::can::{FrameKind, IdMap, WireError};
+    let map = IdMap::default();
+    let p = CommandPacket::new(42, 0, 3, 0x12345, &[1.0, 0.5, 0.25, 0.125, 0.0]).unwrap();
+    let f = p.encode(&map).unwrap();
+    assert!(f.fd && f.len > 8);
+    assert_eq!(
+        classify(&f, &map),
+        FrameClass::Control(FrameKind::Command(0), 42)
+    );
+    let mut bad = f.data().to_vec();
+    bad[4] = 0x10; // a reserved bit set
+    let forged = dsmc_can::can::WireFrame::new(f.id, true, &bad);
+    assert!(matches!(classify(&forged, &map), FrameClass::Malformed(_)));
+    assert_eq!(
+        classify(&std_frame(0x104, &[1, 2, 3]), &map),
+        FrameClass::Malformed(WireError::Dlc {
+            frame: "COMMAND",
+            expected: 8,
+            got: 3
+        })
+    );
+}

@@ -7,6 +7,7 @@
 //! of the egress write); queue times are CLOCK_MONOTONIC ns (the timer clock).
 
 use super::stats::{DirCounters, Histogram};
+use crate::can::packet::CommandPacket;
 use crate::can::{DelayReport, Direction, FrameKind, IdMap, Message, WireError, WireFrame};
 use crate::config::daemon::{Direction as RuleDir, GatewayRule, Granularity};
 use crate::net::{
@@ -185,7 +186,12 @@ pub fn classify(frame: &WireFrame, ids: &IdMap) -> FrameClass {
             FrameClass::Control(kind, seq)
         }
         Err(WireError::UnknownId { .. }) => FrameClass::Foreign,
-        Err(e) => FrameClass::Malformed(e),
+        // A CAN FD frame on a COMMAND ID may be a packetized command
+        // (`[packetized]`, can::packet): a command like any other.
+        Err(e) => match CommandPacket::decode(frame, ids) {
+            Ok(p) => FrameClass::Control(FrameKind::Command(p.index), p.seq),
+            _ => FrameClass::Malformed(e),
+        },
     }
 }
 
