@@ -51,7 +51,6 @@
 //! daemons' logs in DIR (the target directory is shared with the VM).
 
 use std::path::Path;
-use std::process::Stdio;
 use std::time::Duration;
 
 use dsmc_can::config::LoopConfig;
@@ -146,28 +145,9 @@ json.dump(out, sys.stdout)
             format!("{hex}\n")
         })
         .collect();
-    let mut child = crate::python::python()
-        .arg("-c")
-        .arg(SCRIPT)
-        .arg(project_dir().join("dbc/dsmc-drive.eds"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python3 with canopen");
-    use std::io::Write;
-    let _ = child
-        .stdin
-        .take()
-        .expect("stdin")
-        .write_all(input.as_bytes());
-    let out = child.wait_with_output().expect("python canopen");
-    assert!(
-        out.status.success(),
-        "python canopen: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Vec<(u16, i64)> = serde_json::from_slice(&out.stdout).expect("python JSON");
+    let eds = project_dir().join("dbc/dsmc-drive.eds");
+    let out = crate::python::run_script(SCRIPT, &[eds.as_os_str()], &input);
+    let v: Vec<(u16, i64)> = serde_json::from_slice(&out).expect("python JSON");
     v
 }
 

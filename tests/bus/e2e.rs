@@ -21,7 +21,6 @@
 //! * Bernoulli loss p: dropped count within the two-sided 99.9 % normal
 //!   approximation of Binomial(n, p), n·p ± 3.29·sqrt(n·p·(1−p)).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
@@ -362,23 +361,9 @@ for line in sys.stdin:
         out.append({"id": fid, "error": repr(e)})
 json.dump(out, sys.stdout)
 "###;
-    let mut child = crate::python::python()
-        .arg("-c")
-        .arg(SCRIPT)
-        .arg(project_dir().join("dbc/dsmc.dbc"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python3 with cantools");
-    let _ = child.stdin.take().unwrap().write_all(log.as_bytes());
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "cantools: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("cantools JSON")
+    let dbc = project_dir().join("dbc/dsmc.dbc");
+    let out = crate::python::run_script(SCRIPT, &[dbc.as_os_str()], &log);
+    serde_json::from_slice(&out).expect("cantools JSON")
 }
 
 #[test]

@@ -468,23 +468,9 @@ for line in sys.stdin:
 json.dump(out, sys.stdout)
 "###;
     let text: String = lines.iter().map(|f| format!("{}\n", f.line)).collect();
-    let mut child = crate::python::python()
-        .arg("-c")
-        .arg(SCRIPT)
-        .arg(project_dir().join("dbc/dsmc-ppc.dbc"))
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python3 with cantools");
-    let _ = child.stdin.take().unwrap().write_all(text.as_bytes());
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "cantools: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("cantools JSON")
+    let dbc = project_dir().join("dbc/dsmc-ppc.dbc");
+    let out = crate::python::run_script(SCRIPT, &[dbc.as_os_str()], &text);
+    serde_json::from_slice(&out).expect("cantools JSON")
 }
 
 #[test]

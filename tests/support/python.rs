@@ -28,3 +28,31 @@ pub fn python() -> Command {
     );
     Command::new(p)
 }
+
+/// `python -c script args…` with `input` on stdin: its stdout. Panics with
+/// Python's stderr when the script fails.
+pub fn run_script(script: &str, args: &[&std::ffi::OsStr], input: &str) -> Vec<u8> {
+    use std::io::Write;
+    use std::process::Stdio;
+    let mut child = python()
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the Python test peers' interpreter");
+    let _ = child
+        .stdin
+        .take()
+        .expect("stdin")
+        .write_all(input.as_bytes());
+    let out = child.wait_with_output().expect("python");
+    assert!(
+        out.status.success(),
+        "python: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
