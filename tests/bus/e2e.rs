@@ -362,7 +362,7 @@ for line in sys.stdin:
 json.dump(out, sys.stdout)
 "###;
     let dbc = project_dir().join("dbc/dsmc.dbc");
-    let out = crate::python::run_script(SCRIPT, &[dbc.as_os_str()], &log);
+    let out = crate::python::run_script(SCRIPT, &[dbc.as_os_str()], log);
     serde_json::from_slice(&out).expect("cantools JSON")
 }
 
