@@ -191,8 +191,10 @@ fn full_transmit_queue_keeps_only_the_newest_command_and_the_loop_runs_on() {
     let mut t = [0i64; 2];
     let (net, p, c) = run_loop(1.6, |net| {
         std::thread::sleep(Duration::from_millis(500));
-        t[0] = now_realtime_ns();
+        // Stamps inside the switches: a command sent between a stamp and its
+        // switch (this thread descheduled there) is outside [full, clear).
         net.set_tx_full(IFACE, true);
+        t[0] = now_realtime_ns();
         std::thread::sleep(Duration::from_millis(300));
         t[1] = now_realtime_ns();
         net.set_tx_full(IFACE, false);
