@@ -276,8 +276,20 @@ impl Bench {
     /// One SYNC period ζ: SYNC at t, its TPDOs 200 µs later (dropped when
     /// `drop_tpdo`), RPDOs 300 µs after that.
     fn sync(&mut self, zeta: i64, drop_tpdo: bool) -> Option<Step> {
+        self.sync_tick(zeta, drop_tpdo, None)
+    }
+
+    /// A SYNC period ζ with no SYNC: the master's timer skipped this tick.
+    fn skip(&mut self, zeta: i64) {
+        self.t += zeta;
+        let mut out = Vec::new();
+        self.drive.poll(self.t, &mut out, &mut self.events);
+    }
+
+    /// [`sync`](Self::sync) for the SYNC the timer sent on tick `tick` (None: counted).
+    fn sync_tick(&mut self, zeta: i64, drop_tpdo: bool, tick: Option<u64>) -> Option<Step> {
         let t0 = self.t;
-        let _ = self.master.on_sync(t0);
+        let _ = self.master.on_sync_tick(t0, None, tick);
         self.t = t0 + 100_000;
         let tpdos = self.deliver(sync_frame(None));
         self.truth.push((self.t, self.drive.x().to_vec()));
@@ -397,6 +409,79 @@ fn lost_tpdos_step_the_period_lost_and_the_loop_still_converges() {
         "each lost stack is a held step of the law"
     );
     assert!(b.master.stats.incomplete > 5, "{:?}", b.master.stats);
+    let x = b.drive.x();
+    assert!((x[1] - 1.0).abs() < 5e-3, "plant {x:?}");
+}
+
+#[test]
+fn skipped_ticks_keep_the_period_phase_and_are_counted() {
+    let cfg = multirate_file(&[], &[]);
+    let mut f = OutputFeed::for_config(&cfg).unwrap().unwrap();
+    // Λ = 3; tick 4 (sub-period) and tick 9 (the start of period 3) skipped
+    let ticks = [0u64, 1, 2, 3, 5, 6, 7, 8, 10, 11, 12, 13, 14, 15];
+    let mut starts = Vec::new();
+    let mut obs = Vec::new();
+    for &n in &ticks {
+        let start = f.on_sync_at(n);
+        f.on_tpdo(Some(counts(0.01 * n as f64)));
+        if start {
+            let k = f.period();
+            starts.push((n, k));
+            // (the law steps once the start's TPDOs are in)
+            let (x, lost) = f.observation(k);
+            obs.push((k, x.to_vec(), lost));
+        }
+    }
+    assert_eq!(starts, [(0, 0), (3, 1), (6, 2), (12, 4), (15, 5)]);
+    assert_eq!(f.stats.syncs, ticks.len() as u64);
+    assert_eq!((f.stats.syncs_skipped, f.stats.periods_skipped), (2, 1));
+    let near = |x: &[f64], want: &[f64]| x.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-4);
+    // period 2 steps on period 1's stack, which misses tick 4: lost, never shifted
+    assert!(obs[2].2, "{obs:?}");
+    // period 3 had no start SYNC, so no step: period 4 is a restart on its
+    // trigger y(12 ζ) (as after a lost period-start TPDO); period 5 on period 4's stack
+    assert!(!obs[3].2 && near(&obs[3].1, &[0.12 - 1.0; 3]), "{obs:?}");
+    assert!(
+        !obs[4].2 && near(&obs[4].1, &[0.12 - 1.0, 0.13 - 1.0, 0.14 - 1.0]),
+        "{obs:?}"
+    );
+    assert_eq!((f.stats.periods_lost, f.stats.outputs_missing), (1, 1));
+    // a tick not after the current one (never from the timer) is the next one
+    assert!(!f.on_sync_at(3));
+    assert_eq!(f.period(), 5);
+}
+
+#[test]
+fn the_master_steps_on_the_k_h_grid_after_its_timer_skipped_syncs() {
+    let cfg = multirate_file(&[], &[]);
+    let mut b = Bench::new(&cfg);
+    let zeta = 10 * MS;
+    // a sub-period SYNC, a period start, two in a row, a whole period and one
+    let skipped = [40u64, 90, 151, 152, 201, 202, 203, 247];
+    let mut steps = Vec::new();
+    for tick in 0..3 * 150u64 {
+        if skipped.contains(&tick) {
+            b.skip(zeta);
+        } else if let Some(s) = b.sync_tick(zeta, false, Some(tick)) {
+            steps.push((tick, s));
+        }
+    }
+    // every step on a period start SYNC (tick multiple of Λ = 3), as period tick / Λ
+    for (tick, s) in &steps {
+        assert_eq!(tick % 3, 0, "step k = {} on tick {tick}", s.k);
+        assert_eq!(s.k, tick / 3, "step on tick {tick}");
+    }
+    // the periods whose start was skipped (ticks 90, 201) are incomplete; no other
+    assert_eq!(steps.len(), 150 - 2);
+    let st = b.master.stats;
+    assert_eq!((st.syncs, st.steps, st.incomplete), (150, 148, 2), "{st:?}");
+    let o = b.master.outputs().unwrap().stats;
+    assert_eq!(o.syncs, 3 * 150 - skipped.len() as u64);
+    assert_eq!((o.syncs_skipped, o.periods_skipped), (8, 2));
+    // sub-period skips break the stacks of periods 13, 50 (two) and 82: periods 14,
+    // 51 and 83 step lost; after the unstepped periods 30 and 67 the law restarts
+    // on the trigger (as after a lost period-start TPDO)
+    assert_eq!((o.periods_lost, o.outputs_missing), (3, 4), "{o:?}");
     let x = b.drive.x();
     assert!((x[1] - 1.0).abs() < 5e-3, "plant {x:?}");
 }

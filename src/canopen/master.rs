@@ -67,7 +67,8 @@ pub struct Step {
 pub struct MasterStats {
     pub syncs: u64,
     pub steps: u64,
-    /// SYNC periods that ended without a complete set of TPDOs.
+    /// SYNC periods that ended without a complete set of TPDOs (multirate:
+    /// with the periods whose start SYNC the timer skipped).
     pub incomplete: u64,
     pub tpdos: u64,
     pub rejected: u64,
@@ -279,18 +280,43 @@ impl MasterCore {
 
     /// [`on_sync`](Self::on_sync) with the echo's hardware stamp (adapter clock), if any.
     pub fn on_sync_stamped(&mut self, t: i64, hw: Option<i64>) -> Vec<CoFrame> {
-        if let Some(m) = self.multirate.as_mut()
-            && !m.on_sync()
-        {
-            return Vec::new(); // a sub-period SYNC: only its output is collected
+        self.on_sync_tick(t, hw, None)
+    }
+
+    /// [`on_sync_stamped`](Self::on_sync_stamped) for the SYNC the timer sent
+    /// on its tick `tick` (skipped ticks included). Multirate: the period k
+    /// and the SYNC's place j come from it (k = tick div Λ), not from
+    /// counting echoes, so periods stay on the k h grid after a skip; a
+    /// period whose start SYNC was skipped is incomplete. (State feedback,
+    /// or None: counted.)
+    pub fn on_sync_tick(&mut self, t: i64, hw: Option<i64>, tick: Option<u64>) -> Vec<CoFrame> {
+        // periods with no start SYNC since the last start (multirate)
+        let mut skipped = 0;
+        if let Some(m) = self.multirate.as_mut() {
+            let start = match tick {
+                Some(n) => m.on_sync_at(n),
+                None => m.on_sync(),
+            };
+            if !start {
+                return Vec::new(); // a sub-period SYNC: only its output is collected
+            }
+            let k = m.period();
+            if self.t_sync.is_some() {
+                skipped = k.saturating_sub(self.k + 1);
+            }
+            self.k = k;
+        } else {
+            self.k += u64::from(self.t_sync.is_some());
         }
         self.t_sync_hw = hw;
-        self.stats.syncs += 1;
+        self.stats.syncs += 1 + skipped;
         if self.t_sync.is_some() && !self.stepped {
             self.stats.incomplete += 1;
             self.missed += 1;
         }
-        self.k += u64::from(self.t_sync.is_some());
+        // (like lost TPDO sets: toward the TPDO timeout's fail-safe too)
+        self.stats.incomplete += skipped;
+        self.missed = self.missed.saturating_add(skipped.min(u64::from(u32::MAX)) as u32);
         self.t_sync = Some(t);
         self.stepped = false;
         self.received.iter_mut().for_each(|r| *r = false);

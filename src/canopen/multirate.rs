@@ -19,6 +19,16 @@
 //! the trigger's y(kh) Λ times unless the previous stack is complete, as the
 //! simulator does at k = 0.
 //!
+//! Period phase: the master's SYNC thread is an absolute-time timer and
+//! passes its tick index n (skipped ticks included) with each SYNC, so the
+//! SYNC is sub-period j = n mod Λ of period k = n div Λ, on the k h grid
+//! even after the timer skipped SYNCs (a thread woken more than ζ late). A
+//! skipped sub-period SYNC leaves a hole in its stack (the next period steps
+//! lost); a skipped period start makes that period incomplete (counted in
+//! [`OutputStats::periods_skipped`] and by the master as an incomplete
+//! period, like a lost TPDO set). Without tick indices ([`OutputFeed::on_sync`])
+//! the feed counts SYNCs.
+//!
 //! Attribution: a TPDO counts for the last SYNC seen before it (TPDOs carry
 //! no SYNC counter). A second position after the same SYNC means the drive
 //! answered late and the first one may be the previous SYNC's: both are
@@ -143,6 +153,10 @@ pub fn check_config(cfg: &CanopenFile, plant: &StateSpace) -> Result<(), ConfigE
 pub struct OutputStats {
     /// SYNCs seen (every ζ, the period starts included).
     pub syncs: u64,
+    /// SYNC ticks the master's timer skipped (the tick index jumped).
+    pub syncs_skipped: u64,
+    /// Of those, period starts (j = 0): periods with no start SYNC.
+    pub periods_skipped: u64,
     /// Positions stored in a stack (at most one per SYNC).
     pub outputs: u64,
     /// Positions beyond ±x_max: counted, not stored.
@@ -179,8 +193,8 @@ pub struct OutputFeed {
     counts_per_rad: f64,
     y_ref: f64,
     y_max: f64,
-    /// SYNCs seen (the current one is number `seen − 1`).
-    seen: u64,
+    /// Tick index n of the current SYNC (None: none yet).
+    tick: Option<u64>,
     /// The current SYNC's position was taken (stored or rejected).
     taken: bool,
     /// Last period the law stepped on outputs (None: (re)start).
@@ -225,7 +239,7 @@ impl OutputFeed {
             counts_per_rad: cfg.canopen.scaling.position_counts_per_rad,
             y_ref,
             y_max,
-            seen: 0,
+            tick: None,
             taken: false,
             last_step: None,
             obs: [0.0; MAX_LAMBDA_BUS],
@@ -246,18 +260,44 @@ impl OutputFeed {
 
     /// (period k, sub-period j) of the current SYNC.
     fn slot(&self) -> (u64, usize) {
-        let n = self.seen.saturating_sub(1);
+        let n = self.tick.unwrap_or(0);
         let l = self.lambda as u64;
         (n / l, (n % l) as usize)
     }
 
-    /// Our own SYNC came back: true when it starts a control period (every
-    /// Λ-th, the first included), false for a sub-period SYNC.
+    /// Period k of the current SYNC (0 before the first).
+    pub fn period(&self) -> u64 {
+        self.slot().0
+    }
+
+    /// Our own SYNC came back, counted (the one after the previous): true
+    /// when it starts a control period (every Λ-th, the first included),
+    /// false for a sub-period SYNC.
     pub fn on_sync(&mut self) -> bool {
-        self.seen += 1;
+        let n = self.tick.map_or(0, |t| t + 1);
+        self.on_sync_at(n)
+    }
+
+    /// Our own SYNC came back, sent on the timer's tick `n` (its period
+    /// number, skipped ticks included): sub-period j = n mod Λ of period
+    /// k = n div Λ. True when it starts a period. The ticks it jumps over
+    /// are counted skipped; a tick not after the current one (never from
+    /// the timer) is taken as the next.
+    pub fn on_sync_at(&mut self, n: u64) -> bool {
+        let l = self.lambda as u64;
+        let n = match self.tick {
+            Some(c) if n <= c => c + 1,
+            _ => n,
+        };
+        if let Some(c) = self.tick {
+            // ticks c+1 .. n−1 were skipped; the starts among them
+            self.stats.syncs_skipped += n - c - 1;
+            self.stats.periods_skipped += (n - 1) / l - c / l;
+        }
+        self.tick = Some(n);
         self.stats.syncs += 1;
         self.taken = false;
-        self.slot().1 == 0
+        n % l == 0
     }
 
     /// A TPDO received after the current SYNC, with its 0x6064 position
@@ -266,7 +306,7 @@ impl OutputFeed {
     /// period (the master's TPDO set and step go on), false for a
     /// sub-period SYNC (nothing else to do).
     pub fn on_tpdo(&mut self, position: Option<i64>) -> bool {
-        if self.seen == 0 {
+        if self.tick.is_none() {
             // before our first SYNC: not part of any period
             return false;
         }

@@ -4,6 +4,7 @@
 
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -294,8 +295,14 @@ impl<B: Bus> Master<'_, B> {
         Ok(())
     }
 
-    /// Serve SYNC, TPDOs and heartbeats until `stop` or `end`.
-    fn control(&mut self, stop: &StopFlag, end: Option<Instant>) -> anyhow::Result<()> {
+    /// Serve SYNC, TPDOs and heartbeats until `stop` or `end`. `ticks`: the
+    /// SYNC thread's tick index of each SYNC it sent, in order (one per echo).
+    fn control(
+        &mut self,
+        stop: &StopFlag,
+        end: Option<Instant>,
+        ticks: &Receiver<u64>,
+    ) -> anyhow::Result<()> {
         let node = self.node;
         loop {
             if stop.is_stopped() || end.is_some_and(|t| Instant::now() >= t) {
@@ -351,7 +358,9 @@ impl<B: Bus> Master<'_, B> {
             };
             let t = r.t_rx_ns;
             if f.cob_id == cob::SYNC {
-                for out in self.core.on_sync_stamped(t, r.hw_ns) {
+                // (our SYNCs echo in the order they were sent; None: counted)
+                let tick = ticks.try_recv().ok();
+                for out in self.core.on_sync_tick(t, r.hw_ns, tick) {
                     send(self.bus, &out)?;
                 }
             } else if let Some(i) = self.core.tpdo_index(f.cob_id) {
@@ -542,6 +551,8 @@ pub fn run_master_on<B: Bus>(
     };
     let sync_stop = AtomicBool::new(false);
     let sync_missed = AtomicU64::new(0);
+    // the tick index of each SYNC sent: the multirate period phase (k = tick div Λ)
+    let (tick_tx, tick_rx) = std::sync::mpsc::channel::<u64>();
     let counter = m.cfg.canopen.sync_counter;
     // (SYNC every h, or h/Λ for the multirate law)
     let period = Duration::from_secs_f64(m.core.sync_period());
@@ -563,11 +574,13 @@ pub fn run_master_on<B: Bus>(
                 if multirate && tick.missed_periods > 0 {
                     super::multirate::log_overrun(tick.missed_periods, &mut warn);
                 }
+                // (queued before the send: the echo cannot overtake it)
+                let _ = tick_tx.send(tick.k);
                 send(bus, &sync_frame(c.as_mut().map(SyncCounter::next_value)))?;
             }
             Ok(())
         });
-        let run = m.control(&stop, end);
+        let run = m.control(&stop, end, &tick_rx);
         // shutdown: walk the drive back while SYNC still runs
         m.core.set_goal(Goal::Disabled);
         // (no "not enabled" warning while walking back)
@@ -589,7 +602,7 @@ pub fn run_master_on<B: Bus>(
         };
         while run.is_ok() && !safe(m.core.drive_state()) && walking(&m.core) {
             let t = Instant::now() + period * 2;
-            let _ = m.control(&quiet, Some(t));
+            let _ = m.control(&quiet, Some(t), &tick_rx);
         }
         if !safe(m.core.drive_state()) {
             tracing::warn!(

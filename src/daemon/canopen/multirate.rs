@@ -40,13 +40,14 @@ pub(super) fn describe(core: &MasterCore) -> String {
 }
 
 /// The SYNC thread woke more than ζ late and skipped `missed` SYNCs: the
-/// master counts the SYNCs it sees, so its period phase is off by that many
-/// ζ from now on (one warning a second at most).
+/// core takes each SYNC's place from its tick index, so the periods stay on
+/// the k h grid; the SYNCs' outputs are missing (their periods step lost, a
+/// skipped period start is an incomplete period). One warning a second at most.
 pub(super) fn log_overrun(missed: u64, rate: &mut RateLimit) {
     if let Some(n) = rate.ready(Instant::now()) {
         tracing::warn!(
-            "master: the SYNC timer overran {missed} SYNC period(s): the multirate periods now start \
-             {missed} SYNC(s) off the k h grid; {n} similar warnings suppressed"
+            "master: the SYNC timer overran {missed} SYNC period(s): their outputs are missing (the \
+             periods stay on the k h grid); {n} similar warnings suppressed"
         );
     }
 }
@@ -57,12 +58,13 @@ pub(super) fn log_summary(o: &OutputStats, sync_missed: u64) {
     tracing::info!(
         "master: multirate: {} SYNCs, {} positions stored, {} rejected (beyond loop.x_max), {} \
          duplicate; {} periods stepped with lost = true ({} outputs missing); {sync_missed} SYNCs \
-         skipped by timer overruns",
+         skipped by timer overruns ({} period starts)",
         o.syncs,
         o.outputs,
         o.outputs_rejected,
         o.outputs_duplicate,
         o.periods_lost,
-        o.outputs_missing
+        o.outputs_missing,
+        o.periods_skipped
     );
 }
