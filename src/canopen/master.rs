@@ -316,7 +316,9 @@ impl MasterCore {
         }
         // (like lost TPDO sets: toward the TPDO timeout's fail-safe too)
         self.stats.incomplete += skipped;
-        self.missed = self.missed.saturating_add(skipped.min(u64::from(u32::MAX)) as u32);
+        self.missed = self
+            .missed
+            .saturating_add(skipped.min(u64::from(u32::MAX)) as u32);
         self.t_sync = Some(t);
         self.stepped = false;
         self.received.iter_mut().for_each(|r| *r = false);

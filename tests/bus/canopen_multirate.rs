@@ -41,11 +41,12 @@
 //! * settling (2 % band) within 3 h of the simulation's, and the bus inside
 //!   the band from the simulation's settling + 3 h on (as tests/bus/e2e.rs);
 //! * SYNCs the master's timer skipped (its thread woke more than ζ late) are
-//!   counted as the wire shows them (within one). A skip shifts the master's
-//!   periods off the k h grid for the rest of the run (docs/canopen.md,
-//!   "Limits"): then the master must have warned, and the run is not
-//!   compared with the simulation (the grid, trajectory and settling checks
-//!   are left out and the test says so).
+//!   counted as the wire shows them (within one), and the master must have
+//!   warned. The master takes each SYNC's period from the timer's tick index,
+//!   so its periods stay on the k h grid after a skip (at most 1 + 2 % of
+//!   the periods start ζ or more after their grid instant), and a run with
+//!   a skip is checked and compared like any other (the skipped periods
+//!   count as losses).
 //!
 //! `DSMC_MR_KEEP=DIR` keeps both traces, the configs, the candump log and the
 //! daemons' logs in DIR (the target directory is shared with the VM).
@@ -375,8 +376,8 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
     // --- losses (counted by the master) and SYNCs on the grid
     let lost = number_after(&master_err, "master: multirate:", "duplicate; ")
         .unwrap_or_else(|| panic!("no multirate summary\n{logs}"));
-    // (a SYNC the master's timer skipped shifts its period phase by zeta:
-    // docs/canopen.md, "Limits"; reported for the messages below)
+    // (SYNCs the master's timer skipped: their periods are losses, the
+    // phase stays on the grid; reported for the messages below)
     let skipped = number_after(&master_err, "master: multirate:", "missing); ")
         .unwrap_or_else(|| panic!("no SYNC overrun count\n{logs}"));
     let missing = count - periods.len();
@@ -399,18 +400,10 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
         "the wire misses {wire_skips} SYNCs, the master counted {skipped} skipped\n{logs}"
     );
     if skipped > 0 {
-        // a known limit (docs/canopen.md, "Limits"): the master's periods are
-        // off the k h grid from the skip on, which the comparison below
-        // assumes; the master must have said so
         assert!(
             master_err.contains("the SYNC timer overran"),
             "{skipped} SYNCs skipped without a warning\n{logs}"
         );
-        eprintln!(
-            "not compared with dsmc sim: the master's SYNC timer skipped {skipped} SYNCs (the VM stalled \
-             for more than zeta)"
-        );
-        return;
     }
     // the grid k h + j zeta the SYNCs should be on: its earliest phase (a SYNC is never early)
     let grid0 = periods
@@ -423,6 +416,17 @@ fn multirate_canopen_loop_follows_dsmc_sim() {
         let x = t - grid0;
         (x - (x as f64 / zeta_ns as f64).round() as i64 * zeta_ns) as f64 * 1e-9
     };
+    // the master's periods on the k h grid (a period counted off by a
+    // skipped SYNC would start zeta or more late from the skip on)
+    let off_phase = periods
+        .iter()
+        .filter(|p| p.t_sync - grid0 - p.n as i64 * h_ns >= zeta_ns)
+        .count();
+    assert!(
+        off_phase <= 1 + periods.len() / 50,
+        "{off_phase} of {} periods start zeta or more after k h ({skipped} SYNCs skipped)\n{logs}",
+        periods.len()
+    );
     let on_grid = d
         .iter()
         .filter(|r| r.t >= grid0)
