@@ -16,9 +16,9 @@
 use crate::can::socket::BatchTx;
 pub mod batch;
 mod mem;
-pub use mem::{MemAlarm, MemBus, MemNet};
 use crate::can::{BusOptions, CanBus, IdMap, RxEvent, SocketError, TxInfo, TxStamp, WireFrame};
 use crate::rt::AbsTimer;
+pub use mem::{MemAlarm, MemBus, MemNet};
 use std::io;
 use std::os::fd::AsFd;
 use std::time::Duration;

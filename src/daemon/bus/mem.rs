@@ -8,7 +8,6 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Instant;
 
-
 /// In-process CAN interfaces for host tests: create sockets with
 /// [`MemNet::open`], take interfaces down and up, inject error frames.
 #[derive(Clone, Debug, Default)]
@@ -297,4 +296,3 @@ impl Bus for MemBus {
         }
     }
 }
-
