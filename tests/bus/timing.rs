@@ -109,9 +109,11 @@ fn fq_available() -> bool {
 /// τsc (controller) and τca (plant actuator) are the same, within noise,
 /// whether the gateway releases with its timer or hands frames to fq with
 /// SO_TXTIME, whose txtime would otherwise be every receiver's RX stamp
-/// (a 1970 date in CLOCK_MONOTONIC). Tolerance: each median within
-/// [0.8, 1.6] × the timer run's and ≥ the configured 6.4 ms − 0.2 ms (a
-/// delay can only be longer than configured).
+/// (a 1970 date in CLOCK_MONOTONIC). Tolerance: each median ≥ the configured
+/// 6.4 ms − 0.2 ms (a delay can only be longer than configured) and the txtime
+/// run's ≤ 1.6 × the timer run's. No lower bound against the timer run: its
+/// timer wakes late (its τsc median was 12.0 ms against txtime's 9.4 ms in one
+/// CI run), while fq releases close to the due instant.
 #[test]
 fn tau_sc_and_tau_ca_stay_true_when_the_gateway_uses_txtime() {
     let _one = ONE_LOOP.lock().unwrap_or_else(|e| e.into_inner());
@@ -139,10 +141,7 @@ fn tau_sc_and_tau_ca_stay_true_when_the_gateway_uses_txtime() {
             x >= DELAY_S - 2e-4 && t >= DELAY_S - 2e-4,
             "{what}: timer {t} s, txtime {x} s, configured {DELAY_S} s"
         );
-        assert!(
-            x >= 0.8 * t && x <= 1.6 * t,
-            "{what}: txtime {x} s against timer {t} s"
-        );
+        assert!(x <= 1.6 * t, "{what}: txtime {x} s against timer {t} s");
     }
     assert!(!ctl_x.contains("panicked"), "{ctl_x}");
 }
